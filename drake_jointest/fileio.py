@@ -1,0 +1,88 @@
+"""Safe output: never overwrite silently, always write atomically, never load pickles.
+
+Every writer in the project goes through :func:`atomic_output`, so an interrupted run (SIGINT,
+an exception, a full disk) leaves either the old file or no file, never a half-written one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+from typing import Iterator
+
+
+class OutputExistsError(FileExistsError):
+    """The output exists and the caller did not ask to overwrite it."""
+
+
+def check_output_file(path: str | os.PathLike, *, force: bool) -> Path:
+    """Checks that ``path`` may be written: it does not exist (or ``force``) and its folder
+    exists and is writable. Call it before any long computation, so a run fails early."""
+    path = Path(path)
+    if path.exists() and not force:
+        raise OutputExistsError(f"{path} exists; pass --force to overwrite it")
+    if path.exists() and path.is_dir():
+        raise OutputExistsError(f"{path} is a folder, expected a file path")
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise FileNotFoundError(f"folder {parent} does not exist (for output {path})")
+    if not os.access(parent, os.W_OK):
+        raise PermissionError(f"folder {parent} is not writable (for output {path})")
+    return path
+
+
+def check_output_dir(path: str | os.PathLike, *, force: bool) -> Path:
+    """Checks that the output folder ``path`` may be used: absent (it is created), empty, or
+    ``force``. Its parent must be writable. Returns the path; creates the folder."""
+    path = Path(path)
+    if path.exists():
+        if not path.is_dir():
+            raise OutputExistsError(f"{path} exists and is not a folder")
+        if any(path.iterdir()) and not force:
+            raise OutputExistsError(f"{path} exists and is not empty; pass --force to reuse it")
+        if not os.access(path, os.W_OK):
+            raise PermissionError(f"folder {path} is not writable")
+    else:
+        parent = path.parent if str(path.parent) else Path(".")
+        if parent.exists() and not os.access(parent, os.W_OK):
+            raise PermissionError(f"folder {parent} is not writable (for output {path})")
+        path.mkdir(parents=True)
+    return path
+
+
+@contextlib.contextmanager
+def atomic_output(path: str | os.PathLike, *, force: bool = False, suffix: str = "") -> Iterator[Path]:
+    """Yields a temporary path beside ``path``; on success it is renamed onto ``path``.
+
+    On any exception (including KeyboardInterrupt) the temporary file is removed and ``path``
+    is untouched. ``suffix`` is kept on the temporary name for writers that check it
+    (``numpy.savez`` appends ``.npz`` otherwise).
+    """
+    path = check_output_file(path, force=force)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=f".tmp{suffix}", dir=path.parent)
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        yield tmp_path
+        if path.exists() and not force:
+            raise OutputExistsError(f"{path} appeared while writing; not overwritten")
+        os.replace(tmp_path, path)
+    finally:
+        if tmp_path.exists():
+            tmp_path.unlink()
+
+
+def write_text_atomic(path: str | os.PathLike, text: str, *, force: bool = False) -> Path:
+    """Writes ``text`` to ``path`` atomically."""
+    with atomic_output(path, force=force) as tmp:
+        tmp.write_text(text)
+    return Path(path)
+
+
+def write_bytes_atomic(path: str | os.PathLike, data: bytes, *, force: bool = False) -> Path:
+    """Writes ``data`` to ``path`` atomically."""
+    with atomic_output(path, force=force) as tmp:
+        tmp.write_bytes(data)
+    return Path(path)

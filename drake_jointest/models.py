@@ -1,0 +1,37 @@
+"""Locating the model files shipped in ``models/`` (nothing is downloaded at run time)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+#: The folder that holds the robot descriptions and their drive/sensor parameter YAML files.
+MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
+
+#: Short names accepted wherever a config asks for a model.
+KNOWN_MODELS = {
+    "fanuc_m16ib20": "fanuc_m16ib20/fanuc_m16ib20.urdf",
+    "planar_2link": "planar_2link/planar_2link.urdf",
+    "gimbal_2dof": "gimbal_2dof/gimbal_2dof.urdf",
+}
+
+
+def model_path(name_or_path: str) -> Path:
+    """Returns the file of a shipped model (by short name) or an existing file path.
+
+    Raises FileNotFoundError naming the model and what is available.
+    """
+    if name_or_path in KNOWN_MODELS:
+        path = MODELS_DIR / KNOWN_MODELS[name_or_path]
+    else:
+        path = Path(name_or_path)
+        if not path.is_absolute() and not path.exists():
+            path = MODELS_DIR / name_or_path
+    if not path.is_file():
+        raise FileNotFoundError(
+            f"model file {name_or_path!r} not found (known models: {sorted(KNOWN_MODELS)})")
+    return path
+
+
+def drive_parameters_path(model: str) -> Path:
+    """The drive-parameter YAML shipped beside a model (``drives.yaml`` in its folder)."""
+    return model_path(model).parent / "drives.yaml"

@@ -1,0 +1,401 @@
+"""The drake_jointest log format, version 1: one ``.npz`` file, no pickled objects.
+
+Members of the archive:
+
+* ``t``: sample times in seconds, float64, shape (T,), finite and strictly increasing;
+* one float64 array per channel, shape (T, width) (the sensor bus, ground truth, extras);
+* ``meta``: a 0-d unicode array holding a JSON object with at least
+  ``{"format": "drake_jointest.log", "version": 1, "units": {channel: unit}}``, and usually
+  ``rates``, ``model`` and ``config`` (YAML text of the run's config).
+
+:func:`load_log` checks every member's ``.npy`` header (dtype, shape, size against the zip
+directory) before reading any data, so a corrupt, truncated or hostile file is refused with a
+:class:`~drake_jointest.validation.DataError` naming the file and the member instead of hanging
+or exhausting memory. docs/log_format.md describes the format and the validation rules.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import json
+import math
+import os
+import re
+import struct
+import zipfile
+import zlib
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from drake_jointest.fileio import atomic_output
+from drake_jointest.validation import DataError
+
+FORMAT_NAME = "drake_jointest.log"
+FORMAT_VERSION = 1
+
+#: The sensor bus channels (simulation and log sources alike) and their SI units.
+SENSOR_CHANNELS: dict[str, str] = {
+    "motor_position": "rad",
+    "motor_torque": "N*m",
+    "ee_accel": "m/s^2",
+    "link_gyro": "rad/s",
+    "link_accel": "m/s^2",
+}
+#: Ground-truth channels (simulation only) and their units (of the leading, translational
+#: columns). Translation first: ``tcp_pose`` = [p_WT_W (m); quaternion w, x, y, z of R_WT],
+#: ``tcp_velocity`` = [v_WT_W (m/s); w_WT_W (rad/s)], ``tcp_acceleration`` = [a_WT_W (m/s^2);
+#: alpha_WT_W (rad/s^2)]; a 3-wide TCP channel holds the translation only.
+GROUND_TRUTH_CHANNELS: dict[str, str] = {
+    "q_load": "rad",
+    "v_load": "rad/s",
+    "a_load": "rad/s^2",
+    "q_motor": "rad",
+    "v_motor": "rad/s",
+    "tcp_pose": "m",
+    "tcp_velocity": "m/s",
+    "tcp_acceleration": "m/s^2",
+}
+DEFAULT_UNITS: dict[str, str] = {**SENSOR_CHANNELS, **GROUND_TRUTH_CHANNELS}
+
+#: A channel name is also the archive member name and a Drake port name.
+_CHANNEL_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+_RESERVED = ("t", "meta")
+
+#: Largest array (bytes of data) the reader accepts: 2 GiB, i.e. 268M float64 values, or more
+#: than 12 h of 100 channels at 1 kHz. Larger declared shapes are refused from the header alone.
+MAX_ARRAY_BYTES = 2 << 30
+#: Largest ``meta`` string the reader accepts (characters).
+MAX_META_CHARS = 16 << 20
+
+#: A gap is an interval longer than this many median sample periods.
+GAP_FACTOR = 1.5
+
+# Everything that reading a damaged archive can raise (zipfile, zlib, numpy's header parser).
+_READ_ERRORS = (zipfile.BadZipFile, zipfile.LargeZipFile, zlib.error, ValueError, EOFError,
+                OSError, KeyError, NotImplementedError, RuntimeError, IndexError, TypeError,
+                OverflowError, UnicodeError, SyntaxError, struct.error)
+
+
+@dc.dataclass(eq=False)
+class LogReport:
+    """What :func:`validate_log` found (and the loader tolerated)."""
+
+    #: Number of samples T.
+    num_samples: int = 0
+    #: Median sample period (s) and its inverse (Hz).
+    sample_period: float = math.nan
+    rate_hz: float = math.nan
+    #: Indices i with t[i+1] - t[i] > GAP_FACTOR * sample_period (the gap follows sample i).
+    gaps: np.ndarray = dc.field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    #: Estimated number of samples missing in the gaps (round(dt / period) - 1 summed).
+    skipped: int = 0
+    #: Per channel, the sample (row) indices with a NaN or infinite entry.
+    nonfinite: dict[str, np.ndarray] = dc.field(default_factory=dict)
+    #: Channels present that are neither sensor bus nor ground truth (kept, never dropped).
+    extra_channels: list[str] = dc.field(default_factory=list)
+
+    def summary(self) -> str:
+        """One line for the CLI."""
+        parts = [f"{self.num_samples} samples at {self.rate_hz:.6g} Hz"]
+        if self.gaps.size:
+            parts.append(f"{self.gaps.size} gaps ({self.skipped} samples skipped), first after "
+                         f"sample {int(self.gaps[0])}")
+        for name, rows in self.nonfinite.items():
+            parts.append(f"{name}: {rows.size} non-finite samples, first {int(rows[0])}")
+        return "; ".join(parts)
+
+
+@dc.dataclass(eq=False)
+class Log:
+    """A recorded run: sample times ``t`` (T,), channels (T, width) and metadata."""
+
+    t: np.ndarray
+    channels: dict[str, np.ndarray]
+    meta: dict = dc.field(default_factory=dict)
+    #: Filled by :func:`load_log` / :func:`validate_log`.
+    report: LogReport | None = dc.field(default=None, repr=False)
+
+    def channel(self, name: str) -> np.ndarray:
+        """The (T, width) array of channel ``name``; DataError names what is there if absent."""
+        try:
+            return self.channels[name]
+        except KeyError:
+            raise DataError(f"log has no channel {name!r}; channels present: "
+                            f"{sorted(self.channels)}") from None
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.channels
+
+    @property
+    def num_samples(self) -> int:
+        return int(np.shape(self.t)[0])
+
+    @property
+    def sample_period(self) -> float:
+        """The median sample interval (s): robust to jitter and to a few gaps."""
+        t = np.asarray(self.t, dtype=float)
+        if t.ndim != 1 or t.size < 2:
+            raise DataError(f"log needs at least 2 samples for a sample period, got {t.size}")
+        return float(np.median(np.diff(t)))
+
+    @property
+    def duration(self) -> float:
+        return float(self.t[-1] - self.t[0])
+
+    @property
+    def has_ground_truth(self) -> bool:
+        """True when the load-side ground truth ``q_load``, ``v_load``, ``a_load`` is present."""
+        return all(name in self.channels for name in ("q_load", "v_load", "a_load"))
+
+    def unit(self, name: str) -> str:
+        """The unit recorded for channel ``name`` (the SI default for known channels)."""
+        self.channel(name)
+        return self.meta.get("units", {}).get(name, DEFAULT_UNITS.get(name, ""))
+
+    def select(self, mask: np.ndarray) -> "Log":
+        """A new log with the samples where the boolean ``mask`` (T,) is true."""
+        mask = np.asarray(mask, dtype=bool)
+        return Log(t=self.t[mask], channels={k: v[mask] for k, v in self.channels.items()},
+                   meta=dict(self.meta))
+
+    def window(self, t_start: float = -math.inf, t_end: float = math.inf) -> "Log":
+        """The samples with t_start <= t <= t_end."""
+        return self.select((self.t >= t_start) & (self.t <= t_end))
+
+
+def make_meta(*, units: Mapping[str, str] | None = None, rates: Mapping[str, float] | None = None,
+              model: str | None = None, config: str | None = None, **extra: Any) -> dict:
+    """The ``meta`` dict of a version-1 log (``units`` default to the SI units of known
+    channels at save time)."""
+    meta: dict[str, Any] = {"format": FORMAT_NAME, "version": FORMAT_VERSION}
+    meta["units"] = dict(units or {})
+    meta["rates"] = dict(rates or {})
+    if model is not None:
+        meta["model"] = model
+    if config is not None:
+        meta["config"] = config
+    meta.update(extra)
+    return meta
+
+
+# --------------------------------------------------------------------------------------------
+# Validation (shared by the reader, the writer and the CSV importer).
+
+def _check_time(t: np.ndarray, where: str) -> np.ndarray:
+    if t.ndim != 1:
+        raise DataError(f"{where}: 't' must be 1-D (T,), got shape {t.shape}")
+    if not np.issubdtype(t.dtype, np.floating) and not np.issubdtype(t.dtype, np.integer):
+        raise DataError(f"{where}: 't' must be a real number array, got dtype {t.dtype}")
+    t = t.astype(np.float64, copy=False)
+    if t.size < 2:
+        raise DataError(f"{where}: a log needs at least 2 samples, 't' has {t.size}")
+    bad = np.flatnonzero(~np.isfinite(t))
+    if bad.size:
+        i = int(bad[0])
+        raise DataError(f"{where}: 't' is not finite at sample {i} (t[{i}] = {float(t[i])!r})")
+    dt = np.diff(t)
+    bad = np.flatnonzero(dt <= 0.0)
+    if bad.size:
+        i = int(bad[0]) + 1
+        raise DataError(f"{where}: 't' must be strictly increasing; sample {i} has "
+                        f"t[{i}] = {float(t[i])!r} <= t[{i - 1}] = {float(t[i - 1])!r}")
+    return t
+
+
+def _check_channel(name: str, y: np.ndarray, num_samples: int, where: str) -> np.ndarray:
+    if not isinstance(name, str) or not _CHANNEL_NAME.match(name) or name in _RESERVED:
+        raise DataError(f"{where}: invalid channel name {name!r} (letters, digits, '_'; not "
+                        f"{_RESERVED})")
+    y = np.asarray(y)
+    if y.dtype == np.bool_ or not (np.issubdtype(y.dtype, np.floating)
+                                   or np.issubdtype(y.dtype, np.integer)):
+        raise DataError(f"{where}: channel {name!r} must hold real numbers, got dtype {y.dtype}")
+    if y.ndim != 2 or y.shape[0] != num_samples:
+        raise DataError(f"{where}: channel {name!r} must have shape (T={num_samples}, width), "
+                        f"got {y.shape}")
+    if y.shape[1] == 0:
+        raise DataError(f"{where}: channel {name!r} has width 0")
+    return y.astype(np.float64, copy=False)
+
+
+def validate_log(log: Log, *, required: Sequence[str] = (), expected_rate_hz: float | None = None,
+                 rate_tolerance: float = 0.01, allow_gaps: bool = False,
+                 allow_nonfinite: bool = False, source: str = "log") -> LogReport:
+    """Checks ``log`` and returns what was found; raises DataError naming ``source``.
+
+    Converts ``t`` and integer channels to float64 in place (the log's arrays may be replaced).
+    """
+    t = _check_time(np.asarray(log.t), source)
+    log.t = t
+    for name in list(log.channels):
+        log.channels[name] = _check_channel(name, log.channels[name], t.size, source)
+    missing = [name for name in required if name not in log.channels]
+    if missing:
+        raise DataError(f"{source}: missing required channels {missing}; channels present: "
+                        f"{sorted(log.channels)}")
+
+    report = LogReport(num_samples=t.size)
+    dt = np.diff(t)
+    period = float(np.median(dt))
+    report.sample_period, report.rate_hz = period, 1.0 / period
+    if expected_rate_hz is not None:
+        if not (math.isfinite(expected_rate_hz) and expected_rate_hz > 0.0):
+            raise DataError(f"expected_rate_hz must be positive, got {expected_rate_hz!r}")
+        if abs(report.rate_hz - expected_rate_hz) > rate_tolerance * expected_rate_hz:
+            raise DataError(f"{source}: sampling rate {report.rate_hz:.6g} Hz (median period "
+                            f"{period:.6g} s) differs from the expected {expected_rate_hz:.6g} Hz"
+                            f" by more than {100 * rate_tolerance:g} %")
+    report.gaps = np.flatnonzero(dt > GAP_FACTOR * period).astype(np.int64)
+    if report.gaps.size:
+        report.skipped = int(np.sum(np.rint(dt[report.gaps] / period) - 1.0))
+        if not allow_gaps:
+            i = int(report.gaps[0])
+            raise DataError(f"{source}: gap in 't' after sample {i}: t[{i}] = {float(t[i])!r}, "
+                            f"t[{i + 1}] = {float(t[i + 1])!r} (dt = {dt[i]:.6g} s > "
+                            f"{GAP_FACTOR} x median {period:.6g} s); {report.gaps.size} gaps "
+                            f"in all (allow_gaps=True accepts them)")
+    for name, y in log.channels.items():
+        rows = np.flatnonzero(~np.all(np.isfinite(y), axis=1))
+        if rows.size:
+            if not allow_nonfinite:
+                i = int(rows[0])
+                col = int(np.flatnonzero(~np.isfinite(y[i]))[0])
+                raise DataError(f"{source}: channel {name!r} is not finite at sample {i} "
+                                f"(column {col}: {float(y[i, col])!r}); {rows.size} such samples "
+                                f"(allow_nonfinite=True accepts them)")
+            report.nonfinite[name] = rows
+    report.extra_channels = [name for name in log.channels if name not in DEFAULT_UNITS]
+    log.report = report
+    return report
+
+
+# --------------------------------------------------------------------------------------------
+# Writing.
+
+def save_log(path: str | os.PathLike, log: Log, *, force: bool = False) -> Path:
+    """Writes ``log`` to ``path`` (.npz) atomically; refuses to overwrite unless ``force``.
+
+    The log is validated first (gaps and non-finite samples are kept: they are data; as in
+    :func:`validate_log`, ``t`` and integer channels become float64 and ``log.report`` is set).
+    Units of known channels default to SI. Returns the path.
+    """
+    validate_log(log, allow_gaps=True, allow_nonfinite=True, source=str(path))
+    meta = dict(log.meta)
+    meta["format"], meta["version"] = FORMAT_NAME, FORMAT_VERSION
+    units = {name: DEFAULT_UNITS[name] for name in log.channels if name in DEFAULT_UNITS}
+    units.update(meta.get("units", {}))
+    meta["units"] = units
+    try:
+        meta_text = json.dumps(meta, allow_nan=False)
+    except (TypeError, ValueError) as e:
+        raise DataError(f"{path}: log meta is not JSON-serializable: {e}") from None
+    arrays = {"t": log.t, "meta": np.array(meta_text, dtype=np.str_), **log.channels}
+    with atomic_output(path, force=force, suffix=".npz") as tmp:
+        np.savez(tmp, **arrays)
+    return Path(path)
+
+
+# --------------------------------------------------------------------------------------------
+# Reading.
+
+def _read_header(zf: zipfile.ZipFile, info: zipfile.ZipInfo, where: str):
+    """(shape, fortran_order, dtype) of one ``.npy`` member, checked against the directory."""
+    member = f"{where}: member {info.filename!r}"
+    with zf.open(info) as fp:
+        version = np.lib.format.read_magic(fp)
+        if version == (1, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_1_0(fp)
+        elif version == (2, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_2_0(fp)
+        else:
+            raise DataError(f"{member}: unsupported .npy version {version}")
+        header_len = fp.tell()
+    if dtype.hasobject:
+        raise DataError(f"{member}: holds Python objects (dtype {dtype}); refusing to unpickle")
+    if any(d < 0 for d in shape):
+        raise DataError(f"{member}: negative dimension in shape {shape}")
+    nbytes = math.prod(shape) * dtype.itemsize
+    if nbytes > MAX_ARRAY_BYTES:
+        raise DataError(f"{member}: declared shape {shape} of {dtype} is {nbytes} bytes, above "
+                        f"the {MAX_ARRAY_BYTES} byte limit")
+    if header_len + nbytes != info.file_size:
+        raise DataError(f"{member}: truncated or corrupt (shape {shape} of {dtype} needs "
+                        f"{nbytes} bytes, the member holds {info.file_size - header_len})")
+    return shape, fortran, dtype
+
+
+def _parse_meta(meta_array: np.ndarray, where: str) -> dict:
+    if meta_array.dtype.kind != "U" or meta_array.ndim != 0:
+        raise DataError(f"{where}: 'meta' must be a 0-d unicode (JSON) array, got dtype "
+                        f"{meta_array.dtype} shape {meta_array.shape}")
+    try:
+        meta = json.loads(str(meta_array))
+    except ValueError as e:
+        raise DataError(f"{where}: 'meta' is not valid JSON: {e}") from None
+    if not isinstance(meta, dict):
+        raise DataError(f"{where}: 'meta' must be a JSON object, got {type(meta).__name__}")
+    if meta.get("format") != FORMAT_NAME:
+        raise DataError(f"{where}: 'meta.format' must be {FORMAT_NAME!r}, got "
+                        f"{meta.get('format')!r}")
+    if meta.get("version") != FORMAT_VERSION:
+        raise DataError(f"{where}: unsupported log version {meta.get('version')!r} (this reader "
+                        f"reads version {FORMAT_VERSION})")
+    if not isinstance(meta.get("units", {}), dict):
+        raise DataError(f"{where}: 'meta.units' must be an object, got {meta.get('units')!r}")
+    return meta
+
+
+def _read_arrays(path: Path) -> dict[str, np.ndarray]:
+    where = str(path)
+    if not zipfile.is_zipfile(path):  # np.load would read a bare .npy whole
+        raise DataError(f"{where}: not an .npz archive (no zip directory; truncated?)")
+    with np.load(path, allow_pickle=False) as npz:
+        infos = npz.zip.infolist()
+        for info in infos:
+            if not info.filename.endswith(".npy"):
+                raise DataError(f"{where}: unexpected member {info.filename!r} (not an array)")
+            shape, _, dtype = _read_header(npz.zip, info, where)
+            if info.filename == "meta.npy" and dtype.itemsize * math.prod(shape) > \
+                    4 * MAX_META_CHARS:
+                raise DataError(f"{where}: 'meta' is larger than {MAX_META_CHARS} characters")
+        names = [info.filename[:-4] for info in infos]
+        if len(set(names)) != len(names):
+            raise DataError(f"{where}: duplicate members in the archive")
+        return {name: npz[name] for name in names}
+
+
+def load_log(path: str | os.PathLike, *, required: Sequence[str] = (),
+             expected_rate_hz: float | None = None, rate_tolerance: float = 0.01,
+             allow_gaps: bool = False, allow_nonfinite: bool = False) -> Log:
+    """Reads and validates a version-1 log; raises DataError naming the file and what is wrong.
+
+    ``required`` channels must be present; ``expected_rate_hz`` (if given) must match the median
+    rate within ``rate_tolerance`` (relative). Gaps (dt > 1.5 x median) and NaN/inf samples are
+    refused unless allowed; what was tolerated is in ``log.report``. Unknown channels are kept.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise DataError(f"log file {path} does not exist")
+    if not path.is_file():
+        raise DataError(f"log file {path} is not a file")
+    try:
+        arrays = _read_arrays(path)
+    except DataError:
+        raise
+    except MemoryError:
+        raise DataError(f"{path}: too large to load") from None
+    except _READ_ERRORS as e:
+        raise DataError(f"{path}: not a readable .npz log ({type(e).__name__}: {e})") from None
+    if "t" not in arrays:
+        raise DataError(f"{path}: no 't' array (members: {sorted(arrays)})")
+    if "meta" not in arrays:
+        raise DataError(f"{path}: no 'meta' array (members: {sorted(arrays)})")
+    meta = _parse_meta(arrays.pop("meta"), str(path))
+    t = arrays.pop("t")
+    log = Log(t=t, channels=arrays, meta=meta)
+    validate_log(log, required=required, expected_rate_hz=expected_rate_hz,
+                 rate_tolerance=rate_tolerance, allow_gaps=allow_gaps,
+                 allow_nonfinite=allow_nonfinite, source=str(path))
+    return log

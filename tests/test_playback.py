@@ -1,0 +1,183 @@
+"""LogPlayback: zero-order-hold replay that reproduces what a live estimator saw."""
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import LogVectorOutput, TrajectorySource, ZeroOrderHold
+from pydrake.trajectories import PiecewisePolynomial
+
+from drake_jointest.logs.format import Log
+from drake_jointest.logs.playback import AddLogPlayback, LogPlayback
+from drake_jointest.validation import DataError
+
+H = 1e-3
+DURATION = 0.05
+
+
+class ToyEstimator(LeafSystem):
+    """x[n+1] = 0.5 x[n] + u[n]: a discrete update with memory, like an estimator stage.
+    Any difference in which sample it read at which tick shows up in its state."""
+
+    def __init__(self, width: int, period: float = H):
+        super().__init__()
+        self._u = self.DeclareVectorInputPort("u", width)
+        state = self.DeclareDiscreteState(width)
+        self.DeclareStateOutputPort("x", state)
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+
+    def _update(self, context, discrete_state):
+        x = context.get_discrete_state(0).get_value()
+        discrete_state.set_value(0, 0.5 * x + self._u.Eval(context))
+
+
+def signal(t):
+    return np.vstack([np.sin(37.0 * t) + 1.0, np.cos(11.0 * t) - 2.0])
+
+
+def simulate(builder, sinks, until=DURATION):
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    simulator.AdvanceTo(until)
+    context = simulator.get_context()
+    return [sink.FindLog(context) for sink in sinks]
+
+
+def live_run():
+    """A sensor sampled by a ZeroOrderHold feeds the estimator; both are logged."""
+    builder = DiagramBuilder()
+    breaks = np.linspace(0.0, 2 * DURATION, 401)
+    source = builder.AddSystem(TrajectorySource(
+        PiecewisePolynomial.FirstOrderHold(breaks, signal(breaks))))
+    hold = builder.AddSystem(ZeroOrderHold(H, 2))
+    estimator = builder.AddSystem(ToyEstimator(2))
+    builder.Connect(source.get_output_port(), hold.get_input_port())
+    builder.Connect(hold.get_output_port(), estimator.get_input_port())
+    sensor_sink = LogVectorOutput(hold.get_output_port(), builder, H)
+    estimate_sink = LogVectorOutput(estimator.get_output_port(), builder, H)
+    sensor, estimate = simulate(builder, [sensor_sink, estimate_sink])
+    log = Log(t=sensor.sample_times().copy(), channels={"motor_position": sensor.data().T.copy(),
+                                                        "extra": 3.0 * sensor.data().T.copy()})
+    return log, estimate.data().T.copy()
+
+
+def replay(log, *, estimator_period=H, **kwargs):
+    builder = DiagramBuilder()
+    playback = AddLogPlayback(builder, log=log, **kwargs)
+    estimator = builder.AddSystem(ToyEstimator(2, estimator_period))
+    builder.Connect(playback.GetOutputPort("motor_position"), estimator.get_input_port())
+    port_sink = LogVectorOutput(playback.GetOutputPort("motor_position"), builder, H)
+    estimate_sink = LogVectorOutput(estimator.get_output_port(), builder, H)
+    played, estimate = simulate(builder, [port_sink, estimate_sink])
+    return played.data().T.copy(), estimate.data().T.copy()
+
+
+def reference_estimator(u_read):
+    """The toy recursion run by hand on the samples the estimator reads at each tick."""
+    x = np.zeros(2)
+    out = []
+    for u in u_read:
+        out.append(x.copy())  # the sink logs the state before the tick's update
+        x = 0.5 * x + u
+    return np.array(out)
+
+
+def test_replay_reproduces_the_live_estimator_exactly():
+    log, live_estimate = live_run()
+    played, estimate = replay(log)
+    assert estimate.shape == live_estimate.shape
+    assert np.array_equal(estimate, live_estimate)  # sample for sample, difference 0.0
+    assert np.array_equal(played, log.channels["motor_position"])  # logging it gives the log back
+    # And the live estimator really read the logged sample at each tick.
+    np.testing.assert_array_equal(reference_estimator(log.channels["motor_position"]),
+                                  live_estimate)
+
+
+def test_zero_order_hold_with_timestamp_jitter():
+    log, live_estimate = live_run()
+    rng = np.random.default_rng(7)
+    jittered = Log(t=log.t + rng.uniform(-0.3 * H, 0.3 * H, size=log.t.size),
+                   channels=dict(log.channels))
+    played, estimate = replay(jittered, period=H)
+    assert np.array_equal(played, log.channels["motor_position"])
+    assert np.array_equal(estimate, live_estimate)
+
+
+def test_skipped_sample_keeps_the_previous_one_held():
+    log, _ = live_run()
+    skipped = 20
+    keep = np.arange(log.t.size) != skipped
+    gappy = log.select(keep)
+    played, estimate = replay(gappy, period=H)
+    y = log.channels["motor_position"]
+    expected = y.copy()
+    expected[skipped] = y[skipped - 1]  # the hold: the estimator re-reads the previous sample
+    np.testing.assert_array_equal(played, expected)
+    np.testing.assert_array_equal(estimate, reference_estimator(expected))
+
+
+def test_slower_estimator_reads_the_latest_sample():
+    log, _ = live_run()
+    _, estimate = replay(log, estimator_period=2 * H, period=2 * H)
+    y = log.channels["motor_position"]
+    # The 500 Hz estimator updates at 0, 2h, 4h, ... reading y[0], y[2], y[4], ...
+    x = np.zeros(2)
+    expected = []
+    for k in range(y.shape[0]):
+        expected.append(x.copy())
+        if k % 2 == 0:
+            x = 0.5 * x + y[k]
+    np.testing.assert_array_equal(estimate, np.array(expected))
+
+
+def test_log_time_offset_and_hold_after_the_end():
+    t = 100.0 + np.arange(5) * H
+    y = np.arange(5.0)[:, None] * np.ones((1, 3))
+    builder = DiagramBuilder()
+    playback = AddLogPlayback(builder, log=Log(t=t, channels={"ee_accel": y}), name="replay")
+    assert playback.get_name() == "replay"
+    assert playback.end_time == pytest.approx(4 * H)
+    sink = LogVectorOutput(playback.GetOutputPort("ee_accel"), builder, H)
+    (data,) = simulate(builder, [sink], until=8 * H)
+    np.testing.assert_array_equal(data.data()[0], [0, 1, 2, 3, 4, 4, 4, 4, 4])
+
+
+def test_channel_subset_and_unknown_channel():
+    log, _ = live_run()
+    playback = LogPlayback(log=log, channels=["extra"])
+    assert playback.num_output_ports() == 1
+    assert playback.get_output_port(0).get_name() == "extra"
+    assert playback.get_output_port(0).size() == 2
+    assert LogPlayback(log=log).channel_names == ["motor_position", "extra"]
+    with pytest.raises(DataError, match=r"'link_gyro'.*motor_position"):
+        LogPlayback(log=log, channels=["link_gyro"])
+
+
+def test_playback_outputs_do_not_feed_through():
+    log, _ = live_run()
+    playback = LogPlayback(log=log)
+    assert playback.num_input_ports() == 0
+    assert not playback.HasAnyDirectFeedthrough()
+    context = playback.CreateDefaultContext()
+    np.testing.assert_array_equal(playback.GetOutputPort("extra").Eval(context),
+                                  log.channels["extra"][0])
+
+
+def test_simulated_log_survives_save_load_and_replay(tmp_path):
+    """The simulation's own log (every channel) goes through the npz file and the playback
+    and comes back bit for bit: what a sink records on the playback is the logged value."""
+    simulation = pytest.importorskip("drake_jointest.simulation")
+    from drake_jointest.logs.format import load_log, save_log
+    from drake_jointest.scenario import Scenario
+
+    log = simulation.simulate(Scenario(duration=0.05))
+    loaded = load_log(save_log(tmp_path / "sim.npz", log), required=["motor_position"])
+    builder = DiagramBuilder()
+    playback = AddLogPlayback(builder, log=loaded)
+    assert playback.period == 1e-3  # the median period, rounded: exactly the control period
+    sinks = {name: LogVectorOutput(playback.GetOutputPort(name), builder, playback.period)
+             for name in loaded.channels}
+    logs = simulate(builder, list(sinks.values()), until=playback.end_time)
+    for (name, y), replayed in zip(loaded.channels.items(), logs):
+        np.testing.assert_array_equal(replayed.sample_times(), log.t)
+        np.testing.assert_array_equal(replayed.data().T, y, err_msg=name)

@@ -1,0 +1,35 @@
+"""Sampled sensor models: motor encoders, motor torque, end-effector accelerometer, link IMUs.
+
+Every sensor is a :class:`DiscreteSensor` (periodic discrete update at its own rate, output =
+discrete state) fed by the true signal: the motor angle or torque port, or Drake's
+``Accelerometer`` / ``Gyroscope`` wired to the plant. :func:`AddSensors` builds the bus with
+the port names of docs/conventions.md.
+
+Randomness: counter-based and seeded from the config (``sensors.noise``). The noise row of
+sample n is a pure function of (seed, sensor name, n) and n is discrete state, so the random
+state lives in the Drake context; the same seed reproduces every signal exactly (also across
+processes), a different seed gives an independent realization. ``diagram.SetRandomContext``
+does not reseed the sensors (pydrake cannot fix a ``RandomSource`` seed at construction, which
+is why ``RandomSource`` is not used).
+"""
+
+from drake_jointest.sensors.bus import (BUS_PORTS, AddEeAccelerometer, AddEncoders,
+                                        AddLinkImus, AddSensors, AddTorqueSensor, SensorBus)
+from drake_jointest.sensors.config import (G0, AccelerometerConfig, EncoderConfig, ImuConfig,
+                                           LinkImusConfig, SensorsConfig, TorqueSensorConfig)
+from drake_jointest.sensors.discrete_sensor import (AddDiscreteSensor, DiscreteSensor,
+                                                    butterworth_state_space, sampled_values)
+from drake_jointest.sensors.mounting import (AddTrueAccelerometer, AddTrueGyroscope,
+                                             ResolveMounting, angular_velocity_S, gravity_W,
+                                             specific_force_S)
+from drake_jointest.sensors.noise import (GaussianStream, random_walk_step_std,
+                                          white_noise_std)
+
+__all__ = [
+    "BUS_PORTS", "AddEeAccelerometer", "AddEncoders", "AddLinkImus", "AddSensors",
+    "AddTorqueSensor", "SensorBus", "G0", "AccelerometerConfig", "EncoderConfig", "ImuConfig",
+    "LinkImusConfig", "SensorsConfig", "TorqueSensorConfig", "AddDiscreteSensor",
+    "DiscreteSensor", "butterworth_state_space", "sampled_values", "AddTrueAccelerometer",
+    "AddTrueGyroscope", "ResolveMounting", "angular_velocity_S", "gravity_W",
+    "specific_force_S", "GaussianStream", "random_walk_step_std", "white_noise_std",
+]

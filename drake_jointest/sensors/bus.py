@@ -1,0 +1,184 @@
+"""The simulated sensor bus: ``motor_position``, ``motor_torque``, ``ee_accel``, ``link_gyro``,
+``link_accel`` (docs/conventions.md), each a sampled :class:`DiscreteSensor` output.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import math
+
+import numpy as np
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import DiagramBuilder, LeafSystem, OutputPort
+from pydrake.systems.primitives import Multiplexer
+
+from drake_jointest.sensors.config import (AccelerometerConfig, EncoderConfig, LinkImusConfig,
+                                           SensorsConfig, TorqueSensorConfig)
+from drake_jointest.sensors.discrete_sensor import AddDiscreteSensor, DiscreteSensor
+from drake_jointest.sensors.mounting import (AddTrueAccelerometer, AddTrueGyroscope,
+                                             ResolveMounting)
+from drake_jointest.sensors.noise import random_walk_step_std, white_noise_std
+
+#: Bus port names, in the order AddSensors creates them.
+BUS_PORTS = ("motor_position", "motor_torque", "ee_accel", "link_gyro", "link_accel")
+
+
+@dc.dataclass
+class SensorBus:
+    """What :func:`AddSensors` added: the exported ``ports`` (bus name -> output port), the
+    sampled sensor ``systems`` (same keys) and Drake's noise-free ``true_sensors``
+    (``Accelerometer`` / ``Gyroscope`` by system name)."""
+
+    ports: dict[str, OutputPort] = dc.field(default_factory=dict)
+    systems: dict[str, DiscreteSensor] = dc.field(default_factory=dict)
+    true_sensors: dict[str, LeafSystem] = dc.field(default_factory=dict)
+
+
+def AddEncoders(builder: DiagramBuilder, *, q_motor: OutputPort, config: EncoderConfig,
+                name: str = "motor_encoders", field: str = "encoder") -> DiscreteSensor:
+    """Adds motor encoders reading ``q_motor`` (n, rad at the motor).
+
+    Truncation to whole counts, ``floor(q_m / Delta) Delta`` with Delta = 2 pi / counts (an
+    incremental counter: the reading changes when an edge is passed; same convention as
+    Drake's ``RotaryEncoders``), so the error lies in [0, Delta).
+    """
+    config.validate(field)
+    sensor = AddDiscreteSensor(builder, name=name, num_inputs=q_motor.size(),
+                               rate_hz=config.rate_hz,
+                               quantum=2.0 * math.pi / config.counts_per_revolution,
+                               quantization="floor", stream=name)
+    builder.Connect(q_motor, sensor.get_input_port())
+    return sensor
+
+
+def AddTorqueSensor(builder: DiagramBuilder, *, motor_torque: OutputPort,
+                    config: TorqueSensorConfig, seed: int = 0,
+                    name: str = "motor_torque_sensor", field: str = "torque"
+                    ) -> DiscreteSensor:
+    """Adds the sampled motor torque (the command ``motor_torque``, n) with optional
+    current-measurement noise of std ``config.noise_std`` N m per sample."""
+    config.validate(field)
+    sensor = AddDiscreteSensor(builder, name=name, num_inputs=motor_torque.size(),
+                               rate_hz=config.rate_hz, noise_std=config.noise_std,
+                               seed=seed, stream=name)
+    builder.Connect(motor_torque, sensor.get_input_port())
+    return sensor
+
+
+def AddEeAccelerometer(builder: DiagramBuilder, *, plant: MultibodyPlant,
+                       config: AccelerometerConfig, seed: int = 0, name: str = "ee_accel",
+                       field: str = "ee_accel") -> tuple[DiscreteSensor, LeafSystem]:
+    """Adds the end-effector accelerometer; returns (sampled sensor, Drake Accelerometer).
+
+    Output: f_S = R_SW (a_WS_W - g_W) + bias + noise, anti-alias filtered, clipped to +-range
+    (Chen & Tomizuka 2014 eq. (16), p_e_ddot = R_a f_a - g_s: f_a is the acceleration plus
+    the gravity effect in the accelerometer frame; at rest it reads R_SW [0, 0, +9.81]).
+    """
+    config.validate(field)
+    body, X_BS = ResolveMounting(plant, name=config.body, xyz=config.xyz, rpy=config.rpy,
+                                 field=f"{field}.body")
+    true = AddTrueAccelerometer(builder, plant=plant, body=body, X_BS=X_BS,
+                                name=f"{name}_true")
+    sensor = AddDiscreteSensor(
+        builder, name=name, num_inputs=3, rate_hz=config.rate_hz,
+        noise_std=white_noise_std(config.noise_density, config.rate_hz),
+        bias=config.bias, saturation=config.range, low_pass_hz=config.anti_alias_hz,
+        low_pass_order=config.anti_alias_order, seed=seed, stream=name)
+    builder.Connect(true.get_measurement_output_port(), sensor.get_input_port())
+    return sensor, true
+
+
+def AddLinkImus(builder: DiagramBuilder, *, plant: MultibodyPlant, config: LinkImusConfig,
+                seed: int, name_prefix: str = "", field: str = "link_imus"
+                ) -> dict[str, OutputPort]:
+    """Adds one IMU per ``config.imus`` entry; returns ``{"link_gyro": (k), "link_accel":
+    (3k)}`` (empty if there are no IMUs).
+
+    IMU i: a uniaxial gyro along z of its sensor frame S_i, omega_i = (w_WS_S)_z + beta_i +
+    eta_w (Wang et al. 2013 eq. (7)-(8)), and a 3-axis accelerometer at the origin of S_i,
+    a_i = R_SW (a_WS_W - g_W) + eta_a (eq. (9)); ``link_accel`` = [a_1; a_2; ...].
+    The sampled systems are reachable with ``port.get_system()``.
+    """
+    config.validate(field)
+    imus = config.imus
+    k = len(imus)
+    if k == 0:
+        return {}
+    gyros, accels = [], []
+    for i, imu in enumerate(imus):
+        body, X_BS = ResolveMounting(plant, name=imu.body, xyz=imu.xyz, rpy=imu.rpy,
+                                     field=f"{field}.imus[{i}].body")
+        gyros.append(AddTrueGyroscope(builder, plant=plant, body=body, X_BS=X_BS,
+                                      name=f"{name_prefix}link_gyro_true_{i}"))
+        accels.append(AddTrueAccelerometer(builder, plant=plant, body=body, X_BS=X_BS,
+                                           name=f"{name_prefix}link_accel_true_{i}"))
+    gyro_in = _stack(builder, [g.get_measurement_output_port() for g in gyros],
+                     f"{name_prefix}link_gyro_mux")
+    accel_in = _stack(builder, [a.get_measurement_output_port() for a in accels],
+                      f"{name_prefix}link_accel_mux")
+    rate = config.rate_hz
+    gyro = AddDiscreteSensor(
+        builder, name=f"{name_prefix}link_gyro", num_inputs=3 * k,
+        selector=[3 * i + 2 for i in range(k)], rate_hz=rate,  # (w_WS_S)_z, eq. (8)
+        noise_std=white_noise_std([m.gyro_noise_density for m in imus], rate),
+        bias=[m.gyro_initial_bias for m in imus],
+        bias_walk_std=random_walk_step_std([m.gyro_bias_random_walk for m in imus], rate),
+        saturation=[m.gyro_range for m in imus],
+        quantum=[m.gyro_resolution for m in imus], quantization="round",
+        seed=seed, stream=f"{name_prefix}link_gyro")
+    accel = AddDiscreteSensor(
+        builder, name=f"{name_prefix}link_accel", num_inputs=3 * k, rate_hz=rate,
+        noise_std=white_noise_std(np.concatenate([m.accel_noise_density for m in imus]), rate),
+        saturation=np.repeat([m.accel_range for m in imus], 3),
+        quantum=np.repeat([m.accel_resolution for m in imus], 3), quantization="round",
+        seed=seed, stream=f"{name_prefix}link_accel")
+    builder.Connect(gyro_in, gyro.get_input_port())
+    builder.Connect(accel_in, accel.get_input_port())
+    return {"link_gyro": gyro.get_output_port(), "link_accel": accel.get_output_port()}
+
+
+def _stack(builder: DiagramBuilder, ports: list[OutputPort], name: str) -> OutputPort:
+    """The ports stacked into one vector (the port itself when there is one)."""
+    if len(ports) == 1:
+        return ports[0]
+    mux = builder.AddNamedSystem(name, Multiplexer([p.size() for p in ports]))
+    for i, p in enumerate(ports):
+        builder.Connect(p, mux.get_input_port(i))
+    return mux.get_output_port()
+
+
+def AddSensors(builder: DiagramBuilder, *, plant: MultibodyPlant, config: SensorsConfig,
+               q_motor: OutputPort | None = None, motor_torque: OutputPort | None = None,
+               name_prefix: str = "") -> SensorBus:
+    """Adds the configured sensors and returns the bus (ports named as in :data:`BUS_PORTS`).
+
+    Skips the encoders if ``q_motor`` is None, the torque sensor if ``motor_torque`` is None,
+    the accelerometer if ``config.ee_accel.enabled`` is false and the IMUs if
+    ``config.link_imus.imus`` is empty. Raises ConfigError for invalid values or mounting
+    bodies that the plant does not have (naming the field and the available bodies).
+    Every noise realization is fixed by ``config.seed`` (see ``sensors.noise``).
+    """
+    config.validate("sensors")
+    bus = SensorBus()
+    p = name_prefix
+    if q_motor is not None:
+        bus.systems["motor_position"] = AddEncoders(
+            builder, q_motor=q_motor, config=config.encoder, name=f"{p}motor_encoders",
+            field="sensors.encoder")
+    if motor_torque is not None:
+        bus.systems["motor_torque"] = AddTorqueSensor(
+            builder, motor_torque=motor_torque, config=config.torque, seed=config.seed,
+            name=f"{p}motor_torque_sensor", field="sensors.torque")
+    if config.ee_accel.enabled:
+        sensor, true = AddEeAccelerometer(builder, plant=plant, config=config.ee_accel,
+                                          seed=config.seed, name=f"{p}ee_accel",
+                                          field="sensors.ee_accel")
+        bus.systems["ee_accel"] = sensor
+        bus.true_sensors[true.get_name()] = true
+    imu_ports = AddLinkImus(builder, plant=plant, config=config.link_imus, seed=config.seed,
+                            name_prefix=p, field="sensors.link_imus")
+    for key, port in imu_ports.items():
+        bus.systems[key] = port.get_system()
+    bus.ports = {key: bus.systems[key].get_output_port() for key in BUS_PORTS
+                 if key in bus.systems}
+    return bus

@@ -1,0 +1,182 @@
+"""Online KinematicKalmanFilterBank in a Drake Simulator against the batch forward pass and a
+plain-numpy transcription of eq. (19), (24), (25)."""
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import Demultiplexer, TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
+
+from drake_jointest.config import load_config
+from drake_jointest.estimators.kkf import AddKinematicKalmanFilterBank, KkfConfig
+from drake_jointest.estimators.kkf_batch import initial_conditions_from_static, kalman_filter
+from drake_jointest.validation import ConfigError
+
+DT = 1e-3
+N = 3
+AMPLITUDE = np.array([0.3, -0.5, 0.8])
+X1 = np.column_stack([AMPLITUDE, np.zeros(N)])  # the data start at rest at q = AMPLITUDE
+OUTPUTS = ("q_estimate", "v_estimate", "covariance", "innovation", "noise_covariance",
+           "measurement_valid")
+
+
+def _data(T, seed=0):
+    rng = np.random.default_rng(seed)
+    t = np.arange(T) * DT
+    q = np.cos(2 * np.pi * 0.7 * t)[:, None] * AMPLITUDE
+    a = -(2 * np.pi * 0.7) ** 2 * q
+    y = q + rng.normal(scale=1e-3, size=q.shape)
+    u = a + rng.normal(scale=0.5, size=q.shape)
+    return y, u
+
+
+def _run_bank(config, y, u):
+    """Feeds (y, u) through a ZOH TrajectorySource; returns every output after each tick."""
+    T = y.shape[0]
+    builder = DiagramBuilder()
+    t = np.arange(T + 1) * DT
+    Y = np.vstack([np.hstack([y, u]), np.hstack([y[-1:], u[-1:]])]).T
+    src = builder.AddSystem(TrajectorySource(PiecewisePolynomial.ZeroOrderHold(t, Y)))
+    demux = builder.AddSystem(Demultiplexer([N, N]))
+    kkf = AddKinematicKalmanFilterBank(builder, num_joints=N, time_step=DT, config=config)
+    builder.Connect(src.get_output_port(), demux.get_input_port())
+    builder.Connect(demux.get_output_port(0), kkf.GetInputPort("q_rough"))
+    builder.Connect(demux.get_output_port(1), kkf.GetInputPort("a_estimate"))
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = kkf.GetMyContextFromRoot(simulator.get_mutable_context())
+    out = {name: [] for name in OUTPUTS}
+    for k in range(T):
+        simulator.AdvanceTo((k + 0.5) * DT)  # the tick at k·Δt has run, the next has not
+        for name in OUTPUTS:
+            out[name].append(kkf.GetOutputPort(name).Eval(context).copy())
+    return kkf, {name: np.array(v) for name, v in out.items()}
+
+
+def _config(mode, **kw):
+    return KkfConfig(mode=mode, initial="config", x1=X1.tolist(),
+                     P1=[[1e-4, 0.0, 1e-2]] * N, Q=[[1e-12, 0.0, 1e-6]] * N, R=[1e-6] * N,
+                     window_q=50, window_r=80, **kw)
+
+
+def _check_against(out, f, skip=0):
+    np.testing.assert_allclose(out["q_estimate"], f.x_filt[skip:, :, 0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out["v_estimate"], f.x_filt[skip:, :, 1], rtol=0, atol=1e-12)
+    P = f.P_filt[skip:]
+    cov = np.stack([P[..., 0, 0], P[..., 0, 1], P[..., 1, 1]], -1).reshape(len(P), -1)
+    np.testing.assert_allclose(out["covariance"], cov, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(out["innovation"], f.innovation[skip:], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(out["measurement_valid"], f.measurement_used[skip:])
+
+
+@pytest.mark.parametrize("mode", ["fixed", "adaptive"])
+def test_bank_equals_batch_forward_pass(mode):
+    y, u = _data(400)
+    y[[50, 51, 200], [0, 0, 2]] = np.nan
+    u[120, 1] = np.nan
+    y[300, 1] += 1.0  # outlier for the gate
+    config = _config(mode, gate_chi2=25.0)
+    _, out = _run_bank(config, y, u)
+    w = (config.window_q, config.window_r) if mode == "adaptive" else (0, 0)
+    f = kalman_filter(y, u, DT, X1, np.diag([1e-4, 1e-2]), np.diag([1e-12, 1e-6]),
+                      1e-6, gate_chi2=25.0, window_q=w[0], window_r=w[1])
+    _check_against(out, f)
+    assert out["measurement_valid"][300, 1] == 0.0 and out["measurement_valid"].sum() == 1196
+    if mode == "adaptive":
+        # noise_covariance after tick k = the values used at tick k + 1.
+        np.testing.assert_allclose(out["noise_covariance"][:-1].reshape(-1, N, 4),
+                                   f.noise_covariance[1:], rtol=1e-12, atol=0)
+    else:
+        np.testing.assert_array_equal(out["noise_covariance"][-1],
+                                      np.tile([1e-12, 0.0, 1e-6, 1e-6], N))
+
+
+def test_adaptive_bank_equals_plain_numpy_transcription_of_the_paper():
+    y, u = _data(300, seed=1)
+    config = _config("adaptive")
+    _, out = _run_bank(config, y, u)
+    A = np.array([[1.0, DT], [0.0, 1.0]])
+    B = np.array([0.5 * DT * DT, DT])
+    C = np.array([[1.0, 0.0]])
+    for j in range(N):
+        x, P = X1[j].copy(), np.diag([1e-4, 1e-2])
+        Q, R = np.diag([1e-12, 1e-6]), 1e-6
+        for k in range(len(y)):
+            if k > 0:
+                x_prev, P_prev = x, P
+                xp = A @ x + B * u[k - 1, j]                                   # (19a)
+                Pp = A @ P @ A.T + Q                                        # (19b)
+            else:
+                xp, Pp = x, P
+            K = Pp @ C.T / (C @ Pp @ C.T + R)                               # (19c)
+            x = xp + (K * (y[k, j] - xp[0])).ravel()                        # (19d)
+            P = Pp - K @ C @ Pp                                             # (19e)
+            if k > 0:
+                Pc = (np.eye(2) - K @ C) @ A @ P_prev                       # (19f)
+                r = x - A @ x_prev - B * u[k - 1, j]
+                Qo = np.outer(r, r) + P - A @ Pc.T - Pc @ A.T + A @ P_prev @ A.T  # (24a)
+                Ro = (y[k, j] - x[0]) ** 2 + P[0, 0]                        # (24b)
+                Q = (1 - 1 / 50) * Q + Qo / 50                              # (25a)
+                R = (1 - 1 / 80) * R + Ro / 80                              # (25b)
+            np.testing.assert_allclose(out["q_estimate"][k, j], x[0], rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(out["v_estimate"][k, j], x[1], rtol=1e-9, atol=1e-10)
+        np.testing.assert_allclose(out["noise_covariance"][-1, 4 * j:4 * j + 4],
+                                   [Q[0, 0], Q[0, 1], Q[1, 1], R], rtol=1e-7)
+
+
+def test_static_start_matches_remark_1_and_batch():
+    y, u = _data(500, seed=2)
+    y[:200] = 0.1 + np.random.default_rng(9).normal(scale=1e-3, size=(200, N))
+    u[:200] = np.random.default_rng(10).normal(scale=0.3, size=(200, N))
+    config = KkfConfig(mode="fixed", initial="static", static_duration_s=0.2)
+    kkf, out = _run_bank(config, y, u)
+    ns = kkf.static_samples
+    assert ns == 200
+    x1, P1, Q, R = initial_conditions_from_static(y, u, DT, static_samples=ns)
+    # The last static sample plays the masked first sample of the batch pass.
+    mask = np.zeros((len(y) - ns + 1, N), bool)
+    mask[0] = True
+    f = kalman_filter(y[ns - 1:], u[ns - 1:], DT, x1, P1, Q, R, mask=mask)
+    # During the warm-up the bank outputs the running mean with zero velocity.
+    np.testing.assert_allclose(out["q_estimate"][:ns], np.cumsum(y[:ns], 0) /
+                               np.arange(1, ns + 1)[:, None], rtol=1e-12)
+    np.testing.assert_array_equal(out["v_estimate"][:ns], 0.0)
+    _check_against({k: v[ns:] for k, v in out.items()}, f, skip=1)
+    np.testing.assert_allclose(out["noise_covariance"][-1].reshape(N, 4)[:, 3], R, rtol=1e-12)
+
+
+def test_bank_outputs_are_state_so_it_closes_a_loop():
+    """q_estimate fed back into q_rough: no algebraic loop because outputs are state."""
+    builder = DiagramBuilder()
+    kkf = AddKinematicKalmanFilterBank(builder, num_joints=2, time_step=DT,
+                                       config=KkfConfig(mode="fixed", initial="config",
+                                                        P1=[[1, 0, 1]] * 2,
+                                                        Q=[[1e-6, 0, 1e-4]] * 2, R=[1e-4] * 2))
+    builder.Connect(kkf.GetOutputPort("q_estimate"), kkf.GetInputPort("q_rough"))
+    builder.Connect(kkf.GetOutputPort("v_estimate"), kkf.GetInputPort("a_estimate"))
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    simulator.AdvanceTo(0.01)
+    for i in range(kkf.num_input_ports()):
+        for o in range(kkf.num_output_ports()):
+            assert not kkf.HasDirectFeedthrough(i, o)
+    assert kkf.get_name() == "kkf"
+
+
+def test_config_validation_and_yaml():
+    config = load_config(KkfConfig, data="mode: fixed\ninitial: config\nR: [1e-6]\n"
+                                         "P1: [[1, 0, 1]]\nQ: [[1e-9, 0, 1e-6]]\n")
+    assert config.mode == "fixed"
+    with pytest.raises(ConfigError, match="kkf.mode"):
+        KkfConfig(mode="sometimes").validate("kkf")
+    with pytest.raises(ConfigError, match="kkf.window_q"):
+        KkfConfig(window_q=0).validate("kkf")
+    with pytest.raises(ConfigError, match=r"kkf.Q\[0\] must be positive definite"):
+        KkfConfig(initial="config", R=[1.0], P1=[[1, 0, 1]], Q=[[1, 2, 1]]).validate("kkf")
+    with pytest.raises(ConfigError, match="kkf.P1 must have 1 rows"):
+        KkfConfig(initial="config", R=[1.0], P1=[], Q=[[1, 0, 1]]).validate("kkf")
+    with pytest.raises(ConfigError, match="kkf.R must have 2 entries"):
+        AddKinematicKalmanFilterBank(DiagramBuilder(), num_joints=2, time_step=DT,
+                                     config=KkfConfig(initial="config", R=[1.0],
+                                                      P1=[[1, 0, 1]], Q=[[1, 0, 1]]))

@@ -12,6 +12,7 @@ KNOWN_MODELS = {
     "fanuc_m16ib20": "fanuc_m16ib20/fanuc_m16ib20.urdf",
     "planar_2link": "planar_2link/planar_2link.urdf",
     "gimbal_2dof": "gimbal_2dof/gimbal_2dof.urdf",
+    "single_joint": "single_joint/single_joint.urdf",
 }
 
 

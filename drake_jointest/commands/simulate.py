@@ -1,0 +1,59 @@
+"""``drake-jointest simulate``: simulate a scenario and write its sensor log (.npz).
+
+Everything is checked before the simulation starts: the scenario (every field), the output
+path (refused if it exists, unless --force) and the trajectory (inverse kinematics, joint
+limits). The log is written atomically: an interrupted run leaves no partial file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses as dc
+import sys
+import time
+
+from drake_jointest.fileio import check_output_file
+from drake_jointest.scenario import DEFAULT_SCENARIO_FILE, load_scenario
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scenario", default=str(DEFAULT_SCENARIO_FILE), metavar="FILE.yaml",
+                        help="scenario file (default: the shipped square_path.yaml)")
+    parser.add_argument("--out", required=True, metavar="LOG.npz", help="output log file")
+    parser.add_argument("--force", action="store_true", help="overwrite an existing --out")
+    parser.add_argument("--seed", type=int, default=None, metavar="N",
+                        help="seed of every random source (overrides the scenario's seed)")
+    parser.add_argument("--duration", type=float, default=None, metavar="SECONDS",
+                        help="simulated time (default: the whole trajectory)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
+
+
+def run(args: argparse.Namespace) -> int:
+    # Imported here so that `drake-jointest --help` stays fast.
+    from drake_jointest.logs.format import save_log
+    from drake_jointest.simulation import print_progress, simulate
+    from drake_jointest.validation import ConfigError
+
+    if not str(args.out).endswith(".npz"):
+        raise ConfigError(f"--out must name a .npz file, got {args.out!r}")
+    scenario = load_scenario(args.scenario)
+    changes = {}
+    if args.seed is not None:
+        changes["seed"] = args.seed
+    if args.duration is not None:
+        changes["duration"] = args.duration
+    if changes:
+        scenario = dc.replace(scenario, **changes)
+        try:
+            scenario.validate()
+        except ConfigError as e:
+            raise ConfigError(f"command line (--seed/--duration): {e}") from None
+    check_output_file(args.out, force=args.force)
+    start = time.perf_counter()
+    log = simulate(scenario, progress=None if args.quiet else print_progress)
+    wall = time.perf_counter() - start
+    save_log(args.out, log, force=args.force)
+    if not args.quiet:
+        print(f"wrote {args.out}: {log.num_samples} samples, {log.duration:.3f} s simulated in "
+              f"{wall:.2f} s ({log.duration / wall:.1f}x real time)", file=sys.stderr)
+    return 0

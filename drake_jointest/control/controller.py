@@ -1,0 +1,277 @@
+"""Motor-side decoupled joint controller, as industrial robot drives do it.
+
+Per joint, a discrete PD (optionally PID) loop on the motor angle measured by the encoder
+(velocity by backward differences, optionally low-pass filtered), plus a model-based
+feed-forward computed from the desired load trajectory with the rigid model and the nominal
+drive parameters. With τ_l the link torque the reducer must transmit (paper 1, eq. (1)
+with f_ext = 0),
+
+    τ_l  = M(q_d) q̈_d + C(q_d, q̇_d) q̇_d + G(q_d) + D_l q̇_d + F_lc sgn(q̇_d)       eq. (1)
+    θ_d  = N (q_d + K_J⁻¹ G(q_d))     motor reference with the static deflection (eq. 1-2
+                                      at rest: K_J (N⁻¹q_m − q_l) = G(q_l))
+    τ_ff = N⁻¹ τ_l + J_m N q̈_d + D_m N q̇_d + F_mc sgn(q̇_d)                        eq. (2)
+    τ_m  = τ_ff + K_p (θ_d − q_m) + K_d (N q̇_d − q̇_m) + K_i Σ(θ_d − q_m) h
+
+The reference rates N q̇_d, N q̈_d leave out the time derivatives of the deflection term
+(second order small: K_J⁻¹ ∂G/∂q q̇ is ~1e-3 of q̇ for the shipped drives).
+
+Gains come from a position-loop bandwidth ω and damping ratio ζ per joint, on the inertia
+the motor sees at low frequency, J = J_m + M_ii(q_nominal)/N²: K_p = J ω², K_d = 2ζωJ,
+K_i = K_p ω_i. Collocated PD on the motor is passive, hence stable on the elastic plant for
+positive gains; the discrete loop needs K_d h / J_m well below 2 (checked at construction).
+"""
+
+import dataclasses as dc
+
+import numpy as np
+from pydrake.multibody.tree import MultibodyForces
+from pydrake.systems.framework import Context, DiagramBuilder, LeafSystem
+
+from drake_jointest.plant.drives import DriveParameters
+from drake_jointest.plant.rigid import RigidRobot
+from drake_jointest.validation import (ConfigError, require_finite, require_nonnegative,
+                                       require_positive)
+
+
+@dc.dataclass
+class ControllerConfig:
+    """Gains and options of :class:`MotorSideController`. Per-joint lists take one entry per
+    joint, or a single entry for all joints."""
+
+    #: Control rate [Hz] (the trajectory is sampled at this rate too).
+    rate_hz: float = 1000.0
+    #: Position-loop bandwidth ω/2π per joint [Hz] (industrial drives: ~5-15 Hz).
+    bandwidth_hz: list[float] = dc.field(default_factory=lambda: [10.0])
+    #: Damping ratio ζ of the position loop per joint.
+    damping_ratio: list[float] = dc.field(default_factory=lambda: [1.0])
+    #: Integral corner frequency ω_i/2π [Hz]; 0 gives a PD controller.
+    integral_hz: float = 0.0
+    #: First-order low-pass on the differenced motor velocity [Hz]; 0 = raw differences.
+    velocity_filter_hz: float = 0.0
+    #: Model-based feed-forward τ_ff (inverse dynamics + motor inertia/friction).
+    feedforward: bool = True
+    #: Add the static deflection K_J⁻¹ G(q_d) to the motor reference.
+    deflection_compensation: bool = True
+    #: Velocity scale of the smooth sign tanh(v / scale) in the friction feed-forward
+    #: [rad/s at the link]; 0 disables the Coulomb feed-forward.
+    friction_velocity_scale: float = 0.02
+    #: Symmetric motor torque limit per joint [N m]; empty = no saturation.
+    torque_limit: list[float] = dc.field(default_factory=list)
+
+    def validate(self, prefix: str = "controller", num_joints: int | None = None) -> None:
+        p = f"{prefix}." if prefix else ""
+        require_positive(f"{p}rate_hz", self.rate_hz)
+        require_positive(f"{p}bandwidth_hz", self.bandwidth_hz)
+        require_positive(f"{p}damping_ratio", self.damping_ratio)
+        require_nonnegative(f"{p}integral_hz", self.integral_hz)
+        require_nonnegative(f"{p}velocity_filter_hz", self.velocity_filter_hz)
+        require_nonnegative(f"{p}friction_velocity_scale",
+                            self.friction_velocity_scale)
+        if self.torque_limit:
+            require_positive(f"{p}torque_limit", self.torque_limit)
+        nyquist = 0.5 * self.rate_hz
+        for name in ("bandwidth_hz", "velocity_filter_hz"):
+            worst = float(np.max(getattr(self, name)))
+            if worst >= 0.5 * nyquist:
+                raise ConfigError(f"{p}{name} = {worst!r} Hz is too high for "
+                                  f"{p}rate_hz = {self.rate_hz!r} (keep it below "
+                                  f"{0.5 * nyquist:g} Hz)")
+        if num_joints is not None:
+            for name in ("bandwidth_hz", "damping_ratio", "torque_limit"):
+                value = getattr(self, name)
+                if value and len(value) not in (1, num_joints):
+                    raise ConfigError(f"{p}{name} must have 1 or {num_joints} entries, "
+                                      f"got {len(value)}")
+
+    def per_joint(self, name: str, n: int) -> np.ndarray:
+        """A per-joint list field broadcast to n entries."""
+        return np.broadcast_to(np.asarray(getattr(self, name), dtype=float), (n,)).copy()
+
+
+@dc.dataclass(frozen=True)
+class JointGains:
+    """The gains the controller uses, at the motor (N m/rad, N m s/rad, N m/(rad s))."""
+
+    kp: np.ndarray
+    kd: np.ndarray
+    ki: np.ndarray
+    inertia: np.ndarray   #: J = J_m + M_ii/N² the gains were designed on [kg m²]
+
+
+def design_gains(config: ControllerConfig, *, robot: RigidRobot, drives: DriveParameters,
+                 q_nominal: np.ndarray) -> JointGains:
+    """K_p = Jω², K_d = 2ζωJ, K_i = K_p ω_i on J = J_m + M_ii(q_nominal)/N²."""
+    n = robot.num_joints
+    plant = robot.plant
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, q_nominal)
+    d = drives.arrays()
+    N, J_m = d["gear_ratio"], d["motor_inertia"]
+    J = J_m + np.diag(plant.CalcMassMatrix(context)) / N**2
+    w = 2.0 * np.pi * config.per_joint("bandwidth_hz", n)
+    zeta = config.per_joint("damping_ratio", n)
+    kp = J * w**2
+    kd = 2.0 * zeta * w * J
+    ki = kp * 2.0 * np.pi * config.integral_hz
+    h = 1.0 / config.rate_hz
+    # Worst case for the discrete derivative action: the rotor alone (spring fully soft).
+    ratio = kd * h / J_m
+    if np.any(ratio >= 1.0):
+        j = int(np.argmax(ratio))
+        raise ConfigError(
+            f"controller.bandwidth_hz: joint {j} gives K_d h / J_m = {ratio[j]:.3g} >= 1 at "
+            f"{config.rate_hz:g} Hz (discrete loop near instability); lower the bandwidth")
+    return JointGains(kp=kp, kd=kd, ki=ki, inertia=J)
+
+
+_ONE = np.ones(1)
+
+
+class MotorSideController(LeafSystem):
+    """Decoupled PD/PID motor-position loops with rigid-model feed-forward (see module doc).
+
+    .. pydrake_system::
+
+        name: MotorSideController
+        input_ports:
+        - motor_position
+        - q_desired
+        - v_desired
+        - a_desired
+        output_ports:
+        - motor_torque
+        - motor_reference
+
+    ``motor_position`` is q_m at the motor (before the gear); ``q_desired``, ``v_desired``,
+    ``a_desired`` the desired load-side trajectory. ``motor_torque`` is τ_m at the motor
+    (n); ``motor_reference`` stacks θ_d, N q̇_d, N q̈_d (3n) (q̈_md of paper 1, eq. (3)).
+    Both outputs are state, updated at ``rate_hz`` from the inputs at the same tick.
+    """
+
+    def __init__(self, *, robot: RigidRobot, drives: DriveParameters,
+                 config: ControllerConfig, q_nominal: np.ndarray | None = None):
+        super().__init__()
+        n = robot.num_joints
+        config.validate("controller", num_joints=n)
+        drives.validate("drives", num_joints=n)
+        q_nominal = np.zeros(n) if q_nominal is None else np.asarray(q_nominal, float)
+        require_finite("q_nominal", q_nominal)
+        self._robot = robot
+        self._plant = robot.plant
+        self._plant_context = self._plant.CreateDefaultContext()
+        self._forces = MultibodyForces(self._plant)
+        self.gains = design_gains(config, robot=robot, drives=drives, q_nominal=q_nominal)
+        self.config = config
+        d = drives.arrays()
+        self._n = n
+        self._h = 1.0 / config.rate_hz
+        self._N = d["gear_ratio"]
+        self._inv_N = 1.0 / self._N
+        self._inv_K = 1.0 / d["joint_stiffness"] if config.deflection_compensation else \
+            np.zeros(n)
+        self._J_m, self._D_m, self._F_mc = (d["motor_inertia"], d["motor_damping"],
+                                            d["motor_coulomb"])
+        self._D_l, self._F_lc = d["load_damping"], d["load_coulomb"]
+        self._v_scale = config.friction_velocity_scale
+        self._alpha = (np.exp(-2.0 * np.pi * config.velocity_filter_hz * self._h)
+                       if config.velocity_filter_hz > 0 else 0.0)
+        self._limit = (config.per_joint("torque_limit", n) if config.torque_limit
+                       else np.full(n, np.inf))
+        self._qv = np.zeros(2 * n)
+        self._zeros = np.zeros(n)
+        self._reference_out = np.zeros(3 * n)   # θ_d, N q̇_d, N q̈_d of the last reference()
+        self._inv_h = 1.0 / self._h
+        self._integral = config.integral_hz > 0.0
+        self._saturate = bool(config.torque_limit)
+
+        self._motor_position = self.DeclareVectorInputPort("motor_position", n)
+        self._q_d = self.DeclareVectorInputPort("q_desired", n)
+        self._v_d = self.DeclareVectorInputPort("v_desired", n)
+        self._a_d = self.DeclareVectorInputPort("a_desired", n)
+        zeros = np.zeros(n)
+        theta0, tau0 = self.reference(q_nominal, zeros, zeros)
+        theta0, tau0 = theta0.copy(), tau0.copy()
+        # State groups: output torque, motor reference (θ_d, N q̇_d, N q̈_d), loop memory
+        # [q_m previous, filtered q̇_m, integral of the error, started flag].
+        self._tau_index = self.DeclareDiscreteState(tau0)
+        self._ref_index = self.DeclareDiscreteState(np.concatenate([theta0, zeros, zeros]))
+        self._mem_index = self.DeclareDiscreteState(
+            np.concatenate([theta0, zeros, zeros, [0.0]]))
+        self.DeclareStateOutputPort("motor_torque", self._tau_index)
+        self.DeclareStateOutputPort("motor_reference", self._ref_index)
+        self.DeclarePeriodicDiscreteUpdateEvent(self._h, 0.0, self._update)
+
+    @property
+    def time_step(self) -> float:
+        return self._h
+
+    def last_reference(self) -> np.ndarray:
+        """A copy of [θ_d, N q̇_d, N q̈_d] (3n) from the last :meth:`reference` call."""
+        return self._reference_out.copy()
+
+    def _sign(self, v: np.ndarray) -> np.ndarray:
+        """Smooth sgn(v) = tanh(v / v_s) of the friction feed-forward (0 if v_s = 0)."""
+        if self._v_scale <= 0.0:
+            return self._zeros
+        return np.tanh(v / self._v_scale)
+
+    def reference(self, q_d: np.ndarray, v_d: np.ndarray,
+                  a_d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """θ_d (motor reference with static deflection) and τ_ff (see module doc)."""
+        plant, ctx = self._plant, self._plant_context
+        self._qv[:self._n] = q_d
+        self._qv[self._n:] = v_d
+        plant.SetPositionsAndVelocities(ctx, self._qv)
+        G = -plant.CalcGravityGeneralizedForces(ctx)              # G(q_d) of eq. (1)
+        theta_d = self._N * (q_d + self._inv_K * G)               # K_J(N⁻¹q_m − q_l) = G
+        out = self._reference_out
+        n = self._n
+        out[:n] = theta_d
+        out[n:2 * n] = self._N * v_d
+        out[2 * n:] = self._N * a_d
+        if not self.config.feedforward:
+            return theta_d, self._zeros
+        sign = self._sign(v_d)
+        # M q̈ + C q̇ (Drake's inverse dynamics leaves out force elements, gravity among
+        # them, with zero applied forces) + G, eq. (1), plus load friction.
+        tau_l = (plant.CalcInverseDynamics(ctx, a_d, self._forces) + G + self._D_l * v_d
+                 + self._F_lc * sign)
+        v_md = self._N * v_d
+        tau_ff = (self._inv_N * tau_l + self._J_m * self._N * a_d + self._D_m * v_md
+                  + self._F_mc * sign)  # eq. (2)
+        return theta_d, tau_ff
+
+    def _update(self, context: Context, discrete_state) -> None:
+        n = self._n
+        q_m = self._motor_position.Eval(context)
+        v_d = self._v_d.Eval(context)
+        theta_d, tau_ff = self.reference(self._q_d.Eval(context), v_d, self._a_d.Eval(context))
+        mem = context.get_discrete_state(self._mem_index).get_value()
+        # q̇_m by backward differences (zero on the first tick), optionally low-passed.
+        v_m = (q_m - mem[:n]) * (self._inv_h if mem[3 * n] > 0.0 else 0.0)
+        if self._alpha:
+            v_m = self._alpha * mem[n:2 * n] + (1.0 - self._alpha) * v_m
+        e = theta_d - q_m
+        g = self.gains
+        tau = tau_ff + g.kp * e + g.kd * (self._N * v_d - v_m)
+        if self._integral:
+            integral = mem[2 * n:3 * n] + e * self._h
+            tau += g.ki * integral
+        else:
+            integral = mem[2 * n:3 * n]
+        if self._saturate:
+            tau = np.clip(tau, -self._limit, self._limit)
+        discrete_state.set_value(self._tau_index, tau)
+        discrete_state.set_value(self._ref_index, self._reference_out)
+        discrete_state.set_value(self._mem_index, np.concatenate([q_m, v_m, integral, _ONE]))
+
+
+def AddMotorSideController(builder: DiagramBuilder, *, robot: RigidRobot,
+                           drives: DriveParameters, config: ControllerConfig,
+                           q_nominal: np.ndarray | None = None,
+                           name: str = "controller") -> MotorSideController:
+    """Adds a :class:`MotorSideController` named ``name`` and returns it."""
+    controller = builder.AddSystem(MotorSideController(robot=robot, drives=drives,
+                                                       config=config, q_nominal=q_nominal))
+    controller.set_name(name)
+    return controller

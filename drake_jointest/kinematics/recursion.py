@@ -1,0 +1,192 @@
+"""Compiled kernels of Wang, Chen & Tomizuka (2013): the forward recursion of eq. (4)-(6), the
+accelerometer model h of eq. (10)/(A.1) and its Jacobian H of (A.2), all in vector form.
+
+Frames (per joint i = 1..n, the paper's DH-like convention, generalised to any serial chain):
+
+- ``F_{i-1}``: fixed to link i-1, origin on joint i's axis, z along that axis (F_0: the base).
+- ``J_i``: fixed to link i, equal to ``F_{i-1}`` at theta_i = 0 and rotated by ``Rz(theta_i)``
+  about their common z axis. It is the orientation of the sensor frame S_i (assumptions (2) and
+  (4) of §2): ``R_{F_{i-1} J_i} = Rz(theta_i)``.
+- ``F_i = J_i * X_JF_i`` with the constant ``R_JF_i`` and ``p_JF_J_i``. The paper's
+  ``R_i^{i-1}`` is ``Rz(theta_i) R_JF_i`` and ``r^i_{i-1,i} = R_JF_i^T p_JF_J_i``.
+
+A recursion state is (w, a, p): the angular velocity, angular acceleration and linear
+acceleration *minus gravity* (the base starts at ``p = -g_0``, §2.1) of ``F_{i-1}``, all
+expressed in ``F_{i-1}``. The accelerometer of joint i measures (eq. 9-10, with the paper's
+"R_i^{i-1} = I" read as "the joint rotation only", because S_i rotates with link i):
+
+    h = Rz^T p + (Rz^T a') x d + (Rz^T w') x ((Rz^T w') x d),
+    w' = w + thd z,   a' = a + thdd z + thd w x z                      (eq. 4, 5 with r -> d_i)
+
+Everything is written with scalars so one call costs well under a microsecond; the functions
+are ``numba.njit`` compiled (cached on disk) and callable from Python.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def _rotate_z_transpose(c, s, v0, v1, v2):
+    """Rz(theta)^T v with c = cos(theta), s = sin(theta)."""
+    return c * v0 + s * v1, -s * v0 + c * v1, v2
+
+
+@njit(cache=True)
+def _cross(a0, a1, a2, b0, b1, b2):
+    return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+
+
+@njit(cache=True)
+def _joint_rates(w, a, p, theta, theta_dot, theta_ddot):
+    """w_J, a_J, p_J of eq. (4)-(5) in J_i (before the constant offset of F_i)."""
+    c = np.cos(theta)
+    s = np.sin(theta)
+    # eq. (4): w' = w + thd z0 ;  eq. (5): a' = a + thdd z0 + thd (w x z0), w x z0 = (w1, -w0, 0)
+    wJ = _rotate_z_transpose(c, s, w[0], w[1], w[2] + theta_dot)
+    aJ = _rotate_z_transpose(c, s, a[0] + theta_dot * w[1], a[1] - theta_dot * w[0],
+                             a[2] + theta_ddot)
+    pJ = _rotate_z_transpose(c, s, p[0], p[1], p[2])
+    return wJ, aJ, pJ
+
+
+@njit(cache=True)
+def _point_acceleration(wJ, aJ, pJ, r0, r1, r2):
+    """p_J + a_J x r + w_J x (w_J x r): eq. (6) for a point r of link i (in J_i)."""
+    axr = _cross(aJ[0], aJ[1], aJ[2], r0, r1, r2)
+    wxr = _cross(wJ[0], wJ[1], wJ[2], r0, r1, r2)
+    wwr = _cross(wJ[0], wJ[1], wJ[2], wxr[0], wxr[1], wxr[2])
+    return (pJ[0] + axr[0] + wwr[0], pJ[1] + axr[1] + wwr[1], pJ[2] + axr[2] + wwr[2])
+
+
+@njit(cache=True)
+def propagate_link(R_JF, p_JF_J, w, a, p, theta, theta_dot, theta_ddot, w_out, a_out, p_out):
+    """One step of the forward recursion, eq. (4)-(6): (w, a, p) of F_{i-1} -> of F_i.
+
+    Writes into ``w_out``, ``a_out``, ``p_out`` (which may alias the inputs).
+    """
+    wJ, aJ, pJ = _joint_rates(w, a, p, theta, theta_dot, theta_ddot)
+    pF = _point_acceleration(wJ, aJ, pJ, p_JF_J[0], p_JF_J[1], p_JF_J[2])  # eq. (6)
+    for k in range(3):  # express in F_i: v_F = R_JF^T v_J
+        w_out[k] = R_JF[0, k] * wJ[0] + R_JF[1, k] * wJ[1] + R_JF[2, k] * wJ[2]
+        a_out[k] = R_JF[0, k] * aJ[0] + R_JF[1, k] * aJ[1] + R_JF[2, k] * aJ[2]
+        p_out[k] = R_JF[0, k] * pF[0] + R_JF[1, k] * pF[1] + R_JF[2, k] * pF[2]
+
+
+@njit(cache=True)
+def measurement_into(w, a, p, theta, theta_dot, theta_ddot, d, out):
+    """h of eq. (10)/(A.1) written into ``out`` (3,): specific force at S_i in S_i."""
+    wJ, aJ, pJ = _joint_rates(w, a, p, theta, theta_dot, theta_ddot)
+    y = _point_acceleration(wJ, aJ, pJ, d[0], d[1], d[2])
+    out[0] = y[0]
+    out[1] = y[1]
+    out[2] = y[2]
+
+
+@njit(cache=True)
+def measurement_jacobian_into(w, a, p, theta, theta_dot, theta_ddot, d, out):
+    """H = dh/d[theta, theta_dot, theta_ddot] of (A.2), derived analytically, into ``out``
+    (3, 3).
+
+    With u(theta) = Rz^T v:  du/dtheta = -z x u = (u1, -u0, 0). Hence
+      dh/dtheta  = dp_J + da_J x d + dw_J x (w_J x d) + w_J x (dw_J x d),
+      dh/dthd    = (Rz^T (w x z)) x d + z x (w_J x d) + w_J x (z x d),
+      dh/dthdd   = z x d = (-d1, d0, 0).
+    (The appendix's printed H differs from this in places; see tests/test_kinematics_appendix.py.)
+    """
+    c = np.cos(theta)
+    s = np.sin(theta)
+    wJ, aJ, pJ = _joint_rates(w, a, p, theta, theta_dot, theta_ddot)
+    d0, d1, d2 = d[0], d[1], d[2]
+    wxd = _cross(wJ[0], wJ[1], wJ[2], d0, d1, d2)
+    # d/dtheta
+    dw = (wJ[1], -wJ[0], 0.0)
+    da_x_d = _cross(aJ[1], -aJ[0], 0.0, d0, d1, d2)
+    dw_x_wxd = _cross(dw[0], dw[1], dw[2], wxd[0], wxd[1], wxd[2])
+    dwxd = _cross(dw[0], dw[1], dw[2], d0, d1, d2)
+    w_x_dwxd = _cross(wJ[0], wJ[1], wJ[2], dwxd[0], dwxd[1], dwxd[2])
+    col0 = (pJ[1] + da_x_d[0] + dw_x_wxd[0] + w_x_dwxd[0],
+            -pJ[0] + da_x_d[1] + dw_x_wxd[1] + w_x_dwxd[1],
+            da_x_d[2] + dw_x_wxd[2] + w_x_dwxd[2])
+    # d/dtheta_dot: dw_J = z, da_J = Rz^T (w x z)
+    daJ = _rotate_z_transpose(c, s, w[1], -w[0], 0.0)
+    t1 = _cross(daJ[0], daJ[1], daJ[2], d0, d1, d2)
+    t2 = (-wxd[1], wxd[0], 0.0)                      # z x (w_J x d)
+    t3 = _cross(wJ[0], wJ[1], wJ[2], -d1, d0, 0.0)   # w_J x (z x d)
+    for k in range(3):
+        out[k, 0] = col0[k]
+        out[k, 1] = t1[k] + t2[k] + t3[k]
+    out[0, 2] = -d1
+    out[1, 2] = d0
+    out[2, 2] = 0.0
+
+
+@njit(cache=True)
+def measurement_batch(w, a, p, X, d):
+    """h for each row [theta, theta_dot, theta_ddot] of X (N, 3); returns (N, 3)."""
+    N = X.shape[0]
+    Y = np.empty((N, 3))
+    for k in range(N):
+        measurement_into(w, a, p, X[k, 0], X[k, 1], X[k, 2], d, Y[k])
+    return Y
+
+
+@njit(cache=True)
+def forward_recursion_into(R_JF, p_JF_J, g0, theta, theta_dot, theta_ddot, W, A, P):
+    """(w, a, p) of F_0 .. F_n into W, A, P (each (n+1, 3)); F_0 is the fixed base with
+    p = -g_0 (§2.1: gravity folded into the base acceleration)."""
+    n = theta.shape[0]
+    for k in range(3):
+        W[0, k] = 0.0
+        A[0, k] = 0.0
+        P[0, k] = -g0[k]
+    for i in range(n):
+        propagate_link(R_JF[i], p_JF_J[i], W[i], A[i], P[i], theta[i], theta_dot[i],
+                       theta_ddot[i], W[i + 1], A[i + 1], P[i + 1])
+
+
+def measurement(w, a, p, theta: float, theta_dot: float, theta_ddot: float, d) -> np.ndarray:
+    """h of eq. (10): the noise-free accelerometer reading of joint i (3,), in S_i."""
+    out = np.empty(3)
+    measurement_into(_vec3(w), _vec3(a), _vec3(p), float(theta), float(theta_dot),
+                     float(theta_ddot), _vec3(d), out)
+    return out
+
+
+def measurement_jacobian(w, a, p, theta: float, theta_dot: float, theta_ddot: float,
+                         d) -> np.ndarray:
+    """H of (A.2): dh/d[theta, theta_dot, theta_ddot] (3, 3)."""
+    out = np.empty((3, 3))
+    measurement_jacobian_into(_vec3(w), _vec3(a), _vec3(p), float(theta), float(theta_dot),
+                              float(theta_ddot), _vec3(d), out)
+    return out
+
+
+def _vec3(v) -> np.ndarray:
+    return np.ascontiguousarray(v, dtype=float).reshape(3)
+
+
+@njit(cache=True)
+def imu_signals_batch(R_JF, p_JF_J, g0, D, theta, theta_dot, theta_ddot):
+    """Noise-free gyro (N, n) (eq. 8) and accelerometer (N, 3n) (eq. 10) readings for joint
+    trajectories sampled in the rows of theta, theta_dot, theta_ddot (N, n)."""
+    N, n = theta.shape
+    gyro = np.empty((N, n))
+    accel = np.empty((N, 3 * n))
+    w = np.empty(3)
+    a = np.empty(3)
+    p = np.empty(3)
+    y = np.empty(3)
+    for k in range(N):
+        w[:] = 0.0
+        a[:] = 0.0
+        p[:] = -g0
+        for i in range(n):
+            gyro[k, i] = w[2] + theta_dot[k, i]                                    # eq. (8)
+            measurement_into(w, a, p, theta[k, i], theta_dot[k, i], theta_ddot[k, i], D[i], y)
+            accel[k, 3 * i:3 * i + 3] = y
+            propagate_link(R_JF[i], p_JF_J[i], w, a, p, theta[k, i], theta_dot[k, i],
+                           theta_ddot[k, i], w, a, p)
+    return gyro, accel

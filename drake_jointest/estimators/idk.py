@@ -1,0 +1,435 @@
+"""Optimization-based inverse differential kinematics: Chen & Tomizuka (2014) eq. (4)-(16).
+
+Symbols (the PDF text lost most dots of eq. (11)-(15); restored from the surrounding prose):
+the rough velocity q̂̇_l° (Euler difference of eq. 3) is the integral of the unknown rough
+acceleration, and the final acceleration estimates are integrated as
+
+    q̂̇_l,k = Σ_{i≤k} q̂̈_l,i Δt                                                   # eq. (12)
+
+(kept as discrete state, output ``v_integral``). With Δq̂_k = (q̂̇°_l,k − q̂̇_l,k−1)/Δt, each step
+solves
+
+    min ½ ‖q̂̈_k − Δq̂_k‖²   s.t.  A_k q̂̈_k = b_k                                     # eq. (13)
+    A_k = J̄(q̂_l°),   b_k = p̈_e − J̄̇ q̇ (q̂_l°, q̂̇_l°)                                 # eq. (14)
+    q̂̈_k = A_kᵀ(A_k A_kᵀ)⁻¹ b_k + (I − A_kᵀ(A_k A_kᵀ)⁻¹ A_k) Δq̂_k                     # eq. (15)
+    p̈_e = R_WS f_a − g_s = R_WS f_a + g_W                                         # eq. (16)
+
+with J̄ the translational Jacobian (w.r.t. v) of the accelerometer point S, J̄̇q̇ its bias
+acceleration, R_WS the sensor orientation, f_a the specific force measured in S and g_W the
+plant's gravity vector (g_s = −g_W = [0, 0, 9.81]). Eq. (15) is evaluated in the equivalent form
+q̂̈ = Δq̂ + Aᵀ(AAᵀ)⁻¹(b − AΔq̂) (one 3×3 solve).
+
+Singularities. (AAᵀ)⁻¹ is replaced by the damped inverse (AAᵀ + λ²I)⁻¹ near singular
+configurations, with the rule of Nakamura & Hanafusa (1986): σ_min the smallest singular value
+of A, ε = ``singular_value_threshold`` [m/rad], λ_max = ``max_damping`` [m/rad],
+
+    λ² = 0                              if σ_min ≥ ε
+    λ² = λ_max² (1 − (σ_min/ε)²)        otherwise (flag ``singular`` = 1).
+
+The constraint is then enforced only partly in the ill-conditioned direction, where the
+estimate falls back on the encoder-based Δq̂; the gain 1/σ is bounded by 1/(2λ_max), and the
+residual ‖Aq̂̈ − b‖ never exceeds ‖b − AΔq̂‖. Directions in which A is rank deficient for every
+configuration (a planar arm has a zero row) are structural: they are detected once at
+construction from Jacobians at seeded random configurations, dropped from the solve, and do
+not raise the flag. Defaults ε = λ_max = 0.05 m/rad (the FANUC arm's σ_min is 0.2-0.6 m/rad in
+its working range).
+
+Note on wrist singularities: at J5 = 0 the FANUC J4 and J6 axes align and the full 6×6
+Jacobian loses rank, but the 3-row translational Jacobian of the accelerometer point keeps
+rank 3 (J1-J3 still move the point in 3-D), so eq. (15) is regular there; the flag responds to
+translational singularities such as the stretched arm (tests/test_idk.py shows both).
+
+Caching note: the leaf kernels are numba-compiled with ``cache=True``; the two kernels that call
+other jitted kernels are compiled per process (~1-2 s once). With them cached, the first
+process after an edit of this file that compiled a new overload against cached callees
+segfaulted (numba 0.6x, observed three times, never with a fresh cache directory).
+"""
+
+import dataclasses as dc
+
+import numba
+import numpy as np
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.multibody.tree import BodyIndex, JacobianWrtVariable
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
+
+from drake_jointest.estimators.rough import declare_state_output_groups
+from drake_jointest.plant.rigid import MakeRigidRobot, RigidRobot
+from drake_jointest.validation import (ConfigError, require_finite, require_length,
+                                       require_positive)
+
+
+@dc.dataclass
+class SensorMount:
+    """Where a sensor S sits on the robot: body B and the pose X_BS (xyz [m], rpy [rad]).
+
+    ``body`` may also name a frame of the model (e.g. "tcp"); xyz/rpy are then relative to it.
+    """
+
+    body: str = "link_6"
+    xyz: list[float] = dc.field(default_factory=lambda: [0.1, 0.0, 0.05])
+    rpy: list[float] = dc.field(default_factory=lambda: [0.0, 0.0, 0.0])
+
+    def validate(self, prefix: str = "mount") -> None:
+        for name in ("xyz", "rpy"):
+            require_length(f"{prefix}.{name}", getattr(self, name), 3)
+            require_finite(f"{prefix}.{name}", getattr(self, name))
+
+    def X_BS(self) -> RigidTransform:
+        return RigidTransform(RollPitchYaw(np.asarray(self.rpy, float)),
+                              np.asarray(self.xyz, float))
+
+
+@dc.dataclass
+class DampingConfig:
+    """Damped least squares near singular configurations (rule in drake_jointest.estimators.idk)."""
+
+    #: ε: smallest singular value of the constraint Jacobian below which damping starts.
+    singular_value_threshold: float = 0.05
+    #: λ_max: the damping reached at σ_min = 0.
+    max_damping: float = 0.05
+
+    def validate(self, prefix: str = "damping") -> None:
+        require_positive(f"{prefix}.singular_value_threshold", self.singular_value_threshold)
+        require_positive(f"{prefix}.max_damping", self.max_damping)
+
+
+@dc.dataclass
+class IdkConfig:
+    """Configuration of :class:`InverseDifferentialKinematics`."""
+
+    #: Robot model (short name or path) of the rigid load-side plant.
+    model: str = "fanuc_m16ib20"
+    #: The end-effector accelerometer mounting (same fields as the sensor config's ee_accel).
+    accel: SensorMount = dc.field(default_factory=SensorMount)
+    damping: DampingConfig = dc.field(default_factory=DampingConfig)
+
+    def validate(self, prefix: str = "idk") -> None:
+        self.accel.validate(f"{prefix}.accel")
+        self.damping.validate(f"{prefix}.damping")
+
+
+@numba.njit(cache=True)
+def _sym3_min_eigenvalue(M):
+    """Smallest eigenvalue of a symmetric 3×3 matrix, closed form (Smith 1961)."""
+    p1 = M[0, 1] ** 2 + M[0, 2] ** 2 + M[1, 2] ** 2
+    q = (M[0, 0] + M[1, 1] + M[2, 2]) / 3.0
+    p2 = (M[0, 0] - q) ** 2 + (M[1, 1] - q) ** 2 + (M[2, 2] - q) ** 2 + 2.0 * p1
+    if p2 <= 1e-300:
+        return q
+    p = np.sqrt(p2 / 6.0)
+    B = (M - q * np.eye(3)) / p
+    r = (B[0, 0] * (B[1, 1] * B[2, 2] - B[1, 2] * B[2, 1])
+         - B[0, 1] * (B[1, 0] * B[2, 2] - B[1, 2] * B[2, 0])
+         + B[0, 2] * (B[1, 0] * B[2, 1] - B[1, 1] * B[2, 0])) / 2.0
+    phi = np.arccos(min(max(r, -1.0), 1.0)) / 3.0
+    return q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+
+
+@numba.njit(cache=True)
+def _spd3_solve(M, lam2, r):
+    """(M + lam2 I)⁻¹ r for a symmetric positive definite 3×3 M, by Cholesky."""
+    l00 = np.sqrt(M[0, 0] + lam2)
+    l10 = M[1, 0] / l00
+    l20 = M[2, 0] / l00
+    l11 = np.sqrt(M[1, 1] + lam2 - l10 * l10)
+    l21 = (M[2, 1] - l20 * l10) / l11
+    l22 = np.sqrt(M[2, 2] + lam2 - l20 * l20 - l21 * l21)
+    z0 = r[0] / l00
+    z1 = (r[1] - l10 * z0) / l11
+    z2 = (r[2] - l20 * z0 - l21 * z1) / l22
+    y = np.empty(3)
+    y[2] = z2 / l22
+    y[1] = (z1 - l21 * y[2]) / l11
+    y[0] = (z0 - l10 * y[1] - l20 * y[2]) / l00
+    return y
+
+
+@numba.njit(cache=False)  # see the caching note in the module docstring
+def _damped_constrained_lsq(A, b, prior, eps2, lam2_max, drop):
+    """min ½‖x − prior‖² s.t. A x = b, damped (module doc); returns (x, ‖Ax − b‖, σ_min²).
+
+    Full-rank 3-row case: closed-form smallest eigenvalue of AAᵀ and a 3×3 Cholesky solve;
+    with structural directions to drop: eigen-decomposition of AAᵀ."""
+    r = b - A @ prior
+    M = A @ A.T
+    if drop == 0 and M.shape[0] == 3:
+        s_min = _sym3_min_eigenvalue(M)
+        lam2 = 0.0 if s_min >= eps2 else lam2_max * (1.0 - max(s_min, 0.0) / eps2)
+        y = _spd3_solve(M, lam2, r)
+    else:
+        w, V = np.linalg.eigh(M)  # ascending σ_i²
+        s_min = w[drop]
+        lam2 = 0.0 if s_min >= eps2 else lam2_max * (1.0 - max(s_min, 0.0) / eps2)
+        z = V.T @ r
+        for i in range(w.shape[0]):
+            z[i] = 0.0 if i < drop else z[i] / (w[i] + lam2)
+        y = V @ z
+    x = prior + A.T @ y
+    e = A @ x - b
+    return x, np.sqrt(e @ e), s_min
+
+
+@numba.njit(cache=False)  # see the caching note in the module docstring
+def _idk_kernel(A, R_WS, f_S, g_W, abias, v, v_int_prev, inv_dt, eps2, lam2_max, drop):
+    """Eq. (12)-(16) after the plant queries; returns (q̂̈, ‖Aq̂̈ − b‖, σ_min²)."""
+    b = R_WS @ f_S + g_W - abias                                               # eq. (14), (16)
+    dq = (v - v_int_prev) * inv_dt                                             # eq. (12)-(13)
+    return _damped_constrained_lsq(A, b, dq, eps2, lam2_max, drop)             # eq. (15)
+
+
+@numba.njit(cache=True)
+def _finite3(a, b, c):
+    return np.isfinite(a).all() and np.isfinite(b).all() and np.isfinite(c).all()
+
+
+_NONE = np.zeros(0)
+
+
+def all_finite(a: np.ndarray, b: np.ndarray, c: np.ndarray = _NONE) -> bool:
+    """True when every entry of the (up to three) arrays is finite."""
+    return _finite3(a, b, c)
+
+
+class DampedLeastSquares:
+    """The (damped) closed form of eq. (15), shared by the IDK stage and its variants.
+
+    ``solve(A, b, prior)`` returns x minimizing ½‖x − prior‖² subject to A x = b, i.e.
+    x = prior + Aᵀ(AAᵀ + λ²I)⁻¹(b − A prior), together with ‖Ax − b‖, σ_min and the singular flag.
+    """
+
+    def __init__(self, *, config: DampingConfig, num_rows: int, structural_rank: int):
+        self._eps2 = config.singular_value_threshold ** 2
+        self._lam2 = config.max_damping ** 2
+        self._drop = num_rows - structural_rank
+        self.structural_rank = structural_rank
+        #: (ε², λ_max², number of structural directions dropped), for the compiled kernels.
+        self.parameters = (self._eps2, self._lam2, self._drop)
+
+    def is_singular(self, sigma_min_squared: float) -> bool:
+        return sigma_min_squared < self._eps2
+
+    def solve(self, A: np.ndarray, b: np.ndarray, prior: np.ndarray
+              ) -> tuple[np.ndarray, float, float, bool]:
+        x, residual, s2 = _damped_constrained_lsq(A, b, prior, self._eps2, self._lam2,
+                                                  self._drop)
+        return x, residual, float(np.sqrt(max(s2, 0.0))), self.is_singular(s2)
+
+
+def generic_rank(jacobian, num_joints: int, *, seed: int = 0, samples: int = 8,
+                    rtol: float = 1e-8) -> int:
+    """The generic rank of ``jacobian(q)`` over seeded random q in [−π, π]ⁿ."""
+    rng = np.random.default_rng(seed)
+    rank = 0
+    for _ in range(samples):
+        s = np.linalg.svd(jacobian(rng.uniform(-np.pi, np.pi, num_joints)), compute_uv=False)
+        rank = max(rank, int(np.sum(s > rtol * max(s[0], 1e-300))))
+    return rank
+
+
+class SensorKinematics:
+    """A rigid plant, its own context and one sensor frame S on body B: the plant queries of
+    eq. (14), (16), (26), (28). Call :meth:`set_state` first; queries reuse Drake's cache."""
+
+    def __init__(self, *, robot: RigidRobot, mount: SensorMount, prefix: str):
+        plant = robot.plant
+        if plant.HasBodyNamed(mount.body):
+            self.body = plant.GetBodyByName(mount.body)
+            X_BS = mount.X_BS()
+        elif plant.HasFrameNamed(mount.body):
+            frame_F = plant.GetFrameByName(mount.body)
+            self.body = frame_F.body()
+            X_BS = frame_F.GetFixedPoseInBodyFrame() @ mount.X_BS()
+        else:
+            bodies = sorted(plant.get_body(BodyIndex(i)).name() for i in range(plant.num_bodies()))
+            raise ConfigError(f"{prefix}.body = {mount.body!r} is neither a body nor a frame "
+                              f"of the model (bodies: {bodies})")
+        self.plant = plant
+        self.num_joints = robot.num_joints
+        self.context = plant.CreateDefaultContext()
+        self.frame_B = self.body.body_frame()
+        self.frame_W = plant.world_frame()
+        self.p_BS_B = X_BS.translation().reshape(3, 1)
+        self.R_BS = X_BS.rotation().matrix()
+        self._R_BS_is_identity = bool(np.array_equal(self.R_BS, np.eye(3)))
+        self.g_W = plant.gravity_field().gravity_vector()
+        self._kV = JacobianWrtVariable.kV
+
+    def set_state(self, q: np.ndarray, v: np.ndarray | None = None) -> None:
+        if v is None:
+            self.plant.SetPositions(self.context, q)
+        else:
+            self.plant.SetPositionsAndVelocities(self.context, np.concatenate((q, v)))
+
+    def Jv_v_WS(self) -> np.ndarray:
+        """J̄: translational velocity Jacobian of S in W, w.r.t. v (3×n)."""
+        return self.plant.CalcJacobianTranslationalVelocity(
+            self.context, self._kV, self.frame_B, self.p_BS_B, self.frame_W, self.frame_W)
+
+    def Jw_v_WS(self) -> np.ndarray:
+        """J_ω: angular velocity Jacobian of S (of B) in W, w.r.t. v (3×n)."""
+        return self.plant.CalcJacobianAngularVelocity(
+            self.context, self._kV, self.frame_B, self.frame_W, self.frame_W)
+
+    def abias_WS_W(self) -> np.ndarray:
+        """J̄̇ v: translational bias acceleration of S in W (3,)."""
+        return self.plant.CalcBiasTranslationalAcceleration(
+            self.context, self._kV, self.frame_B, self.p_BS_B, self.frame_W,
+            self.frame_W)[:, 0]
+
+    def R_WS(self) -> np.ndarray:
+        R_WB = self.plant.EvalBodyPoseInWorld(self.context, self.body).rotation().matrix()
+        return R_WB if self._R_BS_is_identity else R_WB @ self.R_BS
+
+    def p_WS(self) -> np.ndarray:
+        return self.plant.CalcPointsPositions(self.context, self.frame_B, self.p_BS_B,
+                                              self.frame_W)[:, 0]
+
+    def structural_rank(self, jacobian) -> int:
+        """Generic rank of ``jacobian()`` (a bound method of this object) over random q."""
+        def at(q):
+            self.set_state(q)
+            return jacobian()
+        return generic_rank(at, self.num_joints)
+
+
+class KinematicStage(LeafSystem):
+    """Common construction of the IDK stage and its variants: a rigid plant of its own with a
+    sensor frame, the damped solver of eq. (15) for ``jacobian`` (a SensorKinematics method
+    name), and the sample period."""
+
+    def __init__(self, *, model: str, mount: SensorMount, damping: DampingConfig,
+                 time_step: float, jacobian: str, prefix: str):
+        super().__init__()
+        require_positive(f"{prefix}.time_step", time_step)
+        self._kin = SensorKinematics(robot=MakeRigidRobot(model), mount=mount,
+                                     prefix=f"{prefix}.mount")
+        self._n = self._kin.num_joints
+        self._dt = float(time_step)
+        self._inv_dt = 1.0 / self._dt
+        self._dls = DampedLeastSquares(
+            config=damping, num_rows=3,
+            structural_rank=self._kin.structural_rank(getattr(self._kin, jacobian)))
+        self._flags = (np.zeros(1), np.ones(1))
+        self._rough_valid_port = None
+
+    def _declare_rough_valid_port(self) -> None:
+        """The optional input ``rough_valid`` (1): connect the rough estimator's
+        ``sample_valid``; while it reads 0 (before the rough estimator's first sample, or on a
+        held sample) the stage holds. Unconnected: every sample counts."""
+        self._rough_valid_port = self.DeclareVectorInputPort("rough_valid", 1)
+
+    def _inputs_valid(self, context, *arrays: np.ndarray) -> bool:
+        port = self._rough_valid_port
+        if port is not None and port.HasValue(context) and port.Eval(context)[0] < 0.5:
+            return False
+        return all_finite(*arrays)
+
+    @property
+    def num_joints(self) -> int:
+        return self._n
+
+    @property
+    def kinematics(self) -> SensorKinematics:
+        """The stage's own rigid plant, context and sensor frame."""
+        return self._kin
+
+    @property
+    def structural_rank(self) -> int:
+        """Generic rank of the constraint Jacobian (directions beyond it are dropped)."""
+        return self._dls.structural_rank
+
+
+class InverseDifferentialKinematics(KinematicStage):
+    """Load-side joint accelerations from the rough estimates and an EE accelerometer
+    (eq. 12-16).
+
+    .. pydrake_system::
+
+        name: InverseDifferentialKinematics
+        input_ports:
+        - q_rough
+        - v_rough
+        - ee_accel
+        - rough_valid (optional)
+        output_ports:
+        - a_estimate
+        - residual
+        - singular
+        - v_integral
+        - sample_valid
+
+    ``q_rough``, ``v_rough``: q̂_l°, q̂̇_l° (n, the model's joint order); ``ee_accel``: f_a, the
+    specific force a_WS − g in the sensor frame S (3); ``rough_valid`` (optional, 1): the rough
+    estimator's ``sample_valid`` (see :func:`ConnectRoughEstimates`). ``a_estimate``: q̂̈_l (n);
+    ``residual``: ‖A q̂̈ − b‖ [m/s²]; ``singular``: 1.0 while σ_min(J̄) < ε (damped);
+    ``v_integral``: q̂̇_l,k of eq. (12) (n); ``sample_valid``: 0.0 when a non-finite or
+    not-yet-valid input was held. All outputs are discrete state, updated every ``time_step`` seconds (offset 0). The
+    first sample starts eq. (12) at q̂̇_l,−1 = q̂̇_l°, so there is no start-up kick.
+    """
+
+    def __init__(self, *, config: IdkConfig, time_step: float):
+        config.validate("idk")
+        super().__init__(model=config.model, mount=config.accel, damping=config.damping,
+                         time_step=time_step, jacobian="Jv_v_WS", prefix="idk")
+        n = self._n
+        self._q_port = self.DeclareVectorInputPort("q_rough", n)
+        self._v_port = self.DeclareVectorInputPort("v_rough", n)
+        self._f_port = self.DeclareVectorInputPort("ee_accel", 3)
+        self._declare_rough_valid_port()
+        (self._ia, self._ires, self._ising, self._ivint, self._ivalid), (self._iinit,) = \
+            declare_state_output_groups(self, [("a_estimate", n), ("residual", 1),
+                                               ("singular", 1), ("v_integral", n),
+                                               ("sample_valid", 1)], [1])
+        self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
+
+    def solve(self, q: np.ndarray, v: np.ndarray, f_S: np.ndarray, v_integral_prev: np.ndarray
+              ) -> tuple[np.ndarray, float, bool]:
+        """One step of eq. (13)-(16) at the rough estimates (q, v) with the reading f_S.
+
+        Returns (q̂̈, ‖A q̂̈ − b‖, singular). Uses (and overwrites) the system's own context.
+        """
+        kin = self._kin
+        kin.set_state(q, v)
+        a, residual, s2 = _idk_kernel(kin.Jv_v_WS(), kin.R_WS(), f_S, kin.g_W,  # eq. (12)-(16)
+                                      kin.abias_WS_W(), v, v_integral_prev, self._inv_dt,
+                                      *self._dls.parameters)
+        return a, residual, self._dls.is_singular(s2)
+
+    def _update(self, context, discrete_state) -> None:
+        q = self._q_port.Eval(context)
+        v = self._v_port.Eval(context)
+        f_S = self._f_port.Eval(context)
+        if not self._inputs_valid(context, q, v, f_S):
+            discrete_state.set_value(self._ivalid, self._flags[0])
+            return
+        initialized = context.get_discrete_state(self._iinit).GetAtIndex(0) > 0.0
+        v_int = context.get_discrete_state(self._ivint).get_value() if initialized else v
+        a, residual, singular = self.solve(q, v, f_S, v_int)
+        discrete_state.set_value(self._ia, a)
+        discrete_state.set_value(self._ires, np.array([residual]))
+        discrete_state.set_value(self._ising, self._flags[int(singular)])
+        discrete_state.set_value(self._ivint, v_int + a * self._dt)                 # eq. (12)
+        discrete_state.set_value(self._ivalid, self._flags[1])
+        if not initialized:
+            discrete_state.set_value(self._iinit, self._flags[1])
+
+
+def AddInverseDifferentialKinematics(builder: DiagramBuilder, *, config: IdkConfig,
+                                     time_step: float,
+                                     name: str = "idk") -> InverseDifferentialKinematics:
+    """Adds an :class:`InverseDifferentialKinematics` named ``name`` and returns it."""
+    system = builder.AddSystem(InverseDifferentialKinematics(config=config,
+                                                             time_step=time_step))
+    system.set_name(name)
+    return system
+
+
+def ConnectRoughEstimates(builder: DiagramBuilder, rough: LeafSystem, stage: LeafSystem
+                          ) -> None:
+    """Connects a MotorSideRoughEstimator's ``q_rough``, ``v_rough`` (where the stage has it)
+    and ``sample_valid`` to an IDK stage's ``q_rough``, ``v_rough`` and ``rough_valid``."""
+    for source, target in (("q_rough", "q_rough"), ("v_rough", "v_rough"),
+                           ("sample_valid", "rough_valid")):
+        if stage.HasInputPort(target):
+            builder.Connect(rough.GetOutputPort(source), stage.GetInputPort(target))

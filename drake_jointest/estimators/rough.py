@@ -87,6 +87,10 @@ class RoughEstimatorConfig:
     velocity_filter_cutoff_hz: float = 100.0
     #: Velocity scale v_s of tanh(v/v_s) for sgn(q̇_m) [rad/s at the motor]; 0 = exact sign.
     coulomb_velocity_scale: float = 0.05
+    #: When > 0: the friction law's v_s given at the link [rad/s], so the motor-side scale is
+    #: N·v_s per joint — the form of the robot model's friction (RobotConfig
+    #: .friction_velocity_scale); it replaces ``coulomb_velocity_scale``.
+    coulomb_link_velocity_scale: float = 0.0
     #: "auto" (Euler forward where a = Δt K/D ≤ euler_max_step_ratio, else ZOH), "euler", "zoh".
     discretization: str = "auto"
     #: Largest a = Δt K̂_J / D̂_J for which "auto" keeps Euler forward.
@@ -97,6 +101,8 @@ class RoughEstimatorConfig:
             self.drives.validate(f"{prefix}.drives")
         require_nonnegative(f"{prefix}.velocity_filter_cutoff_hz", self.velocity_filter_cutoff_hz)
         require_nonnegative(f"{prefix}.coulomb_velocity_scale", self.coulomb_velocity_scale)
+        require_nonnegative(f"{prefix}.coulomb_link_velocity_scale",
+                            self.coulomb_link_velocity_scale)
         require_choice(f"{prefix}.discretization", self.discretization, DISCRETIZATIONS)
         require_positive(f"{prefix}.euler_max_step_ratio", self.euler_max_step_ratio)
         if self.euler_max_step_ratio >= 2.0:
@@ -192,7 +198,10 @@ class MotorSideRoughEstimator(LeafSystem):
         self._D_m = p["motor_damping"]
         self._F_mc = p["motor_coulomb"]
         self._N_over_K = p["gear_ratio"] / p["joint_stiffness"]
-        self._v_scale = float(config.coulomb_velocity_scale)
+        # Per-joint v_s of tanh(q̇_m / v_s) at the motor.
+        self._v_scale = (p["gear_ratio"] * config.coulomb_link_velocity_scale
+                         if config.coulomb_link_velocity_scale > 0.0
+                         else np.full(n, float(config.coulomb_velocity_scale)))
         fc = config.velocity_filter_cutoff_hz
         self._alpha = 1.0 if fc == 0.0 else 1.0 - math.exp(-2.0 * math.pi * fc * self._dt)
         self._pole, self.lag_methods = lag_discretization(
@@ -262,8 +271,8 @@ def _rough_step(q_m, tau_m, qdd_d, x, inv_N, J_m, D_m, F_mc, N_over_K, pole, v_s
             v_m = (q_m[i] - x[i]) / h
         if qdd_d.shape[0] > 0:
             qdd_m = qdd_d[i]
-        if v_scale > 0.0:
-            sgn = np.tanh(v_m / v_scale)
+        if v_scale[i] > 0.0:
+            sgn = np.tanh(v_m / v_scale[i])
         else:
             sgn = np.sign(v_m)
         # r = τ_m − M̂_m q̈_m − D̂_m q̇_m − F̂_mc sgn(q̇_m)                             # eq. (3)

@@ -20,7 +20,7 @@ sensors:
     xyz: [0.1, 0.0, 0.05]
     rpy: [0.0, 0.0, 0.0]
     noise_density: 0.004903325  # 0.5 mg/sqrt(Hz) (ADIS16400)
-    bias: [0.0, 0.0, 0.0]
+    bias: [0.02, -0.015, 0.03]  # residual after calibration, ~2-3 mg (ADIS16400 class)
     range: 176.5197             # 18 g
     anti_alias_hz: 0.0
     anti_alias_order: 2

@@ -1,0 +1,100 @@
+"""``drake-jointest demo``: Chen & Tomizuka (2014) §V end to end, in one command.
+
+Simulates the square-path experiment on the elastic FANUC M-16iB/20, runs Motor, InvKine,
+KKF-Online and KKF-Offline and their -Unc variants (2x nominal K_J, D_J), and writes
+DIR/report.json, DIR/report.md (Table I), Fig. 4-8 as PNG, the log, the estimates, and a
+standalone HTML animation of the true robot with the estimates as ghosts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses as dc
+import sys
+import time
+from pathlib import Path
+
+DEFAULT_OUT = "jointest_out/demo"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", default=DEFAULT_OUT, metavar="DIR",
+                        help=f"output folder (default: {DEFAULT_OUT}); refused if it exists "
+                             "and is not empty, unless --force")
+    parser.add_argument("--force", action="store_true", help="reuse a non-empty --out")
+    parser.add_argument("--seed", type=int, default=None, metavar="N",
+                        help="seed of every random source (default: the scenario's)")
+    parser.add_argument("--scenario", default=None, metavar="FILE.yaml",
+                        help="scenario (default: the shipped square path)")
+    parser.add_argument("--config", default=None, metavar="EST.yaml",
+                        help="estimator configuration (default: the paper's §V-B settings)")
+    parser.add_argument("--no-animation", action="store_true",
+                        help="skip the HTML animation")
+    parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
+
+def run(args: argparse.Namespace) -> int:
+    from drake_jointest.animation import write_animation_html
+    from drake_jointest.config import load_config
+    from drake_jointest.estimation import ALL_METHODS, estimate_methods
+    from drake_jointest.estimator import EstimatorConfig
+    from drake_jointest.fileio import check_output_dir
+    from drake_jointest.logs.format import save_log
+    from drake_jointest.plant.rigid import MakeRigidRobot
+    from drake_jointest.report import evaluate_study, write_figures, write_report
+    from drake_jointest.results import save_estimates
+    from drake_jointest.scenario import default_scenario, load_scenario
+    from drake_jointest.simulation import print_progress, simulate
+
+    def say(message: str) -> None:
+        if not args.quiet:
+            print(f"[demo] {message}", file=sys.stderr, flush=True)
+
+    # Everything that can be refused is checked before the simulation starts.
+    scenario = load_scenario(args.scenario) if args.scenario else default_scenario()
+    if args.seed is not None:
+        scenario = dc.replace(scenario, seed=args.seed)
+        scenario.validate()
+    config = (load_config(EstimatorConfig, filename=args.config) if args.config
+              else EstimatorConfig())
+    config = config.with_model(scenario.robot.model)
+    config.validate("estimator")
+    out = check_output_dir(args.out, force=args.force)
+    start = time.perf_counter()
+
+    say(f"simulating the square path (seed {scenario.seed}) ...")
+    log = simulate(scenario, progress=None if args.quiet else print_progress)
+    save_log(out / "log.npz", log, force=args.force)
+    say(f"estimating: {', '.join(ALL_METHODS)}")
+    result = estimate_methods(log, config, methods=ALL_METHODS,
+                              progress=lambda m: say(f"  {m}"))
+    save_estimates(out / "estimates.npz", result.estimates, meta={"config": config},
+                   force=args.force)
+    say("evaluating and drawing Fig. 4-8 ...")
+    rigid = MakeRigidRobot(scenario.robot.model)
+    report = evaluate_study(log, result.estimates, rigid=rigid)
+    report["seed"] = scenario.seed
+    report["em"] = {suffix or "nominal": {"iterations": r.em.iterations, "status": r.em.status,
+                                          "loglik": r.em.loglik.tolist()}
+                    for suffix, r in result.offline.items()}
+    figures = write_figures(out, log, result.estimates, report, rigid=rigid, force=args.force)
+    if not args.no_animation:
+        say("writing the HTML animation ...")
+        N = log.meta["gear_ratio"]
+        write_animation_html(
+            out / "animation.html", model=scenario.robot.model, t=log.t,
+            q_true=log.channel("q_load"),
+            ghosts={"KKF_Offline": result.estimates["KKF-Offline"].q,
+                    "Motor": log.channel("motor_position") / N},
+            exaggeration=30.0, force=args.force)
+    report["wall_time_s"] = time.perf_counter() - start
+    write_report(out, report, figures=figures, force=args.force)
+    say(f"done in {report['wall_time_s']:.1f} s: {out / 'report.md'}")
+    if not args.quiet:
+        ratios = report.get("tcp_rms_ratio_to_motor", {})
+        for name in ("KKF-Offline", "KKF-Online", "InvKine"):
+            r = ratios.get(name)
+            if r:
+                print(f"{name:12s} TCP RMS / Motor: pos {r['pos_mm']:.2f}, vel "
+                      f"{r['vel_mm_s']:.2f}, acc {r['acc_mm_s2']:.2f}", file=sys.stderr)
+    return 0

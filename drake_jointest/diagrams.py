@@ -1,0 +1,208 @@
+"""Diagram factories: the same load-side estimator next to the simulated robot or on a log.
+
+In the spirit of ``MakeHardwareStation(..., hardware=...)``: :func:`MakeEstimationDiagram`
+builds the estimator of :mod:`drake_jointest.estimator` and connects it to a source chosen by
+``source`` — ``"sim"``, the simulated robot cell of :mod:`drake_jointest.simulation`, or
+``"log"``, a :class:`~drake_jointest.logs.playback.LogPlayback` exporting the same sensor-bus
+port names. :func:`run_estimation` runs either and returns the estimates on the sensor sample
+times (each output shifted back by its latency, so row k is the estimate for sample k).
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import math
+from typing import Callable, Optional
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder, OutputPort
+from pydrake.systems.primitives import Gain, LogVectorOutput, VectorLogSink
+
+from drake_jointest.estimator import AddLoadSideEstimator, EstimatorConfig, LoadSideEstimator
+from drake_jointest.logs.format import Log
+from drake_jointest.logs.playback import AddLogPlayback
+from drake_jointest.scenario import Scenario
+from drake_jointest.validation import ConfigError, DataError
+
+#: Estimator outputs that are logged by default.
+LOGGED_OUTPUTS = ("q_rough", "v_rough", "a_estimate", "q_estimate", "v_estimate",
+                  "kkf_covariance", "kkf_innovation", "kkf_measurement_valid", "idk_residual",
+                  "idk_singular", "idk_valid", "rough_valid")
+
+
+@dc.dataclass
+class EstimationHandles:
+    """What :func:`MakeEstimationDiagram` built."""
+
+    source: str
+    estimator: LoadSideEstimator
+    loggers: dict[str, VectorLogSink]
+    time_step: float
+    #: The sensor sample fed to :meth:`LoadSideEstimator.warm_start` (log source), or None
+    #: (simulation source: evaluated from the initialised context).
+    first_sample: Optional[dict[str, np.ndarray]] = None
+    #: Simulation source: the simulation's own handles (drake_jointest.simulation).
+    simulation: object = None
+    #: Log source: the playback system.
+    playback: object = None
+
+
+def _log_outputs(builder: DiagramBuilder, estimator: LoadSideEstimator,
+                 time_step: float) -> dict[str, VectorLogSink]:
+    loggers = {}
+    for name in LOGGED_OUTPUTS:
+        sink = LogVectorOutput(estimator.ports[name], builder, publish_period=time_step)
+        sink.set_name(f"log_estimate_{name}")
+        loggers[name] = sink
+    return loggers
+
+
+def _log_sensor_ports(log: Log, use_desired_acceleration: bool) -> list[str]:
+    channels = ["motor_position", "motor_torque", "ee_accel"]
+    if use_desired_acceleration:
+        if "a_motor_desired" not in log.channels:
+            raise DataError("the estimator config uses the desired motor acceleration "
+                            "(rough.use_desired_acceleration) but the log has no channel "
+                            f"'a_motor_desired'; channels: {sorted(log.channels)}")
+        channels.append("a_motor_desired")
+    for name in channels:
+        log.channel(name)  # DataError naming a missing channel
+    return channels
+
+
+def MakeEstimationDiagram(*, config: EstimatorConfig, source: str, log: Log | None = None,
+                          scenario: Scenario | None = None, prefilter: bool = True
+                          ) -> tuple[Diagram, EstimationHandles]:
+    """Builds the estimator fed by ``source`` = "sim" (``scenario``) or "log" (``log``)."""
+    builder = DiagramBuilder()
+    if source == "log":
+        if log is None:
+            raise ConfigError("source 'log' needs a log")
+        time_step = float(log.sample_period)
+        channels = _log_sensor_ports(log, config.rough.use_desired_acceleration)
+        playback = AddLogPlayback(builder, log=log, channels=channels, period=time_step)
+        ports = {name: playback.GetOutputPort(name) for name in channels}
+        if "a_motor_desired" in ports:
+            ports["motor_acceleration_desired"] = ports.pop("a_motor_desired")
+        first = {("motor_acceleration_desired" if c == "a_motor_desired" else c):
+                 log.channels[c][0] for c in channels}
+        sim_handles = None
+    elif source == "sim":
+        if scenario is None:
+            raise ConfigError("source 'sim' needs a scenario")
+        from drake_jointest.simulation import AddSimulatedCell
+
+        sim_handles = AddSimulatedCell(builder, scenario)
+        time_step = sim_handles.log_period
+        ports = dict(sim_handles.sensors.ports)
+        if config.rough.use_desired_acceleration:
+            ports["motor_acceleration_desired"] = _motor_acceleration_desired(
+                builder, sim_handles)
+        playback, first = None, None
+    else:
+        raise ConfigError(f"source must be 'sim' or 'log', got {source!r}")
+    estimator = AddLoadSideEstimator(builder, config=config, time_step=time_step,
+                                     sensor_ports=ports, prefilter=prefilter)
+    loggers = _log_outputs(builder, estimator, time_step)
+    diagram = builder.Build()
+    diagram.set_name(f"estimation_from_{source}")
+    return diagram, EstimationHandles(source=source, estimator=estimator, loggers=loggers,
+                                      time_step=time_step, first_sample=first,
+                                      simulation=sim_handles, playback=playback)
+
+
+def _motor_acceleration_desired(builder: DiagramBuilder, sim_handles) -> OutputPort:
+    """q̈_md = N q̈_d from the trajectory source (what eq. 3 may use in place of q̈_m)."""
+    N = np.asarray(sim_handles.robot.drives.gear_ratio, dtype=float)
+    gain = builder.AddNamedSystem("motor_acceleration_desired", Gain(N))
+    builder.Connect(sim_handles.trajectory_source.GetOutputPort("a_desired"),
+                    gain.get_input_port())
+    return gain.get_output_port()
+
+
+@dc.dataclass
+class EstimationRun:
+    """Estimator outputs on the sensor sample times ``t`` (row k: estimate for sample k)."""
+
+    t: np.ndarray
+    outputs: dict[str, np.ndarray]
+    latency_ticks: dict[str, int]
+    #: The simulation log (simulation source only).
+    log: Optional[Log] = None
+
+
+def run_estimation(diagram: Diagram, handles: EstimationHandles, *, num_samples: int,
+                   progress: Optional[Callable[[float, float], None]] = None
+                   ) -> EstimationRun:
+    """Runs ``diagram`` over ``num_samples`` sensor samples (plus the pipeline latency) and
+    returns the outputs aligned to the samples."""
+    h = handles.time_step
+    estimator = handles.estimator
+    extra = max(estimator.latency_ticks.values())
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    if handles.source == "sim":
+        from drake_jointest.simulation import SetInitialState
+
+        SetInitialState(diagram, context, handles.simulation)
+    simulator.Initialize()
+    first = handles.first_sample
+    if first is None:
+        first = {name: port.Eval(estimator_root_port_context(port, context))
+                 for name, port in estimator._inputs.items()}
+    estimator.warm_start(context, first)
+    t_end = (num_samples - 1 + extra) * h
+    chunks = 20 if progress is not None else 1
+    for i in range(1, chunks + 1):
+        simulator.AdvanceTo(t_end * i / chunks + 1e-9 * h)
+        if progress is not None:
+            progress(min(context.get_time(), t_end), t_end)
+    outputs = {}
+    t = None
+    for name, sink in handles.loggers.items():
+        data = sink.FindLog(context)
+        times = data.sample_times()
+        values = data.data().T
+        lag = estimator.latency_ticks[name]
+        if values.shape[0] < num_samples + lag:
+            raise RuntimeError(f"estimator output {name!r} has {values.shape[0]} samples, "
+                               f"expected {num_samples + lag}")
+        outputs[name] = values[lag:lag + num_samples].copy()
+        if t is None:
+            t = times[:num_samples].copy()
+    sim_log = None
+    if handles.source == "sim":
+        from drake_jointest.simulation import collect_log
+
+        sim_log = collect_log(handles.simulation, context, num_samples=num_samples)
+    return EstimationRun(t=t, outputs=outputs, latency_ticks=dict(estimator.latency_ticks),
+                         log=sim_log)
+
+
+def estimator_root_port_context(port: OutputPort, root_context: Context) -> Context:
+    """The subsystem context in ``root_context`` that ``port`` must be evaluated in."""
+    return port.get_system().GetMyContextFromRoot(root_context)
+
+
+def estimate_from_log(log: Log, config: EstimatorConfig, *, prefilter: bool = True,
+                      progress: Optional[Callable[[float, float], None]] = None
+                      ) -> EstimationRun:
+    """Replays ``log`` through the causal estimator; row k of each output is for sample k."""
+    diagram, handles = MakeEstimationDiagram(config=config, source="log", log=log,
+                                             prefilter=prefilter)
+    run = run_estimation(diagram, handles, num_samples=log.t.shape[0], progress=progress)
+    run.t = log.t.copy()
+    return run
+
+
+def simulate_with_estimator(scenario: Scenario, config: EstimatorConfig, *,
+                            prefilter: bool = True,
+                            progress: Optional[Callable[[float, float], None]] = None
+                            ) -> EstimationRun:
+    """Simulates ``scenario`` with the estimator running live next to the robot."""
+    diagram, handles = MakeEstimationDiagram(config=config, source="sim", scenario=scenario,
+                                             prefilter=prefilter)
+    h = handles.time_step
+    num_samples = int(math.floor(scenario.end_time / h + 1e-9)) + 1
+    return run_estimation(diagram, handles, num_samples=num_samples, progress=progress)

@@ -1,0 +1,165 @@
+"""Every estimator of Chen & Tomizuka (2014) §V-B on one sensor log.
+
+``Motor``       N⁻¹ q_m, differentiated (no model, no accelerometer);
+``InvKine``     the stage outputs q̂_l°, q̂̇_l°, q̂̈_l of the online (100 Hz pre-filtered) run;
+``KKF-Online``  the causal diagram: adaptive KKF bank (eq. 19, 24-25) after the same stages;
+``KKF-Offline`` 30 Hz zero-phase pre-filter on f_a and q̂_l°, the IDK on the filtered signals,
+                then the RTS smoother inside EM (eq. 19-23);
+and the ``-Unc`` variants, whose estimator uses 2x the nominal K_J and D_J (§V-E).
+
+The causal stages always run through the Drake diagram of :mod:`drake_jointest.diagrams`, so
+an estimate from a log equals the one computed live next to the simulated robot.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+from collections.abc import Sequence
+from typing import Callable, Optional
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput
+
+from drake_jointest.diagrams import EstimationRun, estimate_from_log
+from drake_jointest.estimator import (AddLoadSideEstimator, EstimatorConfig,  # noqa: F401
+                                      LoadSideEstimator)
+from drake_jointest.estimators.baselines import motor_baseline
+from drake_jointest.estimators.conditioning import zero_phase_lowpass
+from drake_jointest.estimators.idk import AddInverseDifferentialKinematics
+from drake_jointest.estimators.kkf_batch import EmResult, em_fit
+from drake_jointest.evaluation import MethodEstimates
+from drake_jointest.logs.format import Log
+from drake_jointest.logs.playback import AddLogPlayback
+from drake_jointest.validation import ConfigError, DataError
+
+BASE_METHODS = ("Motor", "InvKine", "KKF-Online", "KKF-Offline")
+UNCERTAIN_METHODS = ("InvKine-Unc", "KKF-Online-Unc", "KKF-Offline-Unc")
+ALL_METHODS = BASE_METHODS + UNCERTAIN_METHODS
+
+
+@dc.dataclass
+class OfflineResult:
+    """What the KKF-Offline path computed (kept for diagnostics and figures)."""
+
+    y: np.ndarray           # (T, n) zero-phase filtered q̂_l°
+    u: np.ndarray           # (T, n) q̂̈_l from the IDK on the filtered signals
+    em: EmResult
+
+
+@dc.dataclass
+class EstimationResult:
+    """Estimates per method on the log's sample times, plus the raw runs."""
+
+    estimates: MethodEstimates
+    online: dict[str, EstimationRun] = dc.field(default_factory=dict)   # "" or "-Unc"
+    offline: dict[str, OfflineResult] = dc.field(default_factory=dict)  # "" or "-Unc"
+
+
+def _gear_ratio(config: EstimatorConfig) -> np.ndarray:
+    return np.asarray(config.rough.nominal_drives().gear_ratio, dtype=float)
+
+
+def run_idk_on_arrays(*, t: np.ndarray, q_rough: np.ndarray, v_rough: np.ndarray,
+                      ee_accel: np.ndarray, config: EstimatorConfig) -> np.ndarray:
+    """The IDK stage (eq. 12-16) on already aligned arrays, through its LeafSystem.
+
+    All three inputs are sample-aligned, so no alignment delay is needed; the output row
+    k + 1 of the stage's log is the estimate for sample k.
+    """
+    channels = {"q_rough": q_rough, "v_rough": v_rough, "ee_accel": ee_accel}
+    log = Log(t=np.asarray(t, float), channels=channels, meta={})
+    h = float(log.sample_period)
+    builder = DiagramBuilder()
+    playback = AddLogPlayback(builder, log=log, period=h, name="offline_playback")
+    idk = AddInverseDifferentialKinematics(builder, config=config.idk, time_step=h,
+                                           name="offline_idk")
+    for name in channels:
+        builder.Connect(playback.GetOutputPort(name), idk.GetInputPort(name))
+    sink = LogVectorOutput(idk.GetOutputPort("a_estimate"), builder, publish_period=h)
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    simulator.Initialize()
+    T = log.t.shape[0]
+    simulator.AdvanceTo(T * h + 1e-9 * h)
+    data = sink.FindLog(simulator.get_context()).data().T
+    return data[1:T + 1].copy()
+
+
+def kkf_offline(log: Log, config: EstimatorConfig, *, q_rough: np.ndarray
+                ) -> OfflineResult:
+    """KKF-Offline (§V-B 1): zero-phase pre-filter, IDK, then EM + RTS smoother."""
+    h = float(log.sample_period)
+    rate = 1.0 / h
+    f = config.offline_prefilter
+
+    def prefilter(x: np.ndarray) -> np.ndarray:
+        if f.cutoff_hz <= 0.0:
+            return np.asarray(x, float).copy()
+        return zero_phase_lowpass(x, cutoff_hz=f.cutoff_hz, sample_rate_hz=rate,
+                                  order=f.order)
+
+    y = prefilter(q_rough)
+    accel = prefilter(log.channel("ee_accel"))
+    # Euler differentiation of q̂_l° (§II-A), started at rest (Remark 1).
+    v = np.vstack([np.zeros((1, y.shape[1])), np.diff(y, axis=0) / h])
+    u = run_idk_on_arrays(t=log.t, q_rough=y, v_rough=v, ee_accel=accel, config=config)
+    static_samples = max(10, int(round(config.kkf.static_duration_s / h)))
+    result = em_fit(y, u, h, max_iterations=config.em.max_iterations,
+                    tolerance=config.em.tolerance, diagonal_q=config.em.diagonal_q,
+                    static_samples=min(static_samples, y.shape[0]))
+    if result.status in ("non_finite", "likelihood_decreased"):
+        # em_fit returns the last good iterate; say so rather than hide it.
+        import warnings
+
+        warnings.warn(f"KKF-Offline EM stopped early ({result.status}) after "
+                      f"{result.iterations} iterations; the last good iterate is used")
+    return OfflineResult(y=y, u=u, em=result)
+
+
+def estimate_methods(log: Log, config: EstimatorConfig | None = None, *,
+                     methods: Sequence[str] = BASE_METHODS,
+                     progress: Optional[Callable[[str], None]] = None) -> EstimationResult:
+    """Runs ``methods`` (names of :data:`ALL_METHODS`) on ``log``; estimates on ``log.t``."""
+    config = EstimatorConfig() if config is None else config
+    config.validate("estimator")
+    unknown = [m for m in methods if m not in ALL_METHODS]
+    if unknown:
+        raise ConfigError(f"unknown methods {unknown}; choose from {list(ALL_METHODS)}")
+    for name in ("motor_position", "motor_torque", "ee_accel"):
+        log.channel(name)
+    if log.t.shape[0] < 3:
+        raise DataError(f"the log has {log.t.shape[0]} samples; the estimators need >= 3")
+    say = progress or (lambda message: None)
+    estimates = MethodEstimates(t=log.t.copy())
+    result = EstimationResult(estimates=estimates)
+    if "Motor" in methods:
+        say("Motor")
+        b = motor_baseline(t=log.t, motor_position=log.channel("motor_position"),
+                           gear_ratio=_gear_ratio(config))
+        estimates.add("Motor", q=b.q, v=b.v, a=b.a)
+    for suffix, cfg in (("", config), ("-Unc", None)):
+        wanted = [m for m in ("InvKine", "KKF-Online", "KKF-Offline") if m + suffix in methods]
+        if not wanted:
+            continue
+        cfg = config.uncertain() if suffix else config
+        if "InvKine" in wanted or "KKF-Online" in wanted:
+            say(f"online estimator{suffix}")
+            run = estimate_from_log(log, cfg, prefilter=True)
+            result.online[suffix] = run
+            o = run.outputs
+            if "InvKine" in wanted:
+                estimates.add("InvKine" + suffix, q=o["q_rough"], v=o["v_rough"],
+                              a=o["a_estimate"])
+            if "KKF-Online" in wanted:
+                estimates.add("KKF-Online" + suffix, q=o["q_estimate"], v=o["v_estimate"],
+                              a=o["a_estimate"])
+        if "KKF-Offline" in wanted:
+            say(f"offline smoother + EM{suffix}")
+            raw = estimate_from_log(log, cfg, prefilter=False)
+            offline = kkf_offline(log, cfg, q_rough=raw.outputs["q_rough"])
+            result.offline[suffix] = offline
+            xs = offline.em.x_smooth
+            estimates.add("KKF-Offline" + suffix, q=xs[:, :, 0], v=xs[:, :, 1], a=offline.u)
+    return result

@@ -87,9 +87,28 @@ def run_idk_on_arrays(*, t: np.ndarray, q_rough: np.ndarray, v_rough: np.ndarray
     return data[1:T + 1].copy()
 
 
-def kkf_offline(log: Log, config: EstimatorConfig, *, q_rough: np.ndarray
-                ) -> OfflineResult:
-    """KKF-Offline (§V-B 1): zero-phase pre-filter, IDK, then EM + RTS smoother."""
+def interpolate_missing(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(``x`` with non-finite rows linearly interpolated from their finite neighbours, the
+    mask of those rows): a zero-phase filter needs every sample."""
+    x = np.array(x, dtype=float)
+    missing = ~np.isfinite(x).all(axis=1)
+    if missing.all():
+        raise DataError("a channel has no finite sample")
+    if missing.any():
+        k = np.arange(x.shape[0])
+        for j in range(x.shape[1]):
+            x[missing, j] = np.interp(k[missing], k[~missing], x[~missing, j])
+    return x, missing
+
+
+def kkf_offline(log: Log, config: EstimatorConfig, *, q_rough: np.ndarray,
+                rough_valid: np.ndarray | None = None) -> OfflineResult:
+    """KKF-Offline (§V-B 1): zero-phase pre-filter, IDK, then EM + RTS smoother.
+
+    Missing samples (non-finite accelerometer rows, rough estimates the causal stage held)
+    are interpolated for the filter only: the EM masks those measurements and treats those
+    inputs as missing (prediction with inflated covariance).
+    """
     h = float(log.sample_period)
     rate = 1.0 / h
     f = config.offline_prefilter
@@ -100,13 +119,21 @@ def kkf_offline(log: Log, config: EstimatorConfig, *, q_rough: np.ndarray
         return zero_phase_lowpass(x, cutoff_hz=f.cutoff_hz, sample_rate_hz=rate,
                                   order=f.order)
 
-    y = prefilter(q_rough)
-    accel = prefilter(log.channel("ee_accel"))
+    y_missing = (np.zeros(q_rough.shape[0], bool) if rough_valid is None
+                 else np.asarray(rough_valid).reshape(-1) < 0.5)
+    q_rough = np.array(q_rough, dtype=float)
+    q_rough[y_missing] = np.nan
+    y = prefilter(interpolate_missing(q_rough)[0])
+    accel_filled, accel_missing = interpolate_missing(log.channel("ee_accel"))
+    accel = prefilter(accel_filled)
     # Euler differentiation of q̂_l° (§II-A), started at rest (Remark 1).
     v = np.vstack([np.zeros((1, y.shape[1])), np.diff(y, axis=0) / h])
     u = run_idk_on_arrays(t=log.t, q_rough=y, v_rough=v, ee_accel=accel, config=config)
+    u_em = u.copy()
+    u_em[accel_missing] = np.nan  # a missing input: em_fit predicts with inflated covariance
     static_samples = max(10, int(round(config.kkf.static_duration_s / h)))
-    result = em_fit(y, u, h, max_iterations=config.em.max_iterations,
+    mask = np.repeat(y_missing[:, None], y.shape[1], axis=1) if y_missing.any() else None
+    result = em_fit(y, u_em, h, mask=mask, max_iterations=config.em.max_iterations,
                     tolerance=config.em.tolerance, diagonal_q=config.em.diagonal_q,
                     static_samples=min(static_samples, y.shape[0]))
     if result.status in ("non_finite", "likelihood_decreased"):
@@ -116,6 +143,35 @@ def kkf_offline(log: Log, config: EstimatorConfig, *, q_rough: np.ndarray
         warnings.warn(f"KKF-Offline EM stopped early ({result.status}) after "
                       f"{result.iterations} iterations; the last good iterate is used")
     return OfflineResult(y=y, u=u, em=result)
+
+
+def parse_methods(text: str) -> list[str]:
+    """Methods from a comma-separated list; ConfigError naming an unknown one."""
+    methods = [m.strip() for m in text.split(",") if m.strip()]
+    unknown = [m for m in methods if m not in ALL_METHODS]
+    if unknown or not methods:
+        raise ConfigError(f"unknown methods {unknown or [text]}; choose from "
+                          f"{list(ALL_METHODS)}")
+    return methods
+
+
+def hold_nonfinite(x: np.ndarray) -> np.ndarray:
+    """``x`` with every non-finite sample replaced by the last finite one before it (what a
+    sampled sensor's hold shows); leading non-finite samples take the first finite one."""
+    x = np.array(x, dtype=float)
+    for j in range(x.shape[1]):
+        col = x[:, j]
+        ok = np.isfinite(col)
+        if ok.all():
+            continue
+        if not ok.any():
+            raise DataError(f"channel column {j} has no finite sample")
+        idx = np.where(ok, np.arange(col.size), 0)
+        np.maximum.accumulate(idx, out=idx)
+        first = int(np.flatnonzero(ok)[0])
+        idx[:first] = first
+        x[:, j] = col[idx]
+    return x
 
 
 def estimate_methods(log: Log, config: EstimatorConfig | None = None, *,
@@ -136,7 +192,7 @@ def estimate_methods(log: Log, config: EstimatorConfig | None = None, *,
     result = EstimationResult(estimates=estimates)
     if "Motor" in methods:
         say("Motor")
-        b = motor_baseline(t=log.t, motor_position=log.channel("motor_position"),
+        b = motor_baseline(t=log.t, motor_position=hold_nonfinite(log.channel("motor_position")),
                            gear_ratio=_gear_ratio(config))
         estimates.add("Motor", q=b.q, v=b.v, a=b.a)
     for suffix, cfg in (("", config), ("-Unc", None)):
@@ -158,7 +214,8 @@ def estimate_methods(log: Log, config: EstimatorConfig | None = None, *,
         if "KKF-Offline" in wanted:
             say(f"offline smoother + EM{suffix}")
             raw = estimate_from_log(log, cfg, prefilter=False)
-            offline = kkf_offline(log, cfg, q_rough=raw.outputs["q_rough"])
+            offline = kkf_offline(log, cfg, q_rough=raw.outputs["q_rough"],
+                                  rough_valid=raw.outputs["rough_valid"])
             result.offline[suffix] = offline
             xs = offline.em.x_smooth
             estimates.add("KKF-Offline" + suffix, q=xs[:, :, 0], v=xs[:, :, 1], a=offline.u)

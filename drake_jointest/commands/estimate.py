@@ -1,0 +1,73 @@
+"""``drake-jointest estimate``: run the estimators on a sensor log, write every estimate.
+
+The causal stages run through the same Drake diagram as next to the simulated robot (a
+LogPlayback exports the sensor-bus ports), then the offline smoother/EM runs on their outputs.
+The log is validated first (channels, shapes, timestamps, rate); gaps and non-finite samples
+are refused unless allowed, and then recorded in the output's metadata.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from drake_jointest.estimation import BASE_METHODS
+
+    parser.add_argument("--log", required=True, metavar="LOG.npz", help="sensor log")
+    parser.add_argument("--config", default=None, metavar="EST.yaml",
+                        help="estimator configuration (default: the paper's §V-B settings)")
+    parser.add_argument("--methods", default=",".join(BASE_METHODS),
+                        help="comma-separated methods (default: %(default)s; add the -Unc "
+                             "variants by name)")
+    parser.add_argument("--out", required=True, metavar="EST.npz", help="estimates file")
+    parser.add_argument("--force", action="store_true", help="overwrite an existing --out")
+    parser.add_argument("--rate", type=float, default=None, metavar="HZ",
+                        help="expected sampling rate; a log at another rate is refused")
+    parser.add_argument("--allow-gaps", action="store_true",
+                        help="accept gaps in the timestamps (held over by the playback)")
+    parser.add_argument("--allow-nonfinite", action="store_true",
+                        help="accept isolated non-finite samples (estimators skip them)")
+    parser.add_argument("--quiet", action="store_true")
+
+
+def run(args: argparse.Namespace) -> int:
+    from drake_jointest.config import load_config
+    from drake_jointest.estimation import estimate_methods, parse_methods
+    from drake_jointest.estimator import EstimatorConfig
+    from drake_jointest.fileio import check_output_file
+    from drake_jointest.logs.format import load_log
+    from drake_jointest.results import save_estimates
+    from drake_jointest.validation import ConfigError
+
+    if not str(args.out).endswith(".npz"):
+        raise ConfigError(f"--out must name a .npz file, got {args.out!r}")
+    methods = parse_methods(args.methods)
+    config = (load_config(EstimatorConfig, filename=args.config) if args.config
+              else EstimatorConfig())
+    check_output_file(args.out, force=args.force)
+    required = ["motor_position", "motor_torque", "ee_accel"]
+    if config.rough.use_desired_acceleration:
+        required.append("a_motor_desired")
+    log = load_log(args.log, required=required, expected_rate_hz=args.rate,
+                   allow_gaps=args.allow_gaps, allow_nonfinite=args.allow_nonfinite)
+    model = log.meta.get("model")
+    if model and model != config.model:
+        if args.config:
+            raise ConfigError(f"the log is of model {model!r} but the config's model is "
+                              f"{config.model!r}")
+        config = config.with_model(model)
+    say = (lambda m: None) if args.quiet else (
+        lambda m: print(f"[estimate] {m}", file=sys.stderr, flush=True))
+    result = estimate_methods(log, config, methods=methods, progress=say)
+    report = log.report.summary() if log.report is not None else ""
+    save_estimates(args.out, result.estimates, force=args.force,
+                   meta={"config": config, "log": str(args.log), "log_report": report,
+                         "em": {k or "nominal": {"iterations": r.em.iterations,
+                                                 "status": r.em.status,
+                                                 "masked_samples": r.em.num_masked}
+                                for k, r in result.offline.items()}})
+    if not args.quiet:
+        print(f"wrote {args.out}: {', '.join(result.estimates.names)}", file=sys.stderr)
+    return 0

@@ -1,0 +1,89 @@
+"""The estimators of Chen & Tomizuka (2014) §V on the simulated square path (Table I, Fig. 5-6).
+
+The relations the paper reports, checked on our simulation of the robot (issue numbers in the
+tracker: 3, 4, 7). Joint-space comparisons are made on the joints whose elastic deflection the
+motor side misses by more than the rough estimate's own noise floor (J1-J4 here: the wrist
+joints J5, J6 carry almost no load with the tool hanging down, so N⁻¹q_m is already within
+~10 µrad there; see the closing note of issue 7).
+"""
+
+import numpy as np
+import pytest
+
+from drake_jointest.diagrams import estimate_from_log
+from drake_jointest.estimator import EstimatorConfig
+from drake_jointest.report import stop_window
+
+LOADED_JOINTS = [0, 1, 2, 3]
+
+
+def test_estimates_are_finite_and_on_the_log_time_grid(square_path_log, square_path_estimates):
+    est = square_path_estimates.estimates
+    assert np.array_equal(est.t, square_path_log.t)
+    for name in est:
+        e = est[name]
+        for x in (e.q, e.v, e.a):
+            assert x.shape == square_path_log.channel("q_load").shape
+            assert np.isfinite(x).all(), name
+
+
+def test_table_one_relations(square_path_report):
+    """Issue 7: KKF-Offline <= 0.5x Motor and KKF-Online <= 0.7x Motor on TCP position,
+    velocity and acceleration when coming to a stop; KKF-Offline better than InvKine in
+    velocity and acceleration; every -Unc KKF better than Motor in position and velocity."""
+    tcp = square_path_report["tcp_rms"]
+    motor = tcp["Motor"]
+    for q in ("pos_mm", "vel_mm_s", "acc_mm_s2"):
+        assert tcp["KKF-Offline"][q] <= 0.5 * motor[q], q
+        assert tcp["KKF-Online"][q] <= 0.7 * motor[q], q
+    for q in ("vel_mm_s", "acc_mm_s2"):
+        assert tcp["KKF-Offline"][q] < tcp["InvKine"][q], q
+    for name in ("KKF-Offline-Unc", "KKF-Online-Unc"):
+        for q in ("pos_mm", "vel_mm_s"):
+            assert tcp[name][q] < motor[q], (name, q)
+
+
+def test_invkine_removes_the_gravity_offset_of_motor(square_path_report):
+    """Issue 3 / Fig. 5: on the gravity-loaded joints (J2, J3 here; J5 carries no gravity
+    load with the tool hanging down) InvKine's position error is below Motor's offset."""
+    joint = square_path_report["joint_rms"]
+    for j in (1, 2):
+        assert joint["InvKine"]["pos_rad"][j] < 0.5 * joint["Motor"]["pos_rad"][j], j
+
+
+def test_kkf_offline_beats_invkine_and_motor_in_joint_space(square_path_report):
+    """Issue 4 / Fig. 5-6: KKF-Offline's position, velocity and acceleration errors are below
+    InvKine's and Motor's on the joints whose deflection matters."""
+    joint = square_path_report["joint_rms"]
+    for key in ("pos_rad", "vel_rad_s", "acc_rad_s2"):
+        for j in LOADED_JOINTS:
+            off = joint["KKF-Offline"][key][j]
+            assert off < joint["InvKine"][key][j], (key, j)
+            assert off < joint["Motor"][key][j], (key, j)
+
+
+def test_outputs_are_aligned_with_the_samples(square_path_log):
+    """Each output is shifted back by its latency: the rough estimate fits the truth best
+    with no further shift (a one-sample misalignment would show as a larger error)."""
+    run = estimate_from_log(square_path_log, EstimatorConfig(), prefilter=False)
+    truth = square_path_log.channel("q_load")
+    est = run.outputs["q_rough"]
+    moving = slice(600, None)
+
+    def rms(shift):
+        if shift >= 0:
+            e = est[shift:] - truth[:truth.shape[0] - shift]
+        else:
+            e = est[:shift] - truth[-shift:]
+        return np.sqrt(np.mean(e[moving] ** 2))
+
+    assert rms(0) < rms(1) and rms(0) < rms(-1)
+
+
+def test_stop_window_starts_with_the_last_motion(square_path_log):
+    t0, t1 = stop_window(square_path_log)
+    assert t1 == pytest.approx(square_path_log.t[-1])
+    v = np.linalg.norm(square_path_log.channel("v_desired"), axis=1)
+    k0 = np.searchsorted(square_path_log.t, t0)
+    assert v[k0 - 1] < 1e-6 and v[k0 + 5] > 1e-6
+    assert not np.any(v[k0 + 5:][np.flatnonzero(v[k0 + 5:] < 1e-6)[0]:] > 1e-6)

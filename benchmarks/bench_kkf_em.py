@@ -93,9 +93,15 @@ def _exponent(sizes, seconds):
     return float(np.polyfit(np.log(sizes), np.log(seconds), 1)[0])
 
 
-def run(quick: bool = False) -> dict:
+def run(quick: bool = False, skip: tuple[str, ...] = ()) -> dict:
+    """The figures; ``skip`` names optional libraries (pykalman, filterpy) not to compare
+    against (missing ones are skipped too, with a note)."""
+    import importlib.util
+
     from drake_jointest.estimators.kkf_batch import rts_smoother
     out: dict = {}
+    skip = set(skip) | {lib for lib in ("pykalman", "filterpy")
+                        if importlib.util.find_spec(lib) is None}
     n, T = 6, PAPER_SAMPLES
     y, u = _data(T, n)
 
@@ -104,22 +110,31 @@ def run(quick: bool = False) -> dict:
     out["em_first_call_compile_s"] = time.perf_counter() - t0
     out["em_50it_6j_5512_s"] = _best(lambda: _em(y, u, 50), 2 if quick else 5)
 
-    pk_iters = 1 if quick else 3
-    pk = _pykalman_em_seconds(y, u, pk_iters)
-    out["pykalman_em_50it_6j_5512_s_scaled"] = pk * n * 50 / pk_iters
-    out["pykalman_scaling_note"] = (f"pykalman timed on 1 joint x {pk_iters} iteration(s), "
-                                    f"scaled linearly to {n} joints x 50 iterations")
-    out["em_speedup_vs_pykalman"] = (out["pykalman_em_50it_6j_5512_s_scaled"]
-                                     / out["em_50it_6j_5512_s"])
+    if "pykalman" in skip:
+        out["pykalman_em_50it_6j_5512_s_scaled"] = out["em_speedup_vs_pykalman"] = None
+        out["pykalman_scaling_note"] = "pykalman not installed: comparison skipped"
+    else:
+        pk_iters = 1 if quick else 3
+        pk = _pykalman_em_seconds(y, u, pk_iters)
+        out["pykalman_em_50it_6j_5512_s_scaled"] = pk * n * 50 / pk_iters
+        out["pykalman_scaling_note"] = (f"pykalman timed on 1 joint x {pk_iters} "
+                                        f"iteration(s), scaled linearly to {n} joints x 50 "
+                                        f"iterations")
+        out["em_speedup_vs_pykalman"] = (out["pykalman_em_50it_6j_5512_s_scaled"]
+                                         / out["em_50it_6j_5512_s"])
 
     x1, P1 = np.zeros(2), np.eye(2)
     Q, R = np.diag([1e-12, 1e-7]), 1e-8
     rts_smoother(y[:20], u[:20], DT, x1, P1, Q, R)
     out["smoother_6j_5512_s"] = _best(lambda: rts_smoother(y, u, DT, x1, P1, Q, R), 5)
-    out["filterpy_smoother_6j_5512_s_scaled"] = _filterpy_smoother_seconds(y, u) * n
-    out["filterpy_scaling_note"] = "filterpy timed on 1 joint, scaled linearly to 6 joints"
-    out["smoother_speedup_vs_filterpy"] = (out["filterpy_smoother_6j_5512_s_scaled"]
-                                           / out["smoother_6j_5512_s"])
+    if "filterpy" in skip:
+        out["filterpy_smoother_6j_5512_s_scaled"] = out["smoother_speedup_vs_filterpy"] = None
+        out["filterpy_scaling_note"] = "filterpy not installed: comparison skipped"
+    else:
+        out["filterpy_smoother_6j_5512_s_scaled"] = _filterpy_smoother_seconds(y, u) * n
+        out["filterpy_scaling_note"] = "filterpy timed on 1 joint, scaled linearly to 6 joints"
+        out["smoother_speedup_vs_filterpy"] = (out["filterpy_smoother_6j_5512_s_scaled"]
+                                               / out["smoother_6j_5512_s"])
 
     steps = 2000 if quick else 20000
     out["kkf_bank_us_per_step_6j_adaptive"] = _bank_us_per_step("adaptive", n, steps)

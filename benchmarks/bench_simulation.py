@@ -2,9 +2,11 @@
 
     python benchmarks/bench_simulation.py [--runs 3] [--profile]
 
-Prints the median over ``--runs`` of (simulated time / wall time) for Simulator.AdvanceTo
-alone, plus the one-off build time (inverse kinematics of the path, diagram construction).
-``--profile`` adds the per-system breakdown (cProfile, top entries by own time).
+Prints, as the median over ``--runs``: the one-off build time (inverse kinematics of the path,
+the controller's reference table, diagram construction), Simulator.AdvanceTo alone (µs per
+step and real-time factor), the log collection (the ground truth's TCP kinematics are
+computed there, once per sample) and the whole ``simulate()`` call. ``--profile`` adds the
+breakdown of AdvanceTo by own time (cProfile, top entries).
 """
 
 from __future__ import annotations
@@ -18,19 +20,29 @@ import time
 from pydrake.systems.analysis import Simulator
 
 from drake_jointest.scenario import default_scenario
-from drake_jointest.simulation import MakeSimulationDiagram, SetInitialState
+from drake_jointest.simulation import MakeSimulationDiagram, SetInitialState, collect_log
 
 
-def run_once(scenario) -> tuple[float, float, Simulator]:
+def run_once(scenario, profiler: cProfile.Profile | None = None) -> dict[str, float]:
+    times = {}
     start = time.perf_counter()
     diagram, handles = MakeSimulationDiagram(scenario)
     simulator = Simulator(diagram)
     SetInitialState(diagram, simulator.get_mutable_context(), handles)
     simulator.Initialize()
-    build = time.perf_counter() - start
+    times["build"] = time.perf_counter() - start
     start = time.perf_counter()
+    if profiler is not None:
+        profiler.enable()
     simulator.AdvanceTo(scenario.end_time)
-    return build, time.perf_counter() - start, simulator
+    if profiler is not None:
+        profiler.disable()
+    times["advance"] = time.perf_counter() - start
+    start = time.perf_counter()
+    collect_log(handles, simulator.get_context())
+    times["collect"] = time.perf_counter() - start
+    times["total"] = times["build"] + times["advance"] + times["collect"]
+    return times
 
 
 def main() -> None:
@@ -39,24 +51,30 @@ def main() -> None:
     parser.add_argument("--profile", action="store_true")
     args = parser.parse_args()
     scenario = default_scenario()
-    builds, walls = [], []
-    for _ in range(args.runs):
-        build, wall, _ = run_once(scenario)
-        builds.append(build)
-        walls.append(wall)
-    wall = statistics.median(walls)
+    runs = [run_once(scenario) for _ in range(args.runs)]
+    median = {key: statistics.median(r[key] for r in runs) for key in runs[0]}
     steps = round(scenario.end_time * scenario.controller.rate_hz)
-    print(f"square path, {scenario.end_time:.3f} s simulated, {steps} steps at "
-          f"{scenario.controller.rate_hz:g} Hz, sensors: encoders, torque, ee_accel")
-    print(f"build (IK + diagram): {statistics.median(builds):.3f} s")
-    print(f"AdvanceTo: {wall:.3f} s median of {args.runs}  ->  real-time factor "
-          f"{scenario.end_time / wall:.1f}x  ({1e6 * wall / steps:.0f} us per step)")
+    T = scenario.end_time
+    sensors = ["encoders", "torque"] + (["ee_accel"] if scenario.sensors.ee_accel.enabled
+                                        else [])
+    sensors += [f"{len(scenario.sensors.link_imus.imus)} link IMUs"] * bool(
+        scenario.sensors.link_imus.imus)
+    print(f"square path, {T:.3f} s simulated, {steps} steps at "
+          f"{scenario.controller.rate_hz:g} Hz, sensors: {', '.join(sensors)}; "
+          f"median of {args.runs} runs")
+    print(f"build (IK + reference table + diagram): {median['build']:.3f} s")
+    best = min(r["advance"] for r in runs)
+    print(f"AdvanceTo:   {median['advance']:.3f} s  ->  real-time factor "
+          f"{T / median['advance']:.1f}x  ({1e6 * median['advance'] / steps:.0f} us per step; "
+          f"best run {T / best:.1f}x, {1e6 * best / steps:.0f} us per step)")
+    print(f"collect_log: {median['collect']:.3f} s  (ground-truth TCP kinematics per sample)")
+    print(f"simulate() total: {median['total']:.3f} s  ->  real-time factor "
+          f"{T / median['total']:.1f}x  (stepping + collection only: "
+          f"{T / (median['advance'] + median['collect']):.1f}x)")
     if args.profile:
         profiler = cProfile.Profile()
-        profiler.enable()
-        run_once(scenario)
-        profiler.disable()
-        pstats.Stats(profiler).sort_stats("tottime").print_stats(12)
+        run_once(scenario, profiler)
+        pstats.Stats(profiler).sort_stats("tottime").print_stats(14)
 
 
 if __name__ == "__main__":

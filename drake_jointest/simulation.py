@@ -20,7 +20,7 @@ from typing import Callable, Optional
 import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder, OutputPort
-from pydrake.systems.primitives import LogVectorOutput, MatrixGain, VectorLogSink
+from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
 from drake_jointest.config import dump_config
 from drake_jointest.control.controller import AddMotorSideController, MotorSideController
@@ -43,7 +43,7 @@ EXTRA_UNITS = {"q_desired": "rad", "v_desired": "rad/s", "a_desired": "rad/s^2",
 
 @dc.dataclass
 class SimulationHandles:
-    """What :func:`MakeSimulationDiagram` built (all systems belong to the diagram)."""
+    """What :func:`AddSimulatedCell` built (all systems belong to the diagram)."""
 
     scenario: Scenario
     rigid: RigidRobot
@@ -52,38 +52,32 @@ class SimulationHandles:
     trajectory_source: JointTrajectorySource
     controller: MotorSideController
     sensors: SensorBus
-    #: channel name -> its log sink (one sample per ``log_period``).
+    #: logged channel name -> its log sink (one sample per ``log_period``). The ground truth
+    #: is logged as the truth sampler's raw plant sample (``truth_logger``) and mapped to its
+    #: channels by :func:`collect_log`.
     loggers: dict[str, VectorLogSink]
+    #: The sink of ``robot.truth``'s ``sample`` port ([q; v; v̇] of the plant).
+    truth_logger: VectorLogSink
     #: channel name -> sampling rate of the underlying signal [Hz].
     rates: dict[str, float]
     log_period: float
 
 
-def _log(builder: DiagramBuilder, loggers: dict, name: str, port: OutputPort,
-         period: float) -> None:
+def _log(builder: DiagramBuilder, name: str, port: OutputPort, period: float
+         ) -> VectorLogSink:
     sink = LogVectorOutput(port, builder, publish_period=period)
     sink.set_name(f"log_{name}")
-    loggers[name] = sink
+    return sink
 
 
-def AddMotorAngles(builder: DiagramBuilder, *, robot: ElasticRobot,
-                   name: str = "motor_angles") -> OutputPort:
-    """q_m = N θ straight from the plant state (a stateless gain), for the encoders.
+def AddSimulatedCell(builder: DiagramBuilder, scenario: Scenario) -> SimulationHandles:
+    """Adds the closed-loop robot cell of ``scenario`` (trajectory, controller, elastic robot,
+    sensors, log sinks) to ``builder`` and returns its handles; the sensor bus ports are
+    ``handles.sensors.ports``.
 
-    ``robot.q_motor`` is the ground-truth sampler's output, one tick behind the plant output
-    that Drake's accelerometer reads; encoders fed from it would lag the accelerometer by
-    one sample. Through this gain every sensor samples the same plant state.
-    """
-    c = robot.coordinates
-    S = np.zeros((c.num_joints, 2 * c.num_positions))
-    S[np.arange(c.num_joints), c.motor_index] = c.gear_ratio
-    gain = builder.AddNamedSystem(name, MatrixGain(S))
-    builder.Connect(robot.plant.get_state_output_port(), gain.get_input_port())
-    return gain.get_output_port()
-
-
-def MakeSimulationDiagram(scenario: Scenario) -> tuple[Diagram, SimulationHandles]:
-    """Builds the closed-loop simulation of ``scenario``.
+    The controller precomputes its reference and feed-forward over the trajectory (it is known
+    in advance; see MotorSideController) and reads the encoders; the encoders sample
+    ``robot.motor_angle``, the plant state that Drake's accelerometer reads at the same tick.
 
     Raises ConfigError (naming the field) for invalid values, an unreachable path or a path
     outside the joint limits, before anything is simulated.
@@ -93,17 +87,14 @@ def MakeSimulationDiagram(scenario: Scenario) -> tuple[Diagram, SimulationHandle
     h = 1.0 / scenario.controller.rate_hz
     trajectory = MakeSquarePathTrajectory(scenario.trajectory, robot=rigid, time_step=h)
 
-    builder = DiagramBuilder()
     robot = AddElasticRobot(builder, config=scenario.robot, name="robot")
     source = AddJointTrajectorySource(builder, trajectory=trajectory, name="trajectory")
     controller = AddMotorSideController(builder, robot=rigid, drives=scenario.nominal_drives,
                                         config=scenario.controller, q_nominal=trajectory.q[0],
-                                        name="controller")
+                                        trajectory=trajectory, name="controller")
     torque = controller.GetOutputPort("motor_torque")
     sensors = AddSensors(builder, plant=robot.plant, config=scenario.sensors_seeded,
-                         q_motor=AddMotorAngles(builder, robot=robot), motor_torque=torque)
-    for name in ("q_desired", "v_desired", "a_desired"):
-        builder.Connect(source.GetOutputPort(name), controller.GetInputPort(name))
+                         q_motor=robot.motor_angle, motor_torque=torque)
     builder.Connect(sensors.ports["motor_position"], controller.GetInputPort("motor_position"))
     builder.Connect(torque, robot.motor_torque_input)
 
@@ -114,63 +105,70 @@ def MakeSimulationDiagram(scenario: Scenario) -> tuple[Diagram, SimulationHandle
                     "ee_accel": s.ee_accel.rate_hz, "link_gyro": s.link_imus.rate_hz,
                     "link_accel": s.link_imus.rate_hz}
     for name, port in sensors.ports.items():
-        _log(builder, loggers, name, port, h)
+        loggers[name] = _log(builder, name, port, h)
         rates[name] = sensor_rates[name]
+    truth_logger = _log(builder, "truth_sample", robot.truth.GetOutputPort("sample"), h)
     for name in GROUND_TRUTH_PORTS:
-        _log(builder, loggers, name, getattr(robot, name), h)
         rates[name] = 1.0 / scenario.robot.time_step
     for name in ("q_desired", "v_desired", "a_desired"):
-        _log(builder, loggers, name, source.GetOutputPort(name), h)
+        loggers[name] = _log(builder, name, source.GetOutputPort(name), h)
         rates[name] = scenario.controller.rate_hz
-    _log(builder, loggers, "motor_torque_command", torque, h)
+    loggers["motor_torque_command"] = _log(builder, "motor_torque_command", torque, h)
     for name in ("q_motor_desired", "v_motor_desired", "a_motor_desired",
                  "motor_torque_command"):
         rates[name] = scenario.controller.rate_hz
-
-    diagram = builder.Build()
-    diagram.set_name("simulation")
-    handles = SimulationHandles(
+    return SimulationHandles(
         scenario=scenario, rigid=rigid, trajectory=trajectory, robot=robot,
         trajectory_source=source, controller=controller, sensors=sensors, loggers=loggers,
-        rates=rates, log_period=h)
+        truth_logger=truth_logger, rates=rates, log_period=h)
+
+
+def MakeSimulationDiagram(scenario: Scenario) -> tuple[Diagram, SimulationHandles]:
+    """Builds the closed-loop simulation of ``scenario`` (see :func:`AddSimulatedCell`)."""
+    builder = DiagramBuilder()
+    handles = AddSimulatedCell(builder, scenario)
+    diagram = builder.Build()
+    diagram.set_name("simulation")
     return diagram, handles
 
 
 def SetInitialState(diagram: Diagram, context: Context, handles: SimulationHandles) -> None:
-    """Puts the robot at rest in static equilibrium at the trajectory's first sample."""
+    """Puts the robot at rest in static equilibrium at the trajectory's first sample (call it
+    before ``Simulator.Initialize``, whose initialization events sample this state)."""
     robot = handles.robot
     q_l = handles.trajectory.q[0]
     q_m, _ = robot.static_equilibrium(q_l)
     robot.set_state(robot.plant.GetMyMutableContextFromRoot(context), q_load=q_l, q_motor=q_m)
-    # The ground-truth sampler holds zeros until its first tick; sample it now so that the
-    # sensors' initialization samples (and the controller's first read) see the true state.
-    truth = robot.truth
-    truth_context = truth.GetMyMutableContextFromRoot(context)
-    truth_context.SetDiscreteState(truth.EvalUniquePeriodicDiscreteUpdate(truth_context))
 
 
-def _collect(handles: SimulationHandles, context: Context) -> Log:
-    """The log sinks' data as a Log on the common sample times."""
-    data = {name: sink.FindLog(context) for name, sink in handles.loggers.items()}
-    first = next(iter(data.values()))
-    t = first.sample_times().copy()
-    channels: dict[str, np.ndarray] = {}
+def collect_log(handles: SimulationHandles, context: Context, *,
+                num_samples: Optional[int] = None) -> Log:
+    """The log sinks' data as a Log on the common sample times (the first ``num_samples``
+    samples, or all)."""
+    sinks = {**handles.loggers, "": handles.truth_logger}
+    data = {name: sink.FindLog(context) for name, sink in sinks.items()}
+    t = data[""].sample_times()
+    T = t.size if num_samples is None else int(num_samples)
+    if not 0 < T <= t.size:
+        raise ValueError(f"num_samples = {num_samples!r} must lie in [1, {t.size}]")
     for name, log in data.items():
         if log.num_samples() != t.size or not np.array_equal(log.sample_times(), t):
-            raise RuntimeError(f"log sink {name!r} is not aligned with the others")
-        channels[name] = log.data().T.copy()
-    # The controller's motor reference for each desired sample (its motor_reference state
-    # holds it one tick later): θ_d, N q̇_d, N q̈_d (q̈_md of eq. 3).
+            raise RuntimeError(f"log sink {name or 'truth_sample'!r} is not aligned with "
+                               f"the others")
+    channels = {name: log.data()[:, :T].T.copy() for name, log in data.items() if name}
+    # The ground truth: the sampler's own output maps, applied to every logged sample.
+    truth = handles.robot.truth.values(data[""].data()[:, :T].T)
+    channels.update({name: truth[name] for name in GROUND_TRUTH_PORTS})
+    # The controller's motor reference for each desired sample: the desired channel at t_k
+    # holds trajectory sample min(k, last), and so does the controller's table (its
+    # motor_reference state holds it one tick later): θ_d, N q̇_d, N q̈_d (q̈_md of eq. 3).
     n = handles.rigid.num_joints
-    controller = handles.controller
-    motor = np.empty((t.size, 3 * n))
-    for k, (q, v, a) in enumerate(zip(channels["q_desired"], channels["v_desired"],
-                                      channels["a_desired"])):
-        controller.reference(q, v, a)
-        motor[k] = controller.last_reference()
-    channels["q_motor_desired"] = motor[:, :n]
-    channels["v_motor_desired"] = motor[:, n:2 * n]
-    channels["a_motor_desired"] = motor[:, 2 * n:]
+    table = handles.controller.table.motor_reference
+    k = np.minimum(np.rint(t[:T] / handles.log_period).astype(int), len(table) - 1)
+    motor = table[k]
+    channels["q_motor_desired"] = motor[:, :n].copy()
+    channels["v_motor_desired"] = motor[:, n:2 * n].copy()
+    channels["a_motor_desired"] = motor[:, 2 * n:].copy()
     scenario = handles.scenario
     units = {name: {**DEFAULT_UNITS, **EXTRA_UNITS}.get(name, "") for name in channels}
     meta = make_meta(units=units, rates=dict(handles.rates), model=scenario.robot.model,
@@ -179,7 +177,7 @@ def _collect(handles: SimulationHandles, context: Context) -> Log:
                      plant_time_step=scenario.robot.time_step,
                      gear_ratio=list(handles.robot.drives.gear_ratio),
                      joints=[j.name() for j in handles.rigid.joints])
-    return Log(t=t, channels=channels, meta=meta)
+    return Log(t=t[:T].copy(), channels=channels, meta=meta)
 
 
 def simulate(scenario: Scenario, *,
@@ -202,7 +200,7 @@ def simulate(scenario: Scenario, *,
         simulator.AdvanceTo(t_end * i / chunks)
         if progress is not None:
             progress(context.get_time(), t_end)
-    return _collect(handles, context)
+    return collect_log(handles, context)
 
 
 def print_progress(t: float, t_end: float) -> None:

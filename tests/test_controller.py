@@ -175,3 +175,46 @@ def test_bandwidth_too_high_for_the_rotor_is_refused(rigid):
     with pytest.raises(ConfigError, match=r"controller\.bandwidth_hz: joint \d"):
         design_gains(ControllerConfig(bandwidth_hz=[100.0]), robot=rigid,
                      drives=RIGID_DRIVES, q_nominal=np.zeros(6))
+
+
+def test_precomputed_reference_equals_the_input_driven_controller(rigid, trajectory):
+    """With ``trajectory`` the controller looks its reference up by tick; on the elastic plant
+    its torques and motor reference equal those of the controller fed by the trajectory
+    source, bit for bit, and reference_table equals reference() row by row."""
+    drives = load_drive_parameters("fanuc_m16ib20")
+    short = dc.replace(trajectory, t=trajectory.t[:150], q=trajectory.q[:150],
+                       v=trajectory.v[:150], a=trajectory.a[:150])
+    logs = {}
+    for precomputed in (False, True):
+        builder = DiagramBuilder()
+        robot = AddElasticRobot(builder, config=RobotConfig())
+        controller = AddMotorSideController(
+            builder, robot=rigid, drives=drives, config=ControllerConfig(),
+            q_nominal=short.q[0], trajectory=short if precomputed else None)
+        if not precomputed:
+            source = AddJointTrajectorySource(builder, trajectory=short)
+            for name in ("q_desired", "v_desired", "a_desired"):
+                builder.Connect(source.GetOutputPort(name), controller.GetInputPort(name))
+        builder.Connect(robot.motor_angle, controller.GetInputPort("motor_position"))
+        builder.Connect(controller.GetOutputPort("motor_torque"), robot.motor_torque_input)
+        sinks = [LogVectorOutput(controller.GetOutputPort(name), builder, H)
+                 for name in ("motor_torque", "motor_reference")]
+        simulator = Simulator(builder.Build())
+        context = simulator.get_mutable_context()
+        q_m, _ = robot.static_equilibrium(short.q[0])
+        robot.set_state(robot.plant.GetMyMutableContextFromRoot(context), q_load=short.q[0],
+                        q_motor=q_m)
+        simulator.AdvanceTo(0.2)   # beyond the last sample: both hold it
+        logs[precomputed] = [s.FindLog(context).data() for s in sinks]
+        if precomputed:
+            table = controller.table
+    for a, b in zip(logs[False], logs[True]):
+        np.testing.assert_array_equal(a, b)
+    for k in (0, 77, 149):
+        theta_d, tau_ff = controller.reference(short.q[k], short.v[k], short.a[k])
+        np.testing.assert_array_equal(table.feedforward[k], tau_ff)
+        np.testing.assert_array_equal(table.motor_reference[k], controller.last_reference())
+    with pytest.raises(ConfigError, match="time_step"):
+        AddMotorSideController(DiagramBuilder(), robot=rigid, drives=drives,
+                               config=ControllerConfig(),
+                               trajectory=dc.replace(short, time_step=2 * H))

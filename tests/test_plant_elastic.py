@@ -304,3 +304,52 @@ def test_unstable_step_is_refused_and_the_bound_is_real():
     robot.set_state(context, q_load=[1e-3], q_motor=[0.0])
     simulator.AdvanceTo(0.5)
     assert np.max(np.abs(robot.plant.GetPositions(context))) < 1e-2
+
+
+def test_truth_starts_initialized_and_motor_angle_is_the_current_state():
+    """Initialize alone (no patching of the sampler) makes every truth output hold the initial
+    plant state; ``motor_angle`` is N θ of the plant's current state at any time (between
+    ticks the sampler's ``q_motor`` shows the same state: it sampled the plant output at the
+    last tick, the value the encoders and the accelerometer sampled then)."""
+    config = RobotConfig(model="planar_2link")
+    robot, simulator, context = build(config, tau=[0.5, -0.3])
+    robot.set_state(context, q_load=[0.2, -0.3], q_motor=[20.5, -31.0], v_load=[0.1, 0.2],
+                    v_motor=[3.0, -4.0])
+    simulator.Initialize()
+    root = simulator.get_context()
+    truth_context = robot.truth.GetMyContextFromRoot(root)
+    angle_context = robot.motor_angle.get_system().GetMyContextFromRoot(root)
+    c = robot.coordinates
+    np.testing.assert_array_equal(robot.q_load.Eval(truth_context), [0.2, -0.3])
+    np.testing.assert_allclose(robot.q_motor.Eval(truth_context), [20.5, -31.0], rtol=1e-15)
+    np.testing.assert_allclose(robot.v_load.Eval(truth_context), [0.1, 0.2], rtol=1e-15)
+    np.testing.assert_allclose(robot.motor_angle.Eval(angle_context), [20.5, -31.0],
+                               rtol=1e-15)
+    start = robot.motor_angle.Eval(angle_context).copy()
+    simulator.AdvanceTo(10.5 * config.time_step)
+    now = c.motor(robot.plant.GetPositions(context))
+    assert np.max(np.abs(now - start)) > 1e-3    # it moved
+    np.testing.assert_array_equal(robot.motor_angle.Eval(angle_context), now)
+    np.testing.assert_array_equal(robot.q_motor.Eval(truth_context), now)
+
+
+def test_truth_values_of_logged_samples_equal_its_ports():
+    """ElasticRobotTruth.values (the vectorized map simulation.collect_log applies to the
+    logged samples) gives what the ports give for the same sampled state: the joint maps
+    exactly, the TCP (product of exponentials) within 1e-12 of Drake's Jacobian/bias."""
+    builder = DiagramBuilder()
+    robot = AddElasticRobot(builder, config=RobotConfig(model="fanuc_m16ib20"))
+    truth = robot.truth
+    context = truth.CreateDefaultContext()
+    nq = robot.plant.num_positions()
+    samples = np.random.default_rng(4).uniform(-2.0, 2.0, (25, 3 * nq))
+    batch = truth.values(samples)
+    for k, x in enumerate(samples):
+        context.SetDiscreteState(x)
+        for name in truth._NAMES:
+            port = truth.GetOutputPort(name).Eval(context)
+            if name.startswith("tcp"):
+                np.testing.assert_allclose(batch[name][k], port, rtol=0, atol=1e-12 * max(
+                    1.0, np.abs(port).max()), err_msg=name)
+            else:
+                np.testing.assert_array_equal(batch[name][k], port, err_msg=name)

@@ -189,3 +189,28 @@ def test_simulate_refuses_to_overwrite_and_force_overwrites(tmp_path, capsys):
 def test_default_scenario_file_is_the_default():
     assert load_config(Scenario, filename=DEFAULT_SCENARIO_FILE) == default_scenario()
     assert default_scenario().end_time == pytest.approx(5.512)
+
+
+def test_collect_log_keeps_the_first_samples_of_the_cell():
+    """AddSimulatedCell in a caller's builder + collect_log(num_samples) gives the first rows
+    of the full log, and the full log equals simulate()'s."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+
+    from drake_jointest.simulation import AddSimulatedCell, SetInitialState, collect_log
+
+    short = dc.replace(SHORT, duration=0.03)
+    builder = DiagramBuilder()
+    handles = AddSimulatedCell(builder, short)
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = simulator.get_mutable_context()
+    SetInitialState(diagram, context, handles)
+    simulator.Initialize()
+    simulator.AdvanceTo(0.03)
+    full, first = collect_log(handles, context), collect_log(handles, context, num_samples=12)
+    reference = simulate(short)
+    assert first.num_samples == 12 and full.num_samples == reference.num_samples == 31
+    for name, values in reference.channels.items():
+        np.testing.assert_array_equal(full.channel(name), values, err_msg=name)
+        np.testing.assert_array_equal(first.channel(name), values[:12], err_msg=name)

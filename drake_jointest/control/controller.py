@@ -22,11 +22,13 @@ positive gains; the discrete loop needs K_d h / J_m well below 2 (checked at con
 """
 
 import dataclasses as dc
+from typing import Optional
 
 import numpy as np
 from pydrake.multibody.tree import MultibodyForces
 from pydrake.systems.framework import Context, DiagramBuilder, LeafSystem
 
+from drake_jointest.control.trajectory import JointTrajectory
 from drake_jointest.plant.drives import DriveParameters
 from drake_jointest.plant.rigid import RigidRobot
 from drake_jointest.validation import (ConfigError, require_finite, require_nonnegative,
@@ -124,7 +126,18 @@ def design_gains(config: ControllerConfig, *, robot: RigidRobot, drives: DrivePa
     return JointGains(kp=kp, kd=kd, ki=ki, inertia=J)
 
 
-_ONE = np.ones(1)
+@dc.dataclass(frozen=True)
+class ReferenceTable:
+    """The controller's reference for T desired samples (row k: sample k)."""
+
+    #: [θ_d, N q̇_d, N q̈_d] (T, 3n), what ``motor_reference`` holds after the tick.
+    motor_reference: np.ndarray
+    #: τ_ff (T, n), zero without feed-forward.
+    feedforward: np.ndarray
+
+    @property
+    def num_samples(self) -> int:
+        return self.feedforward.shape[0]
 
 
 class MotorSideController(LeafSystem):
@@ -146,10 +159,18 @@ class MotorSideController(LeafSystem):
     ``a_desired`` the desired load-side trajectory. ``motor_torque`` is τ_m at the motor
     (n); ``motor_reference`` stacks θ_d, N q̇_d, N q̈_d (3n) (q̈_md of paper 1, eq. (3)).
     Both outputs are state, updated at ``rate_hz`` from the inputs at the same tick.
+
+    With ``trajectory`` (a desired trajectory known in advance, sampled at ``rate_hz``) the
+    reference and feed-forward of every sample are computed once at construction
+    (:meth:`reference_table`) and the tick at t_k = k h uses row min(k, last), the sample a
+    :class:`~drake_jointest.control.source.JointTrajectorySource` of that trajectory holds
+    at t_k. The controller then has the ``motor_position`` input only, and its outputs equal
+    those of the input-driven controller fed by that source, bit for bit.
     """
 
     def __init__(self, *, robot: RigidRobot, drives: DriveParameters,
-                 config: ControllerConfig, q_nominal: np.ndarray | None = None):
+                 config: ControllerConfig, q_nominal: np.ndarray | None = None,
+                 trajectory: Optional[JointTrajectory] = None):
         super().__init__()
         n = robot.num_joints
         config.validate("controller", num_joints=n)
@@ -185,9 +206,13 @@ class MotorSideController(LeafSystem):
         self._saturate = bool(config.torque_limit)
 
         self._motor_position = self.DeclareVectorInputPort("motor_position", n)
-        self._q_d = self.DeclareVectorInputPort("q_desired", n)
-        self._v_d = self.DeclareVectorInputPort("v_desired", n)
-        self._a_d = self.DeclareVectorInputPort("a_desired", n)
+        self._table: Optional[ReferenceTable] = None
+        if trajectory is None:
+            self._q_d = self.DeclareVectorInputPort("q_desired", n)
+            self._v_d = self.DeclareVectorInputPort("v_desired", n)
+            self._a_d = self.DeclareVectorInputPort("a_desired", n)
+        else:
+            self._table = self._precompute(trajectory)
         zeros = np.zeros(n)
         theta0, tau0 = self.reference(q_nominal, zeros, zeros)
         theta0, tau0 = theta0.copy(), tau0.copy()
@@ -205,6 +230,59 @@ class MotorSideController(LeafSystem):
     def time_step(self) -> float:
         return self._h
 
+    @property
+    def table(self) -> Optional[ReferenceTable]:
+        """The precomputed reference of the ``trajectory`` given at construction, or None."""
+        return self._table
+
+    def _precompute(self, trajectory: JointTrajectory) -> ReferenceTable:
+        if trajectory.num_joints != self._n:
+            raise ConfigError(f"trajectory has {trajectory.num_joints} joints, the controller "
+                              f"{self._n}")
+        if not np.isclose(trajectory.time_step, self._h, rtol=1e-12, atol=0.0):
+            raise ConfigError(f"trajectory.time_step = {trajectory.time_step!r} must equal the "
+                              f"control period 1/controller.rate_hz = {self._h!r}")
+        table = self.reference_table(trajectory.q, trajectory.v, trajectory.a)
+        table.motor_reference.flags.writeable = False
+        table.feedforward.flags.writeable = False
+        return table
+
+    def reference_table(self, q_d: np.ndarray, v_d: np.ndarray,
+                        a_d: np.ndarray) -> ReferenceTable:
+        """:meth:`reference` of each row of (T, n) arrays (the elementwise arithmetic is
+        vectorized over the samples; gravity and inverse dynamics are one Drake call per
+        sample), identical to calling :meth:`reference` row by row."""
+        q_d, v_d, a_d = (np.atleast_2d(np.asarray(x, dtype=float)) for x in (q_d, v_d, a_d))
+        T, n = q_d.shape
+        if n != self._n or v_d.shape != q_d.shape or a_d.shape != q_d.shape:
+            raise ConfigError(f"q_d, v_d, a_d must be (T, {self._n}) arrays of one shape, got "
+                              f"{q_d.shape}, {v_d.shape}, {a_d.shape}")
+        plant, ctx = self._plant, self._plant_context
+        G = np.empty((T, n))
+        tau_id = np.zeros((T, n))
+        for k in range(T):
+            self._qv[:n] = q_d[k]
+            self._qv[n:] = v_d[k]
+            plant.SetPositionsAndVelocities(ctx, self._qv)
+            G[k] = -plant.CalcGravityGeneralizedForces(ctx)            # G(q_d) of eq. (1)
+            if self.config.feedforward:
+                tau_id[k] = plant.CalcInverseDynamics(ctx, a_d[k], self._forces)
+        motor = np.hstack([self._N * (q_d + self._inv_K * G), self._N * v_d, self._N * a_d])
+        if not self.config.feedforward:
+            return ReferenceTable(motor_reference=motor, feedforward=np.zeros((T, n)))
+        return ReferenceTable(motor_reference=motor,
+                              feedforward=self._feedforward(tau_id, G, v_d, a_d))
+
+    def _feedforward(self, tau_id, G, v_d, a_d) -> np.ndarray:
+        """τ_ff from M q̈ + C q̇ (``tau_id``) and G at the desired sample(s), eq. (1)-(2)."""
+        sign = self._sign(v_d)
+        # M q̈ + C q̇ (Drake's inverse dynamics leaves out force elements, gravity among
+        # them, with zero applied forces) + G, eq. (1), plus load friction.
+        tau_l = tau_id + G + self._D_l * v_d + self._F_lc * sign
+        v_md = self._N * v_d
+        return (self._inv_N * tau_l + self._J_m * self._N * a_d + self._D_m * v_md
+                + self._F_mc * sign)  # eq. (2)
+
     def last_reference(self) -> np.ndarray:
         """A copy of [θ_d, N q̇_d, N q̈_d] (3n) from the last :meth:`reference` call."""
         return self._reference_out.copy()
@@ -212,7 +290,7 @@ class MotorSideController(LeafSystem):
     def _sign(self, v: np.ndarray) -> np.ndarray:
         """Smooth sgn(v) = tanh(v / v_s) of the friction feed-forward (0 if v_s = 0)."""
         if self._v_scale <= 0.0:
-            return self._zeros
+            return np.zeros_like(v)
         return np.tanh(v / self._v_scale)
 
     def reference(self, q_d: np.ndarray, v_d: np.ndarray,
@@ -231,47 +309,52 @@ class MotorSideController(LeafSystem):
         out[2 * n:] = self._N * a_d
         if not self.config.feedforward:
             return theta_d, self._zeros
-        sign = self._sign(v_d)
-        # M q̈ + C q̇ (Drake's inverse dynamics leaves out force elements, gravity among
-        # them, with zero applied forces) + G, eq. (1), plus load friction.
-        tau_l = (plant.CalcInverseDynamics(ctx, a_d, self._forces) + G + self._D_l * v_d
-                 + self._F_lc * sign)
-        v_md = self._N * v_d
-        tau_ff = (self._inv_N * tau_l + self._J_m * self._N * a_d + self._D_m * v_md
-                  + self._F_mc * sign)  # eq. (2)
+        tau_ff = self._feedforward(plant.CalcInverseDynamics(ctx, a_d, self._forces), G, v_d,
+                                   a_d)
         return theta_d, tau_ff
 
     def _update(self, context: Context, discrete_state) -> None:
         n = self._n
         q_m = self._motor_position.Eval(context)
-        v_d = self._v_d.Eval(context)
-        theta_d, tau_ff = self.reference(self._q_d.Eval(context), v_d, self._a_d.Eval(context))
-        mem = context.get_discrete_state(self._mem_index).get_value()
+        if self._table is None:
+            theta_d, tau_ff = self.reference(self._q_d.Eval(context), self._v_d.Eval(context),
+                                             self._a_d.Eval(context))
+            reference = self._reference_out
+        else:
+            k = min(int(round(context.get_time() * self._inv_h)), self._table.num_samples - 1)
+            reference = self._table.motor_reference[k]
+            theta_d, tau_ff = reference[:n], self._table.feedforward[k]
+        # The loop memory is updated in place (the update's discrete state starts as a copy
+        # of the current one): [q_m previous, filtered q̇_m, error integral, started flag].
+        mem = discrete_state.get_mutable_vector(self._mem_index).get_mutable_value()
         # q̇_m by backward differences (zero on the first tick), optionally low-passed.
         v_m = (q_m - mem[:n]) * (self._inv_h if mem[3 * n] > 0.0 else 0.0)
         if self._alpha:
             v_m = self._alpha * mem[n:2 * n] + (1.0 - self._alpha) * v_m
         e = theta_d - q_m
         g = self.gains
-        tau = tau_ff + g.kp * e + g.kd * (self._N * v_d - v_m)
+        tau = tau_ff + g.kp * e + g.kd * (reference[n:2 * n] - v_m)  # N q̇_d - q̇_m
         if self._integral:
-            integral = mem[2 * n:3 * n] + e * self._h
-            tau += g.ki * integral
-        else:
-            integral = mem[2 * n:3 * n]
+            mem[2 * n:3 * n] += e * self._h
+            tau += g.ki * mem[2 * n:3 * n]
         if self._saturate:
             tau = np.clip(tau, -self._limit, self._limit)
+        mem[:n] = q_m
+        mem[n:2 * n] = v_m
+        mem[3 * n] = 1.0
         discrete_state.set_value(self._tau_index, tau)
-        discrete_state.set_value(self._ref_index, self._reference_out)
-        discrete_state.set_value(self._mem_index, np.concatenate([q_m, v_m, integral, _ONE]))
+        discrete_state.set_value(self._ref_index, reference)
 
 
 def AddMotorSideController(builder: DiagramBuilder, *, robot: RigidRobot,
                            drives: DriveParameters, config: ControllerConfig,
                            q_nominal: np.ndarray | None = None,
+                           trajectory: Optional[JointTrajectory] = None,
                            name: str = "controller") -> MotorSideController:
-    """Adds a :class:`MotorSideController` named ``name`` and returns it."""
-    controller = builder.AddSystem(MotorSideController(robot=robot, drives=drives,
-                                                       config=config, q_nominal=q_nominal))
+    """Adds a :class:`MotorSideController` named ``name`` and returns it (``trajectory``:
+    see the class docstring)."""
+    controller = builder.AddSystem(MotorSideController(
+        robot=robot, drives=drives, config=config, q_nominal=q_nominal,
+        trajectory=trajectory))
     controller.set_name(name)
     return controller

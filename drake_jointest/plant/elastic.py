@@ -31,7 +31,7 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import DiscreteContactApproximation, MultibodyPlant
 from pydrake.multibody.tree import RevoluteJoint, RevoluteSpring, SpatialInertia
 from pydrake.systems.framework import DiagramBuilder, InputPort, OutputPort
-from pydrake.systems.primitives import Gain
+from pydrake.systems.primitives import Gain, MatrixGain
 
 from drake_jointest.models import model_path
 from drake_jointest.plant import modes
@@ -102,6 +102,11 @@ class ElasticRobot:
     coordinates: ElasticCoordinates
     #: The ground-truth sampler (its outputs are the q_load ... tcp_acceleration ports).
     truth: ElasticRobotTruth
+    #: q_m = N θ of the plant's *current* state (n), stateless: what a sensor samples. The
+    #: ``q_motor`` port is the sampler's state instead: a discrete update at tick t_k reads
+    #: there the sample of t_(k−1), one tick behind this port. Feed encoders from this port so
+    #: that they sample the same plant state as Drake's accelerometers and gyroscopes.
+    motor_angle: OutputPort
 
     def _check(self, name: str, value, *, optional: bool = False) -> np.ndarray:
         if value is None and optional:
@@ -194,7 +199,8 @@ def AddElasticRobot(builder: DiagramBuilder, *, config: RobotConfig, scene_graph
     """Adds the elastic-joint robot of ``config`` to ``builder`` and returns its handles.
 
     Adds the plant ``{name}_plant`` (discrete, SAP, gravity on), the gain ``{name}_gear``
-    (τ_m → N τ_m on the actuation port), ``{name}_friction`` (DriveFriction, only when some
+    (τ_m → N τ_m on the actuation port), ``{name}_motor_angle`` (MatrixGain, q_m = N θ of
+    the plant state), ``{name}_friction`` (DriveFriction, only when some
     D_l, F_lc or F_mc is non-zero), ``{name}_tcp_wrench`` (TcpWrench) and ``{name}_truth``
     (ElasticRobotTruth). With ``scene_graph`` (already in ``builder``) the plant registers its
     geometry (the model's visuals) and is connected to it.
@@ -247,9 +253,14 @@ def AddElasticRobot(builder: DiagramBuilder, *, config: RobotConfig, scene_graph
     builder.Connect(plant.get_generalized_acceleration_output_port(),
                     truth.GetInputPort("generalized_acceleration"))
 
+    S = np.zeros((coordinates.num_joints, 2 * coordinates.num_positions))
+    S[np.arange(coordinates.num_joints), coordinates.motor_index] = coordinates.gear_ratio
+    motor_angle = builder.AddNamedSystem(f"{name}_motor_angle", MatrixGain(S))  # q_m = N θ
+    builder.Connect(plant.get_state_output_port(), motor_angle.get_input_port())
+
     return ElasticRobot(
         plant=plant, num_joints=len(motor_joints), drives=drives, motor_joints=motor_joints,
         link_joints=elastic_joints, motor_torque_input=gear.get_input_port(),
         f_ext_input=wrench.get_input_port(),
         **{port: truth.GetOutputPort(port) for port in ElasticRobotTruth._NAMES},
-        coordinates=coordinates, truth=truth)
+        coordinates=coordinates, truth=truth, motor_angle=motor_angle.get_output_port())

@@ -4,7 +4,7 @@ import numpy as np
 from pydrake.common.value import Value
 from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import ExternallyAppliedSpatialForce, MultibodyPlant
-from pydrake.multibody.tree import Frame, JacobianWrtVariable
+from pydrake.multibody.tree import Frame, JacobianWrtVariable, RevoluteJoint
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from drake_jointest.plant.coordinates import ElasticCoordinates
@@ -110,21 +110,28 @@ class ElasticRobotTruth(LeafSystem):
         - tcp_pose
         - tcp_velocity
         - tcp_acceleration
+        - sample
 
     A periodic update at the plant's step with zero offset (the clock of a sensor
-    ZeroOrderHold at the plant rate) samples the plant's [q; v; v̇] into the discrete state;
-    every output is computed from that state only (no feedthrough), so an output at time t
-    holds the plant values a sensor sampled at the last tick. ``a_load`` comes from the plant's
-    ``generalized_acceleration``, (v[n+1] − v[n]) / h of the step. ``tcp_pose`` is
-    [p_WT (3); quaternion w, x, y, z of R_WT (4)], ``tcp_velocity`` [v_WT_W; w_WT_W],
-    ``tcp_acceleration`` [a_WT_W; alpha_WT_W] (translation first, unlike Drake's spatial
-    vectors), with V_WT = J_T v and A_WT = J_T v̇ + J̇_T v on a private context of the plant.
-    The TCP kinematics are computed only when a TCP port is evaluated (about 15 µs, shared by
-    the three ports); the per-step update itself is a copy.
+    ZeroOrderHold at the plant rate) samples the plant's [q; v; v̇] into the discrete state
+    (``sample``); an initialization event takes the same sample at t = 0, so every output
+    holds the initial plant state from the start. Every output is computed from that state
+    only (no feedthrough), so an output at time t holds the plant values a sensor sampled at
+    the last tick. The per-step work is one copy; the named outputs are computed only when
+    evaluated, and :meth:`values` gives all of them for a whole array of logged samples
+    (what :mod:`drake_jointest.simulation` logs: the ``sample`` port only).
+
+    ``a_load`` comes from the plant's ``generalized_acceleration``, (v[n+1] − v[n]) / h of the
+    step. ``tcp_pose`` is [p_WT (3); quaternion w, x, y, z of R_WT (4)], ``tcp_velocity``
+    [v_WT_W; w_WT_W], ``tcp_acceleration`` [a_WT_W; alpha_WT_W] (translation first, unlike
+    Drake's spatial vectors), with V_WT = J_T v and A_WT = J_T v̇ + J̇_T v on a private context
+    of the plant (:meth:`tcp_values`, about 20 µs per sample, shared by the three ports).
     """
 
     _NAMES = ("q_load", "v_load", "a_load", "q_motor", "v_motor",
               "tcp_pose", "tcp_velocity", "tcp_acceleration")
+    JOINT_NAMES = _NAMES[:5]
+    TCP_NAMES = _NAMES[5:]
 
     def __init__(self, *, plant: MultibodyPlant, coordinates: ElasticCoordinates,
                  tcp_frame: Frame, period: float):
@@ -137,52 +144,187 @@ class ElasticRobotTruth(LeafSystem):
         self._state = self.DeclareVectorInputPort("plant_state", 2 * nq)
         self._vdot = self.DeclareVectorInputPort("generalized_acceleration", nq)
         self._xd = self.DeclareDiscreteState(3 * nq)  # [q; v; v̇] of the plant
+        self._buffer = np.zeros(3 * nq)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+        self.DeclareInitializationDiscreteUpdateEvent(self._update)
         # Rows of [q; v; v̇] giving q_l = θ + δ, v_l, a_l, q_m = N θ, q̇_m = N θ̇.
         rows = np.arange(n)
-        for k, (name, block, gain_m, gain_e) in enumerate((
+        self._selectors = {}
+        for name, block, gain_m, gain_e in (
                 ("q_load", 0, 1.0, 1.0), ("v_load", 1, 1.0, 1.0), ("a_load", 2, 1.0, 1.0),
-                ("q_motor", 0, c.gear_ratio, 0.0), ("v_motor", 1, c.gear_ratio, 0.0))):
+                ("q_motor", 0, c.gear_ratio, 0.0), ("v_motor", 1, c.gear_ratio, 0.0)):
             S = np.zeros((n, 3 * nq))
             S[rows, block * nq + c.motor_index] = gain_m
             S[rows, block * nq + c.elastic_index] += gain_e
+            self._selectors[name] = S
             # Like DeclareStateOutputPort: state only, no feedthrough.
             self.DeclareVectorOutputPort(
                 name, n, lambda context, output, S=S: output.SetFromVector(
                     S @ context.get_discrete_state(self._xd).value()),
                 prerequisites_of_calc={self.xd_ticket()})
-        for k, (name, size) in enumerate((("tcp_pose", 7), ("tcp_velocity", 6),
-                                          ("tcp_acceleration", 6))):
+        for k, (name, size) in enumerate(zip(self.TCP_NAMES, (7, 6, 6))):
             self.DeclareVectorOutputPort(
                 name, size, lambda context, output, k=k: output.SetFromVector(
-                    self._tcp_values(context)[k]),
+                    self._memo_tcp_values(context)[k]),
                 prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareStateOutputPort("sample", self._xd)
         self._memo_key = None
         self._memo = None
+        self._batch = _SerialChainTcp.FromPlant(plant, tcp_frame)
+        if self._batch is not None and not self._batch.agrees_with(self.tcp_values):
+            self._batch = None  # not a serial chain in position order: per-sample Drake
 
     def _update(self, context, discrete_state) -> None:
-        discrete_state.set_value(self._xd, np.concatenate([self._state.Eval(context),
-                                                           self._vdot.Eval(context)]))
+        x = self._buffer
+        nq2 = 2 * self._nq
+        x[:nq2] = self._state.Eval(context)
+        x[nq2:] = self._vdot.Eval(context)
+        discrete_state.set_value(self._xd, x)
 
-    def _tcp_values(self, context):
-        """(tcp_pose, tcp_velocity, tcp_acceleration) of the sampled state, memoized so the
-        three ports share one kinematics evaluation."""
+    def _memo_tcp_values(self, context):
+        """:meth:`tcp_values` of the sampled state, memoized so the three TCP ports share one
+        kinematics evaluation."""
         xd = context.get_discrete_state(self._xd).value()
-        if self._memo_key is not None and np.array_equal(xd, self._memo_key):
-            return self._memo
+        if self._memo_key is None or not np.array_equal(xd, self._memo_key):
+            self._memo = self.tcp_values(xd)
+            self._memo_key = xd.copy()
+        return self._memo
+
+    def tcp_values(self, sample: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(tcp_pose, tcp_velocity, tcp_acceleration) of one plant sample [q; v; v̇]."""
         nq = self._nq
         plant, pc, T, W = self._plant, self._plant_context, self._tcp, self._world
-        plant.SetPositionsAndVelocities(pc, xd[:2 * nq])
+        plant.SetPositionsAndVelocities(pc, sample[:2 * nq])
         X_WT = T.CalcPoseInWorld(pc)
         J_T = plant.CalcJacobianSpatialVelocity(pc, JacobianWrtVariable.kV, T, _ORIGIN, W, W)
         bias = plant.CalcBiasSpatialAcceleration(pc, JacobianWrtVariable.kV, T, _ORIGIN, W, W)
-        V_WT = J_T @ xd[nq:2 * nq]                  # [w_WT_W; v_WT_W]
-        A_WT = J_T @ xd[2 * nq:] + bias.get_coeffs()  # [alpha_WT_W; a_WT_W]
-        self._memo_key = xd.copy()
-        self._memo = (
-            np.concatenate([X_WT.translation(), X_WT.rotation().ToQuaternion().wxyz()]),
-            V_WT[_SWAP], A_WT[_SWAP])
-        return self._memo
+        V_WT = J_T @ sample[nq:2 * nq]                  # [w_WT_W; v_WT_W]
+        A_WT = J_T @ sample[2 * nq:] + bias.get_coeffs()  # [alpha_WT_W; a_WT_W]
+        return (np.concatenate([X_WT.translation(), X_WT.rotation().ToQuaternion().wxyz()]),
+                V_WT[_SWAP], A_WT[_SWAP])
+
+    def values(self, samples: np.ndarray) -> dict[str, np.ndarray]:
+        """Every named output for (T, 3 nq) samples of the ``sample`` port: {name: (T, w)},
+        the same numbers the ports give for each sample."""
+        samples = np.atleast_2d(np.asarray(samples, dtype=float))
+        out = {name: samples @ S.T for name, S in self._selectors.items()}
+        if self._batch is not None:  # vectorized over the samples, equal to ~1e-15
+            nq = self._nq
+            tcp = self._batch.values(samples[:, :nq], samples[:, nq:2 * nq], samples[:, 2 * nq:])
+        else:
+            rows = [self.tcp_values(x) for x in samples]
+            tcp = [np.array([row[k] for row in rows]).reshape(len(samples), -1)
+                   for k in range(3)]
+        out.update(zip(self.TCP_NAMES, tcp))
+        return out
+
+
+def _skew(w: np.ndarray) -> np.ndarray:
+    """[w]_x for w of shape (3,)."""
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def _quaternion_wxyz(R: np.ndarray) -> np.ndarray:
+    """Unit quaternions (T, 4) [w, x, y, z] of rotation matrices R (T, 3, 3), with w >= 0 like
+    Drake's RotationMatrix.ToQuaternion (Shepperd's method: the largest of 4w², 4x², 4y², 4z²
+    is taken from the diagonal, the rest from the off-diagonal sums, for accuracy)."""
+    d0, d1, d2 = R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]
+    squares = np.stack([1 + d0 + d1 + d2, 1 + d0 - d1 - d2, 1 - d0 + d1 - d2,
+                        1 - d0 - d1 + d2], axis=1)          # 4w², 4x², 4y², 4z²
+    pick = np.argmax(squares, axis=1)
+    r = np.sqrt(np.maximum(squares[np.arange(len(R)), pick], 0.0))  # 2|component|
+    s21, s12 = R[:, 2, 1] - R[:, 1, 2], R[:, 2, 1] + R[:, 1, 2]     # 4wx, 4yz
+    s02, s20 = R[:, 0, 2] - R[:, 2, 0], R[:, 0, 2] + R[:, 2, 0]     # 4wy, 4xz
+    s10, s01 = R[:, 1, 0] - R[:, 0, 1], R[:, 1, 0] + R[:, 0, 1]     # 4wz, 4xy
+    candidates = np.stack([
+        np.stack([r * r, s21, s02, s10], axis=1),
+        np.stack([s21, r * r, s01, s20], axis=1),
+        np.stack([s02, s01, r * r, s12], axis=1),
+        np.stack([s10, s20, s12, r * r], axis=1)], axis=1)  # each row = 2 r * q
+    q = candidates[np.arange(len(R)), pick] / (2.0 * r)[:, None]
+    q /= np.linalg.norm(q, axis=1)[:, None]
+    return np.where(q[:, :1] < 0.0, -q, q)
+
+
+class _SerialChainTcp:
+    """TCP pose, velocity and acceleration of a serial chain of revolute joints, vectorized
+    over samples: the product of exponentials X_WT(q) = exp(ξ_1 q_1) ... exp(ξ_n q_n) X_WT(0)
+    with the joint screws ξ_i (axis ω_i through the point p_i, in world at q = 0), and the
+    outward velocity / acceleration recursion over the axis points o_i (all in world):
+
+        w_i = w_(i−1) + ω'_i q̇_i,   α_i = α_(i−1) + ω'_i q̈_i + w_(i−1) × ω'_i q̇_i,
+        v_o(i) = v_o(i−1) + w_(i−1) × d,  a_o(i) = a_o(i−1) + α_(i−1) × d + w_(i−1) × (w_(i−1) × d)
+
+    with d = o_i − o_(i−1) and ω'_i, o_i the current axis and axis point of joint i (fixed in
+    body i−1). Valid when every joint, in position order, carries all later ones and the TCP
+    (checked against Drake at construction by the caller).
+    """
+
+    def __init__(self, axes_W, points_W, X_WT0):
+        self._axes, self._points = axes_W, points_W
+        self._K = [_skew(w) for w in axes_W]
+        self._K2 = [K @ K for K in self._K]
+        self._R_WT0, self._p_WT0 = X_WT0.rotation().matrix(), X_WT0.translation()
+
+    @staticmethod
+    def FromPlant(plant: MultibodyPlant, tcp_frame: Frame):
+        """The chain of ``plant``'s joints in position order, or None if some joint is not a
+        one-dof revolute joint."""
+        joints = [plant.get_joint(i) for i in plant.GetJointIndices()
+                  if plant.get_joint(i).num_positions() > 0]
+        if sum(j.num_positions() for j in joints) != plant.num_positions() or any(
+                not isinstance(j, RevoluteJoint) for j in joints):
+            return None
+        joints.sort(key=lambda j: j.position_start())
+        context = plant.CreateDefaultContext()
+        plant.SetPositions(context, np.zeros(plant.num_positions()))
+        axes, points = [], []
+        for j in joints:
+            X_WF = j.frame_on_parent().CalcPoseInWorld(context)
+            axes.append(X_WF.rotation() @ j.revolute_axis())
+            points.append(X_WF.translation())
+        return _SerialChainTcp(axes, points, tcp_frame.CalcPoseInWorld(context))
+
+    def agrees_with(self, reference, tol: float = 1e-10) -> bool:
+        """Compares with ``reference(sample)`` (per-sample Drake kinematics) on random
+        samples."""
+        rng = np.random.default_rng(0)
+        nq = len(self._axes)
+        x = rng.uniform(-1.0, 1.0, (3, 3 * nq))
+        batch = self.values(x[:, :nq], x[:, nq:2 * nq], x[:, 2 * nq:])
+        return all(np.allclose(b[k], r, rtol=0.0, atol=tol)
+                   for k, row in enumerate(x) for b, r in zip(batch, reference(row)))
+
+    def values(self, q: np.ndarray, v: np.ndarray, vdot: np.ndarray):
+        """(tcp_pose (T, 7), tcp_velocity (T, 6), tcp_acceleration (T, 6)) for q, v, v̇ (T, nq),
+        in ElasticRobotTruth's layouts."""
+        T = q.shape[0]
+        R = np.broadcast_to(np.eye(3), (T, 3, 3))  # rotation of exp(ξ_1 q_1) ... so far
+        t = np.zeros((T, 3))
+        w, alpha, v_o, a_o = (np.zeros((T, 3)) for _ in range(4))
+        o_prev = None
+        for i in range(len(self._axes)):
+            axis = R @ self._axes[i]                          # ω'_i (T, 3)
+            o = R @ self._points[i] + t                       # o_i
+            if o_prev is not None:
+                d = o - o_prev
+                a_o = a_o + np.cross(alpha, d) + np.cross(w, np.cross(w, d))
+                v_o = v_o + np.cross(w, d)
+            alpha = alpha + axis * vdot[:, i:i + 1] + np.cross(w, axis) * v[:, i:i + 1]
+            w = w + axis * v[:, i:i + 1]
+            # exp(ξ_i q_i): x -> Rot (x − p_i) + p_i, Rot = I + sin q K + (1 − cos q) K².
+            s, c = np.sin(q[:, i])[:, None, None], np.cos(q[:, i])[:, None, None]
+            Rot = np.eye(3) + s * self._K[i] + (1.0 - c) * self._K2[i]
+            t = np.einsum("tij,tj->ti", R, self._points[i] - Rot @ self._points[i]) + t
+            R = R @ Rot
+            o_prev = o
+        R_WT = R @ self._R_WT0
+        p_WT = R @ self._p_WT0 + t
+        r = p_WT - o_prev
+        v_T = v_o + np.cross(w, r)
+        a_T = a_o + np.cross(alpha, r) + np.cross(w, np.cross(w, r))
+        return (np.hstack([p_WT, _quaternion_wxyz(R_WT)]), np.hstack([v_T, w]),
+                np.hstack([a_T, alpha]))
 
 
 _ORIGIN = np.zeros(3)

@@ -141,6 +141,8 @@ class DiscreteSensor(LeafSystem):
         self._all_quantized = bool(np.all(self._quantum > 0))
         self._floor = quantization == "floor"
         self._filter = low_pass_hz > 0.0
+        # A bias state to add: a non-zero initial bias or a random walk.
+        self._biased = bool(np.any(self._bias0 != 0) or self._walk)
         if self._filter:
             A, B, C, D = butterworth_state_space(low_pass_order, low_pass_hz, rate_hz)
             self._order = A.shape[0]
@@ -178,24 +180,26 @@ class DiscreteSensor(LeafSystem):
         return self._m
 
     def _sample(self, context, discrete_state, initializing: bool) -> None:
+        # Per-step cost matters (one call per sensor per tick): only the configured stages
+        # run, and the internal state is written in place (counter, bias, filter).
         u = self._u.Eval(context)
         if self._select:
             u = u[self._selector]
-        x = context.get_discrete_state(self._x_group).get_value()
-        x_next = x.copy()
-        bias = x[self._i_bias]
-        raw = u + bias
+        x_next = discrete_state.get_mutable_vector(self._x_group).get_mutable_value()
+        n = int(x_next[0])
+        raw = u + x_next[self._i_bias] if self._biased else u
         if self._stream is not None:
-            w = self._stream.row(int(x[0]))
+            w = self._stream.row(n)
             if self._noisy:
                 raw = raw + self._noise_std * w[:self._m]  # eq. (7)/(9): + eta_w, + eta_a
             if self._walk and not initializing:
-                x_next[self._i_bias] = bias + self._walk_std * w[-self._m:]  # beta_dot = eta_b
+                # beta_dot = eta_beta
+                x_next[self._i_bias] = x_next[self._i_bias] + self._walk_std * w[-self._m:]
         if not initializing:
-            x_next[0] = x[0] + 1.0
+            x_next[0] = n + 1.0
         if self._filter:
             n_f = self._order * self._m
-            xf = np.kron(self._x_ss, raw) if initializing else x[self._i_filter]
+            xf = np.kron(self._x_ss, raw) if initializing else x_next[self._i_filter]
             xz = self._F @ np.concatenate([xf, raw])
             x_next[self._i_filter] = xz[:n_f]
             z = xz[n_f:]
@@ -208,7 +212,6 @@ class DiscreteSensor(LeafSystem):
             steps = (np.floor(steps) if self._floor else np.round(steps)) * self._quantum_safe
             z = steps if self._all_quantized else np.where(self._quantum > 0, steps, z)
         discrete_state.set_value(self._y_group, z)
-        discrete_state.set_value(self._x_group, x_next)
 
     def _update(self, context, discrete_state) -> None:
         self._sample(context, discrete_state, initializing=False)

@@ -45,6 +45,28 @@ def run_once(scenario, profiler: cProfile.Profile | None = None) -> dict[str, fl
     return times
 
 
+def run(quick: bool = False, runs: int | None = None) -> dict:
+    """Median figures over ``runs`` simulations (3, or 2 with ``quick``) for the bench command.
+
+    ``realtime_factor`` is simulated time over the wall time of stepping plus log
+    collection (the per-run build — path IK, reference table — is reported apart)."""
+    scenario = default_scenario()
+    runs = runs or (2 if quick else 3)
+    results = [run_once(scenario) for _ in range(runs)]
+    median = {key: statistics.median(r[key] for r in results) for key in results[0]}
+    T = scenario.end_time
+    steps = round(T * scenario.controller.rate_hz)
+    return {
+        "realtime_factor": T / (median["advance"] + median["collect"]),
+        "realtime_factor_advance_only": T / median["advance"],
+        "realtime_factor_including_build": T / median["total"],
+        "us_per_step": 1e6 * median["advance"] / steps,
+        "seconds": median,
+        "simulated_seconds": T,
+        "runs": runs,
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=3)

@@ -66,13 +66,6 @@ def assert_spd(P, what):
     assert np.all(eig[..., 1] > 0.0), what
 
 
-RTS_XFAIL = pytest.mark.xfail(
-    strict=True, reason="known: eq. (20c) in the form P_f + L (P_s' - P_p) Lᵀ loses PSD by "
-    "cancellation when P_p is ill conditioned (tiny R, long prediction-only stretches); the "
-    "form (I-LA) P_f (I-LA)ᵀ + L Q_k Lᵀ + L P_s' Lᵀ is PSD by construction "
-    "(docs/robustness.md). Remove the mark once fixed.")
-
-
 @PROPERTY_SETTINGS
 @given(models())
 def test_filter_covariances_are_spd_and_the_update_never_adds_variance(m):
@@ -157,7 +150,6 @@ def test_em_log_likelihood_is_monotone(m, diagonal_q):
     assert np.all(fit.R > 0)
 
 
-@RTS_XFAIL
 def test_smoother_covariance_of_an_ill_conditioned_prior_stays_psd():
     """The shrunk counterexample hypothesis found (wide prior, R ~ 1e-9): the smoothed P_0
     against a 50-digit mpmath evaluation of the same recursion."""

@@ -206,14 +206,31 @@ def _filter_kernel(y, y_ok, u, u_ok, dt, x1, P1, Q, R, gate, u_var, inv_nq, inv_
 
 
 @njit(cache=True)
-def _smoother_kernel(dt, xp, Pp, xf, Pf, xs, Ps, Cs):
+def _congruence(m11, m12, m21, m22, p11, p12, p22):
+    """M P Mᵀ for a 2x2 M and a symmetric P = (p11, p12, p22); returns (11, 12, 22)."""
+    t11 = m11 * p11 + m12 * p12
+    t12 = m11 * p12 + m12 * p22
+    t21 = m21 * p11 + m22 * p12
+    t22 = m21 * p12 + m22 * p22
+    return t11 * m11 + t12 * m12, t11 * m21 + t12 * m22, t21 * m21 + t22 * m22
+
+
+@njit(cache=True)
+def _smoother_kernel(dt, xp, Pp, xf, Pf, xs, Ps, Cs, Q, u_ok, u_var):
     """Backward recursion (20a-d). Cs[j, k] = P_{(k,k-1)|T} (Cs[j, 0] = 0).
 
     eq. (20d) is printed as P_{k|T} P_{k|k}⁻¹ P_{(k,k-1)|k}; since P_{k|k}⁻¹ (I-K_kC) =
     P_{k|k-1}⁻¹, this equals P_{k|T} L_{k-1}ᵀ (Shumway & Stoffer's lag-one form), which we use:
     it needs no inverse of P_{k|k} and holds for prediction-only steps too.
+
+    eq. (20c), P_{k|T} = P_{k|k} + L_k (P_{k+1|T} − P_{k+1|k}) L_kᵀ, is evaluated in the equal
+    form (I − L_k A) P_{k|k} (I − L_k A)ᵀ + L_k Q_k L_kᵀ + L_k P_{k+1|T} L_kᵀ (expand it with
+    L_k P_{k+1|k} = P_{k|k} Aᵀ): a sum of PSD terms, where the printed difference loses
+    definiteness by cancellation when P_{k+1|k} is ill conditioned. Q_k is the process noise
+    of step k → k+1: Q (n, 3), plus u_var B Bᵀ where the input u_k was missing (u_ok).
     """
     n, T, _ = xp.shape
+    b1 = 0.5 * dt * dt
     for j in range(n):
         xs[j, T - 1, 0], xs[j, T - 1, 1] = xf[j, T - 1, 0], xf[j, T - 1, 1]
         Ps[j, T - 1, 0], Ps[j, T - 1, 1], Ps[j, T - 1, 2] = (Pf[j, T - 1, 0], Pf[j, T - 1, 1],
@@ -236,15 +253,18 @@ def _smoother_kernel(dt, xp, Pp, xf, Pf, xs, Ps, Cs):
             xs[j, k, 0] = xf[j, k, 0] + l11 * d0 + l12 * d1                 # eq. (20b)
             xs[j, k, 1] = xf[j, k, 1] + l21 * d0 + l22 * d1
             s11, s12, s22 = Ps[j, k + 1, 0], Ps[j, k + 1, 1], Ps[j, k + 1, 2]
-            e11, e12, e22 = s11 - n11, s12 - n12, s22 - n22
-            # L D Lᵀ                                                        eq. (20c)
-            t11 = l11 * e11 + l12 * e12
-            t12 = l11 * e12 + l12 * e22
-            t21 = l21 * e11 + l22 * e12
-            t22 = l21 * e12 + l22 * e22
-            Ps[j, k, 0] = f11 + t11 * l11 + t12 * l12
-            Ps[j, k, 1] = f12 + t11 * l21 + t12 * l22
-            Ps[j, k, 2] = f22 + t21 * l21 + t22 * l22
+            q11, q12, q22 = Q[j, 0], Q[j, 1], Q[j, 2]
+            if not u_ok[j, k]:
+                q11 += b1 * b1 * u_var
+                q12 += b1 * dt * u_var
+                q22 += dt * dt * u_var
+            # (I − L A) P_{k|k} (I − L A)ᵀ + L Q_k Lᵀ + L P_{k+1|T} Lᵀ        eq. (20c)
+            a11, a12, a22 = _congruence(1.0 - l11, -(l11 * dt + l12), -l21,
+                                        1.0 - (l21 * dt + l22), f11, f12, f22)
+            b11, b12, b22 = _congruence(l11, l12, l21, l22, q11 + s11, q12 + s12, q22 + s22)
+            Ps[j, k, 0] = a11 + b11
+            Ps[j, k, 1] = a12 + b12
+            Ps[j, k, 2] = a22 + b22
             # P_{(k+1,k)|T} = P_{k+1|T} L_kᵀ                                eq. (20d)
             Cs[j, k + 1, 0] = s11 * l11 + s12 * l12
             Cs[j, k + 1, 1] = s11 * l21 + s12 * l22
@@ -515,7 +535,8 @@ def rts_smoother(y, u, dt, x1, P1, Q, R, mask=None, *,
     work, _, ll = _run_filter(yt, yok, ut, uok, dt, x1s, P1s, Qs, Rs, 0.0,
                               input_missing_variance)
     xs, Ps, Cs = work[8:]
-    _smoother_kernel(float(dt), work[0], work[1], work[2], work[3], xs, Ps, Cs)
+    _smoother_kernel(float(dt), work[0], work[1], work[2], work[3], xs, Ps, Cs, Qs, uok,
+                     float(input_missing_variance))
     return SmootherResult(x_smooth=xs.transpose(1, 0, 2).copy(), P_smooth=_sym_to_mat(Ps),
                           P_cross_smooth=_cross_to_mat(Cs), filter=_filter_result(work, None, ll))
 
@@ -617,7 +638,8 @@ def em_fit(y, u, dt, *, x1=None, P1=None, Q=None, R=None, max_iterations: int = 
     def e_step(params):
         _, _, ll = _run_filter(yt, yok, ut, uok, dt, *params, 0.0, input_missing_variance,
                                work=work)
-        _smoother_kernel(float(dt), work[0], work[1], work[2], work[3], xs, Ps, Cs)
+        _smoother_kernel(float(dt), work[0], work[1], work[2], work[3], xs, Ps, Cs, params[2],
+                         uok, float(input_missing_variance))
         return float(ll.sum())
 
     params = (x1s, P1s, Qs, Rs)

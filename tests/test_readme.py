@@ -23,8 +23,8 @@ def test_readme_snippet_runs_and_estimates_the_load_side(capsys):
     # The estimate is close to the true load side at the end of the run (static period).
     robot = namespace["cell"].robot
     plant_context = robot.plant.GetMyContextFromRoot(namespace["context"])
-    q_true = robot.coordinates.q_load(robot.plant.GetPositions(plant_context)) \
-        if hasattr(robot.coordinates, "q_load") else None
-    if q_true is not None:
-        np.testing.assert_allclose(q_hat[:, -1], q_true, atol=2e-3)
+    q_true = robot.coordinates.load(robot.plant.GetPositions(plant_context))
+    # Within a few sample periods of motion (the KKF output is one tick old) and well below
+    # the ~1 mrad deflection the motor side misses.
+    np.testing.assert_allclose(q_hat[:, -1], q_true, atol=3e-4)
     assert capsys.readouterr().out.strip()

@@ -70,10 +70,19 @@ def _log(builder: DiagramBuilder, name: str, port: OutputPort, period: float
     return sink
 
 
-def AddSimulatedCell(builder: DiagramBuilder, scenario: Scenario) -> SimulationHandles:
+def AddSimulatedCell(builder: DiagramBuilder, scenario: Scenario, *,
+                     trajectory: Optional[JointTrajectory] = None,
+                     reference_offset: Optional[np.ndarray] = None,
+                     controller_torque_input: bool = False) -> SimulationHandles:
     """Adds the closed-loop robot cell of ``scenario`` (trajectory, controller, elastic robot,
     sensors, log sinks) to ``builder`` and returns its handles; the sensor bus ports are
     ``handles.sensors.ports``.
+
+    Hooks for closed-loop experiments (see MotorSideController): ``trajectory`` reuses an
+    already solved square path of this scenario (skips the IK), ``reference_offset`` (T, n)
+    is a load-side offset added to the controller's reference (an ILC input), and
+    ``controller_torque_input`` leaves the controller's ``torque_correction`` input port
+    for the caller to connect.
 
     The controller precomputes its reference and feed-forward over the trajectory (it is known
     in advance; see MotorSideController) and reads the encoders; the encoders sample
@@ -85,13 +94,17 @@ def AddSimulatedCell(builder: DiagramBuilder, scenario: Scenario) -> SimulationH
     scenario.validate()
     rigid = MakeRigidRobot(scenario.robot.model)
     h = 1.0 / scenario.controller.rate_hz
-    trajectory = MakeSquarePathTrajectory(scenario.trajectory, robot=rigid, time_step=h)
+    if trajectory is None:
+        trajectory = MakeSquarePathTrajectory(scenario.trajectory, robot=rigid, time_step=h)
 
     robot = AddElasticRobot(builder, config=scenario.robot, name="robot")
     source = AddJointTrajectorySource(builder, trajectory=trajectory, name="trajectory")
     controller = AddMotorSideController(builder, robot=rigid, drives=scenario.nominal_drives,
                                         config=scenario.controller, q_nominal=trajectory.q[0],
-                                        trajectory=trajectory, name="controller")
+                                        trajectory=trajectory,
+                                        reference_offset=reference_offset,
+                                        torque_input=controller_torque_input,
+                                        name="controller")
     torque = controller.GetOutputPort("motor_torque")
     sensors = AddSensors(builder, plant=robot.plant, config=scenario.sensors_seeded,
                          q_motor=robot.motor_angle, motor_torque=torque)
@@ -123,10 +136,11 @@ def AddSimulatedCell(builder: DiagramBuilder, scenario: Scenario) -> SimulationH
         truth_logger=truth_logger, rates=rates, log_period=h)
 
 
-def MakeSimulationDiagram(scenario: Scenario) -> tuple[Diagram, SimulationHandles]:
-    """Builds the closed-loop simulation of ``scenario`` (see :func:`AddSimulatedCell`)."""
+def MakeSimulationDiagram(scenario: Scenario, **hooks) -> tuple[Diagram, SimulationHandles]:
+    """Builds the closed-loop simulation of ``scenario`` (see :func:`AddSimulatedCell`, whose
+    keyword-only ``hooks`` it passes on)."""
     builder = DiagramBuilder()
-    handles = AddSimulatedCell(builder, scenario)
+    handles = AddSimulatedCell(builder, scenario, **hooks)
     diagram = builder.Build()
     diagram.set_name("simulation")
     return diagram, handles
@@ -181,12 +195,16 @@ def collect_log(handles: SimulationHandles, context: Context, *,
 
 
 def simulate(scenario: Scenario, *,
-             progress: Optional[Callable[[float, float], None]] = None) -> Log:
+             progress: Optional[Callable[[float, float], None]] = None,
+             trajectory: Optional[JointTrajectory] = None,
+             reference_offset: Optional[np.ndarray] = None) -> Log:
     """Simulates ``scenario`` and returns its log (t strictly increasing, channels (T, w)).
 
-    ``progress(t, t_end)`` is called about every 5 % of simulated time.
+    ``progress(t, t_end)`` is called about every 5 % of simulated time; ``trajectory`` and
+    ``reference_offset``: see :func:`AddSimulatedCell`.
     """
-    diagram, handles = MakeSimulationDiagram(scenario)
+    diagram, handles = MakeSimulationDiagram(scenario, trajectory=trajectory,
+                                             reference_offset=reference_offset)
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
     SetInitialState(diagram, context, handles)

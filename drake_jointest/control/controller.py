@@ -151,6 +151,7 @@ class MotorSideController(LeafSystem):
         - q_desired
         - v_desired
         - a_desired
+        - torque_correction (optional)
         output_ports:
         - motor_torque
         - motor_reference
@@ -166,11 +167,20 @@ class MotorSideController(LeafSystem):
     :class:`~drake_jointest.control.source.JointTrajectorySource` of that trajectory holds
     at t_k. The controller then has the ``motor_position`` input only, and its outputs equal
     those of the input-driven controller fed by that source, bit for bit.
+
+    Two optional hooks for closed-loop experiments (both off by default):
+    ``reference_offset`` (T, n), with ``trajectory`` only, is a load-side joint offset Δq
+    added to the desired trajectory in the motor reference (an ILC input):
+    θ_d += N Δq, N q̇_d += N Δq̇, N q̈_d += N Δq̈ (rates by central differences of Δq);
+    ``torque_input`` True declares the input ``torque_correction`` (n, at the motor), added
+    to τ_m before the saturation (e.g. an active-damping term from a load-side estimator).
     """
 
     def __init__(self, *, robot: RigidRobot, drives: DriveParameters,
                  config: ControllerConfig, q_nominal: np.ndarray | None = None,
-                 trajectory: Optional[JointTrajectory] = None):
+                 trajectory: Optional[JointTrajectory] = None,
+                 reference_offset: Optional[np.ndarray] = None,
+                 torque_input: bool = False):
         super().__init__()
         n = robot.num_joints
         config.validate("controller", num_joints=n)
@@ -212,7 +222,11 @@ class MotorSideController(LeafSystem):
             self._v_d = self.DeclareVectorInputPort("v_desired", n)
             self._a_d = self.DeclareVectorInputPort("a_desired", n)
         else:
-            self._table = self._precompute(trajectory)
+            self._table = self._precompute(trajectory, reference_offset)
+        if reference_offset is not None and trajectory is None:
+            raise ConfigError("reference_offset needs the trajectory (a precomputed table)")
+        self._torque_input = (self.DeclareVectorInputPort("torque_correction", n)
+                              if torque_input else None)
         zeros = np.zeros(n)
         theta0, tau0 = self.reference(q_nominal, zeros, zeros)
         theta0, tau0 = theta0.copy(), tau0.copy()
@@ -235,7 +249,8 @@ class MotorSideController(LeafSystem):
         """The precomputed reference of the ``trajectory`` given at construction, or None."""
         return self._table
 
-    def _precompute(self, trajectory: JointTrajectory) -> ReferenceTable:
+    def _precompute(self, trajectory: JointTrajectory,
+                    reference_offset: Optional[np.ndarray] = None) -> ReferenceTable:
         if trajectory.num_joints != self._n:
             raise ConfigError(f"trajectory has {trajectory.num_joints} joints, the controller "
                               f"{self._n}")
@@ -243,9 +258,27 @@ class MotorSideController(LeafSystem):
             raise ConfigError(f"trajectory.time_step = {trajectory.time_step!r} must equal the "
                               f"control period 1/controller.rate_hz = {self._h!r}")
         table = self.reference_table(trajectory.q, trajectory.v, trajectory.a)
+        if reference_offset is not None:
+            table = ReferenceTable(
+                motor_reference=table.motor_reference + self._offset_reference(
+                    reference_offset, trajectory.q.shape[0]),
+                feedforward=table.feedforward)
         table.motor_reference.flags.writeable = False
         table.feedforward.flags.writeable = False
         return table
+
+    def _offset_reference(self, offset: np.ndarray, num_samples: int) -> np.ndarray:
+        """[N Δq, N Δq̇, N Δq̈] (T, 3n) of a load-side offset Δq (T, n)."""
+        dq = np.asarray(offset, dtype=float)
+        if dq.shape != (num_samples, self._n):
+            raise ConfigError(f"reference_offset must have shape ({num_samples}, {self._n}) "
+                              f"(one row per trajectory sample), got {dq.shape}")
+        require_finite("reference_offset", dq)
+        if num_samples < 3:
+            raise ConfigError(f"reference_offset needs >= 3 samples, got {num_samples}")
+        dv = np.gradient(dq, self._h, axis=0)
+        da = np.gradient(dv, self._h, axis=0)
+        return np.hstack([self._N * dq, self._N * dv, self._N * da])
 
     def reference_table(self, q_d: np.ndarray, v_d: np.ndarray,
                         a_d: np.ndarray) -> ReferenceTable:
@@ -337,6 +370,8 @@ class MotorSideController(LeafSystem):
         if self._integral:
             mem[2 * n:3 * n] += e * self._h
             tau += g.ki * mem[2 * n:3 * n]
+        if self._torque_input is not None:
+            tau = tau + self._torque_input.Eval(context)
         if self._saturate:
             tau = np.clip(tau, -self._limit, self._limit)
         mem[:n] = q_m
@@ -350,11 +385,14 @@ def AddMotorSideController(builder: DiagramBuilder, *, robot: RigidRobot,
                            drives: DriveParameters, config: ControllerConfig,
                            q_nominal: np.ndarray | None = None,
                            trajectory: Optional[JointTrajectory] = None,
+                           reference_offset: Optional[np.ndarray] = None,
+                           torque_input: bool = False,
                            name: str = "controller") -> MotorSideController:
-    """Adds a :class:`MotorSideController` named ``name`` and returns it (``trajectory``:
-    see the class docstring)."""
+    """Adds a :class:`MotorSideController` named ``name`` and returns it (``trajectory``,
+    ``reference_offset``, ``torque_input``: see the class docstring)."""
     controller = builder.AddSystem(MotorSideController(
         robot=robot, drives=drives, config=config, q_nominal=q_nominal,
-        trajectory=trajectory))
+        trajectory=trajectory, reference_offset=reference_offset,
+        torque_input=torque_input))
     controller.set_name(name)
     return controller

@@ -1,0 +1,56 @@
+"""``drake-jointest feedback``: active damping with KKF-Online in the loop (issue 8).
+
+Runs the square path under the motor-side PD alone and under the PD plus a torque on the
+estimated deflection rate N⁻¹q̇_m − q̂̇_l from the online estimator inside the same Drake
+diagram (nominal and "-Unc" estimator), and writes DIR/feedback.json
+({"residual_vibration_mm": {"motor_pd": x, "estimate_feedback": y,
+"estimate_feedback_unc": z}, "settling_time_s": {...}, "tracking_rms_mm": {...}}) and
+DIR/feedback_stop.png (the paper's Fig. 7 with both controllers).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+DEFAULT_OUT = "jointest_out/feedback"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", default=DEFAULT_OUT, metavar="DIR",
+                        help=f"output folder (default: {DEFAULT_OUT})")
+    parser.add_argument("--force", action="store_true", help="reuse a non-empty --out")
+    parser.add_argument("--scenario", default=None, metavar="FILE.yaml",
+                        help="scenario (default: the shipped square path)")
+    parser.add_argument("--config", default=None, metavar="FEEDBACK.yaml",
+                        help="feedback configuration (FeedbackConfig fields)")
+    parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
+
+def run(args: argparse.Namespace) -> int:
+    from drake_jointest.closed_loop import FeedbackConfig, plot_feedback, run_feedback
+    from drake_jointest.config import load_config
+    from drake_jointest.fileio import check_output_dir, write_text_atomic
+    from drake_jointest.plant.rigid import MakeRigidRobot
+    from drake_jointest.plotting import save_figure
+    from drake_jointest.report import to_json
+    from drake_jointest.scenario import default_scenario, load_scenario
+
+    def say(message: str) -> None:
+        if not args.quiet:
+            print(f"[feedback] {message}", file=sys.stderr, flush=True)
+
+    scenario = load_scenario(args.scenario) if args.scenario else default_scenario()
+    config = (load_config(FeedbackConfig, filename=args.config) if args.config
+              else FeedbackConfig())
+    rigid = MakeRigidRobot(scenario.robot.model)
+    config.validate("feedback", num_joints=rigid.num_joints)
+    out = check_output_dir(args.out, force=args.force)
+    result = run_feedback(scenario, config=config, progress=say)
+    write_text_atomic(out / "feedback.json", to_json(result.as_json()), force=args.force)
+    save_figure(plot_feedback(result, rigid), out / "feedback_stop.png", force=args.force)
+    for name, m in result.metrics.items():
+        say(f"{name:22s} residual {m.residual_vibration_mm:.3f} mm, settling "
+            f"{m.settling_time_s:.3f} s, tracking RMS {m.tracking_rms_mm:.3f} mm")
+    say(f"wrote {out / 'feedback.json'}")
+    return 0

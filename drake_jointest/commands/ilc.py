@@ -1,0 +1,71 @@
+"""``drake-jointest ilc``: iterative learning control on the square path (issue 8).
+
+Repeats the square-path trial on the simulated elastic robot and learns a joint-space
+reference offset between trials, u_{j+1} = Q(u_j + L e_j), from three error signals side by
+side: the motor encoders alone, the KKF-Offline load-side estimate of each trial's sensor log,
+and the true load-side error (an oracle). Writes DIR/ilc.json
+({"tcp_rms_mm": {"motor": [...], "estimate": [...], "oracle": [...]}, ...}, one value per
+trial, trial 0 first) and DIR/ilc_convergence.png. A learner whose error grows over the
+trials is stopped; the command then says so and exits with status 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+DEFAULT_OUT = "jointest_out/ilc"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", default=DEFAULT_OUT, metavar="DIR",
+                        help=f"output folder (default: {DEFAULT_OUT})")
+    parser.add_argument("--force", action="store_true", help="reuse a non-empty --out")
+    parser.add_argument("--trials", type=int, default=None, metavar="N",
+                        help="trials per learner (default: the config's, 10)")
+    parser.add_argument("--learners", default="motor,estimate,oracle", metavar="LIST",
+                        help="comma-separated subset of motor,estimate,oracle")
+    parser.add_argument("--scenario", default=None, metavar="FILE.yaml",
+                        help="scenario (default: the shipped square path)")
+    parser.add_argument("--config", default=None, metavar="ILC.yaml",
+                        help="ILC configuration (IlcConfig fields)")
+    parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
+
+def run(args: argparse.Namespace) -> int:
+    import dataclasses as dc
+
+    from drake_jointest.closed_loop import LEARNERS, plot_ilc_convergence, run_ilc
+    from drake_jointest.config import load_config
+    from drake_jointest.control.ilc import IlcConfig
+    from drake_jointest.fileio import check_output_dir, write_text_atomic
+    from drake_jointest.plotting import save_figure
+    from drake_jointest.report import to_json
+    from drake_jointest.scenario import default_scenario, load_scenario
+    from drake_jointest.validation import ConfigError
+
+    def say(message: str) -> None:
+        if not args.quiet:
+            print(f"[ilc] {message}", file=sys.stderr, flush=True)
+
+    scenario = load_scenario(args.scenario) if args.scenario else default_scenario()
+    config = load_config(IlcConfig, filename=args.config) if args.config else IlcConfig()
+    if args.trials is not None:
+        config = dc.replace(config, trials=args.trials)
+    config.validate("ilc", sample_rate_hz=scenario.controller.rate_hz)
+    learners = [x.strip() for x in args.learners.split(",") if x.strip()]
+    unknown = [x for x in learners if x not in LEARNERS]
+    if unknown or not learners:
+        raise ConfigError(f"--learners: unknown {unknown or [args.learners]}; choose from "
+                          f"{list(LEARNERS)}")
+    out = check_output_dir(args.out, force=args.force)
+    result = run_ilc(scenario, config=config, learners=learners, progress=say)
+    write_text_atomic(out / "ilc.json", to_json(result.as_json()), force=args.force)
+    save_figure(plot_ilc_convergence(result), out / "ilc_convergence.png", force=args.force)
+    for name, h in result.histories.items():
+        say(f"{name:8s} TCP RMS [mm]: " + " ".join(f"{x:.3f}" for x in h.tcp_rms_mm))
+    say(f"wrote {out / 'ilc.json'}")
+    diverged = [h.message for h in result.histories.values() if h.status != "ok"]
+    for message in diverged:
+        print(f"drake-jointest ilc: {message}", file=sys.stderr)
+    return 1 if diverged else 0

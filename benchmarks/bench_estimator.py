@@ -1,9 +1,12 @@
 """Speed of the causal estimator diagram on the logged square path (issue 6, 9).
 
-Replays the 5.512 s square-path log through LogPlayback → 100 Hz prefilters → rough estimate
-→ IDK → KKF bank (KKF-Online) and reports the real-time factor and µs per step (median of
-repeated runs), plus the whole offline path (causal stages without prefilter + 30 Hz
-zero-phase filter + IDK + EM with 50 iterations) for comparison.
+Replays the 5.512 s square-path log through LogPlayback → the fused LoadSideEstimator (100 Hz
+prefilter → rough estimate → IDK → KKF bank in one update, KKF-Online) → one log sink, and
+reports the real-time factor and µs per step (median wall and process CPU time of repeated
+runs), a split of the per-step cost (playback + sink alone, the fused update's compiled
+kernel called directly, the rest = Drake event dispatch, input evaluation and state access),
+plus the whole offline path (causal stages without prefilter + 30 Hz zero-phase filter + IDK +
+EM with 50 iterations) for comparison.
 Run: ``python benchmarks/bench_estimator.py [--quick]``.
 """
 
@@ -15,13 +18,43 @@ import statistics
 import time
 
 
-def _median_seconds(fn, repeats: int) -> float:
+def _median_seconds(fn, repeats: int, clock=time.perf_counter) -> float:
     times = []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start = clock()
         fn()
-        times.append(time.perf_counter() - start)
+        times.append(clock() - start)
     return statistics.median(times)
+
+
+def _playback_only(log, h: float) -> None:
+    """LogPlayback of the three sensor channels and one sink, as in the estimator run."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import LogVectorOutput
+
+    from drake_jointest.logs.playback import AddLogPlayback
+
+    builder = DiagramBuilder()
+    playback = AddLogPlayback(builder, log=log, channels=["motor_position", "motor_torque",
+                                                          "ee_accel"])
+    LogVectorOutput(playback.GetOutputPort("ee_accel"), builder, publish_period=h)
+    simulator = Simulator(builder.Build())
+    simulator.AdvanceTo(log.t[-1] - log.t[0] + 1e-9)
+
+
+def _kernel_only(log, config) -> None:
+    """The fused update's kernel on the log's rows, without a Simulator."""
+    from drake_jointest.estimator import LoadSideEstimatorCore
+
+    core = LoadSideEstimatorCore(config=config, time_step=1e-3)
+    context = core.CreateDefaultContext()
+    Y = context.get_discrete_state(0).get_value().copy()
+    X = context.get_discrete_state(1).get_value().copy()
+    q_m, tau, f = (log.channel(c) for c in ("motor_position", "motor_torque", "ee_accel"))
+    none = core._no_qdd
+    for k in range(log.t.shape[0]):
+        core._step(Y, X, q_m[k], tau[k], f[k], none, True)
 
 
 def run(quick: bool = False, log=None) -> dict:
@@ -35,21 +68,35 @@ def run(quick: bool = False, log=None) -> dict:
     config = EstimatorConfig()
     duration = float(log.t[-1] - log.t[0])
     steps = log.t.shape[0]
-    estimate_from_log(log, config)  # warm-up: numba compilation, model parsing caches
+    # Warm-up: numba compilation (several kernels compile per process, see estimators/idk.py),
+    # model parsing caches.
+    estimate_from_log(log, config)
+    estimate_methods(log, config, methods=("KKF-Offline",))
     repeats = 2 if quick else 5
     online = _median_seconds(lambda: estimate_from_log(log, config), repeats)
+    online_cpu = _median_seconds(lambda: estimate_from_log(log, config), repeats,
+                                 time.process_time)
+    _kernel_only(log, config)  # compile
+    playback_cpu = _median_seconds(lambda: _playback_only(log, 1e-3), repeats,
+                                   time.process_time)
+    kernel_cpu = _median_seconds(lambda: _kernel_only(log, config), repeats,
+                                 time.process_time)
     offline = _median_seconds(
         lambda: estimate_methods(log, config, methods=("KKF-Offline",)), repeats)
     return {
         "estimator_realtime_factor": duration / online,
         "estimator_us_per_step": 1e6 * online / steps,
         "estimator_seconds": online,
+        "estimator_cpu_us_per_step": 1e6 * online_cpu / steps,
+        "playback_and_sink_cpu_us_per_step": 1e6 * playback_cpu / steps,
+        "fused_kernel_cpu_us_per_step": 1e6 * kernel_cpu / steps,
         "offline_path_seconds": offline,
         "log_duration_s": duration,
         "steps": steps,
         "repeats": repeats,
-        "note": "LogPlayback + prefilters + rough + IDK + KKF bank + 12 log sinks, in a "
-                "Drake Simulator; median wall time",
+        "note": "LogPlayback + fused LoadSideEstimator (prefilter, rough, IDK, KKF bank) + "
+                "one log sink, in a Drake Simulator; medians (wall, and process CPU); "
+                "fused_kernel includes its Python call and per-step array passing",
     }
 
 

@@ -16,7 +16,7 @@ from typing import Callable, Optional
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import Context, Diagram, DiagramBuilder, OutputPort
+from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort
 from pydrake.systems.primitives import Gain, LogVectorOutput, VectorLogSink
 
 from drake_jointest.estimator import AddLoadSideEstimator, EstimatorConfig, LoadSideEstimator
@@ -25,10 +25,12 @@ from drake_jointest.logs.playback import AddLogPlayback
 from drake_jointest.scenario import Scenario
 from drake_jointest.validation import ConfigError, DataError
 
-#: Estimator outputs that are logged by default.
+#: Estimator outputs returned by :func:`run_estimation` (all of them are logged: one sink on
+#: the estimator's ``estimates`` vector).
 LOGGED_OUTPUTS = ("q_rough", "v_rough", "a_estimate", "q_estimate", "v_estimate",
-                  "kkf_covariance", "kkf_innovation", "kkf_measurement_valid", "idk_residual",
-                  "idk_singular", "idk_valid", "rough_valid")
+                  "kkf_covariance", "kkf_innovation", "kkf_noise_covariance",
+                  "kkf_measurement_valid", "idk_residual", "idk_singular", "idk_valid",
+                  "rough_valid")
 
 
 @dc.dataclass
@@ -37,7 +39,8 @@ class EstimationHandles:
 
     source: str
     estimator: LoadSideEstimator
-    loggers: dict[str, VectorLogSink]
+    #: The sink on the estimator's ``estimates`` port (split by ``estimator.output_slices``).
+    logger: VectorLogSink
     time_step: float
     #: The sensor sample fed to :meth:`LoadSideEstimator.warm_start` (log source), or None
     #: (simulation source: evaluated from the initialised context).
@@ -49,13 +52,11 @@ class EstimationHandles:
 
 
 def _log_outputs(builder: DiagramBuilder, estimator: LoadSideEstimator,
-                 time_step: float) -> dict[str, VectorLogSink]:
-    loggers = {}
-    for name in LOGGED_OUTPUTS:
-        sink = LogVectorOutput(estimator.ports[name], builder, publish_period=time_step)
-        sink.set_name(f"log_estimate_{name}")
-        loggers[name] = sink
-    return loggers
+                 time_step: float) -> VectorLogSink:
+    sink = LogVectorOutput(estimator.GetOutputPort("estimates"), builder,
+                           publish_period=time_step)
+    sink.set_name("log_estimates")
+    return sink
 
 
 def _log_sensor_ports(log: Log, use_desired_acceleration: bool) -> list[str]:
@@ -79,9 +80,12 @@ def MakeEstimationDiagram(*, config: EstimatorConfig, source: str, log: Log | No
     if source == "log":
         if log is None:
             raise ConfigError("source 'log' needs a log")
-        time_step = float(log.sample_period)
         channels = _log_sensor_ports(log, config.rough.use_desired_acceleration)
-        playback = AddLogPlayback(builder, log=log, channels=channels, period=time_step)
+        # The playback's period: the median sample period to 12 significant digits, so a
+        # 1 kHz log runs the estimator at exactly the live 1e-3 s (the filter, lag and IDK
+        # coefficients depend on it; the live-vs-replay round trip is then exact).
+        playback = AddLogPlayback(builder, log=log, channels=channels)
+        time_step = playback.period
         ports = {name: playback.GetOutputPort(name) for name in channels}
         if "a_motor_desired" in ports:
             ports["motor_acceleration_desired"] = ports.pop("a_motor_desired")
@@ -104,10 +108,10 @@ def MakeEstimationDiagram(*, config: EstimatorConfig, source: str, log: Log | No
         raise ConfigError(f"source must be 'sim' or 'log', got {source!r}")
     estimator = AddLoadSideEstimator(builder, config=config, time_step=time_step,
                                      sensor_ports=ports, prefilter=prefilter)
-    loggers = _log_outputs(builder, estimator, time_step)
+    logger = _log_outputs(builder, estimator, time_step)
     diagram = builder.Build()
     diagram.set_name(f"estimation_from_{source}")
-    return diagram, EstimationHandles(source=source, estimator=estimator, loggers=loggers,
+    return diagram, EstimationHandles(source=source, estimator=estimator, logger=logger,
                                       time_step=time_step, first_sample=first,
                                       simulation=sim_handles, playback=playback)
 
@@ -148,9 +152,10 @@ def run_estimation(diagram: Diagram, handles: EstimationHandles, *, num_samples:
         SetInitialState(diagram, context, handles.simulation)
     simulator.Initialize()
     first = handles.first_sample
-    if first is None:
-        first = {name: port.Eval(estimator_root_port_context(port, context))
-                 for name, port in estimator._inputs.items()}
+    if first is None:  # simulation: the sample the estimator reads at t = 0
+        estimator_context = estimator.GetMyContextFromRoot(context)
+        first = {name: estimator.GetInputPort(name).Eval(estimator_context)
+                 for name in estimator.required_ports()}
     estimator.warm_start(context, first)
     t_end = (num_samples - 1 + extra) * h
     chunks = 20 if progress is not None else 1
@@ -158,19 +163,16 @@ def run_estimation(diagram: Diagram, handles: EstimationHandles, *, num_samples:
         simulator.AdvanceTo(t_end * i / chunks + 1e-9 * h)
         if progress is not None:
             progress(min(context.get_time(), t_end), t_end)
+    data = handles.logger.FindLog(context)
+    values = data.data().T
     outputs = {}
-    t = None
-    for name, sink in handles.loggers.items():
-        data = sink.FindLog(context)
-        times = data.sample_times()
-        values = data.data().T
+    for name in LOGGED_OUTPUTS:
         lag = estimator.latency_ticks[name]
         if values.shape[0] < num_samples + lag:
             raise RuntimeError(f"estimator output {name!r} has {values.shape[0]} samples, "
                                f"expected {num_samples + lag}")
-        outputs[name] = values[lag:lag + num_samples].copy()
-        if t is None:
-            t = times[:num_samples].copy()
+        outputs[name] = values[lag:lag + num_samples, estimator.output_slices[name]].copy()
+    t = data.sample_times()[:num_samples].copy()
     sim_log = None
     if handles.source == "sim":
         from drake_jointest.simulation import collect_log
@@ -178,11 +180,6 @@ def run_estimation(diagram: Diagram, handles: EstimationHandles, *, num_samples:
         sim_log = collect_log(handles.simulation, context, num_samples=num_samples)
     return EstimationRun(t=t, outputs=outputs, latency_ticks=dict(estimator.latency_ticks),
                          log=sim_log)
-
-
-def estimator_root_port_context(port: OutputPort, root_context: Context) -> Context:
-    """The subsystem context in ``root_context`` that ``port`` must be evaluated in."""
-    return port.get_system().GetMyContextFromRoot(root_context)
 
 
 def estimate_from_log(log: Log, config: EstimatorConfig, *, prefilter: bool = True,

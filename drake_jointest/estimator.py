@@ -1,44 +1,67 @@
 """The causal load-side estimator of Chen & Tomizuka (2014) as one block in a user's diagram.
 
-:func:`AddLoadSideEstimator` wires, from the sensor-bus ports of any source (the simulated
-robot, a :class:`~drake_jointest.logs.playback.LogPlayback`, or a user's hardware interface):
+:class:`LoadSideEstimator` reads the sensor-bus ports of any source (the simulated robot, a
+:class:`~drake_jointest.logs.playback.LogPlayback`, or a user's hardware interface) and runs,
+in ONE periodic discrete update at the sensor period,
 
-    motor_position, motor_torque ─▶ [100 Hz low-pass] ─▶ MotorSideRoughEstimator (eq. 3)
-                                                           │ q̂_l°, q̂̇_l°
-    ee_accel ─▶ [100 Hz low-pass] ─▶ [1-tick delay] ─▶ InverseDifferentialKinematics (eq. 12-16)
-                                                           │ q̂̈_l
-                          q̂_l° ─▶ [1-tick delay] ─▶ KinematicKalmanFilterBank (eq. 19, 24-25)
-                                                           │ q̂_l, q̂̇_l
+    motor_position, motor_torque, ee_accel ─▶ 100 Hz causal low-pass (§V-B)
+        ─▶ MotorSideRoughEstimator (eq. 3)              q̂_l°, q̂̇_l°
+        ─▶ InverseDifferentialKinematics (eq. 12-16)     q̂̈_l
+        ─▶ KinematicKalmanFilterBank (eq. 19, 24-25)     q̂_l, q̂̇_l
 
-§V-B of the paper applies the 100 Hz causal low-pass "to the raw signals"; filtering the raw
-encoder and torque signals (rather than q̂_l°) also means every filter starts from a valid
-sensor sample. Every stage is a discrete system whose outputs are state, so each adds one
-sample period of latency; the two delays keep the signals that meet in a stage from the same
-sensor sample (otherwise q̂̈_l would reach the KKF one sample later than q̂_l°, a velocity
-error of q̈·Δt). :attr:`LoadSideEstimator.latency_ticks` says, per output, how many sample
-periods after a sensor sample its estimate appears.
+Design. Each stage exists as its own LeafSystem (``DiscreteLowPassFilter``,
+``MotorSideRoughEstimator``, ``InverseDifferentialKinematics``,
+``KinematicKalmanFilterBank``) for users who want one stage; each of those updates is a
+compiled in-place step kernel (``lowpass_step``, ``rough_stage_step``, ``idk_stage_step``,
+``_bank_step``). The fused update calls the same kernels in sequence (no copy of their logic,
+and their constant arguments come from the stage systems built with the same configs), so:
+
+* the per-system cost of Drake (event dispatch, input evaluation, state access: ~1 µs per
+  state group and per port from Python) is paid once instead of per stage; the whole update
+  keeps two state groups (the published vector ``estimates`` and the hidden stage states);
+* the inter-stage latency is gone: a chain of discrete stages adds one sample per stage (the
+  old block needed alignment delays so that f_a met q̂_l° of the same sample). Every output now
+  appears one sample period after its sensor sample (:attr:`LoadSideEstimator.latency_ticks`
+  all 1), which is what a feedback controller on q̂_l, q̂̇_l wants.
+
+The named output ports are slices of the state output ``estimates`` (a ``Demultiplexer``
+inside this diagram: they depend on state only, so the block can sit in a feedback loop).
+Log the one ``estimates`` port and split it with :attr:`LoadSideEstimator.output_slices`
+rather than logging twelve ports.
+
+§V-B applies the low-pass "to the raw signals"; filtering the raw encoder, torque and
+accelerometer signals (rather than q̂_l°) also means the filter starts from a valid sample.
+
+Missing samples: with the prefilter, a non-finite entry holds that filter channel (the
+stages downstream read the held value, as with the separate DiscreteLowPassFilter). Without
+it, a non-finite motor_position / motor_torque (or desired acceleration) holds the rough
+estimate and everything after it and clears ``rough_valid``; a non-finite ee_accel holds the
+IDK (``idk_valid`` 0). While the rough estimate is held the KKF bank gets y as missing and
+predicts only (``kkf_measurement_valid`` 0) instead of taking the held value as a new
+measurement; a held q̂̈_l remains its input.
 
 The estimator assumes the robot is at rest before its first sample (Remark 1: the data start
-with a static period): :meth:`LoadSideEstimator.warm_start` settles every stage on the first
-sample, so nothing rings up from zero initial state.
+with a static period): :meth:`LoadSideEstimator.warm_start` settles the filter, rough and IDK
+states on the first sample, so nothing rings up from zero initial state; the KKF initialises
+itself from the static period.
 """
 
 import dataclasses as dc
-import typing
 from collections.abc import Mapping
 
+import numba
 import numpy as np
-from pydrake.systems.framework import Context, DiagramBuilder, LeafSystem, OutputPort
-from pydrake.systems.primitives import ZeroOrderHold
+from pydrake.systems.framework import (Context, Diagram, DiagramBuilder, LeafSystem,
+                                       OutputPort)
+from pydrake.systems.primitives import Demultiplexer
 
-from drake_jointest.estimators.conditioning import (AddDiscreteLowPassFilter,
-                                                     DiscreteLowPassFilter)
-from drake_jointest.estimators.idk import (AddInverseDifferentialKinematics, IdkConfig,
-                                           InverseDifferentialKinematics)
-from drake_jointest.estimators.kkf import (AddKinematicKalmanFilterBank, KinematicKalmanFilterBank,
-                                           KkfConfig)
-from drake_jointest.estimators.rough import (AddMotorSideRoughEstimator, MotorSideRoughEstimator,
-                                             RoughEstimatorConfig)
+from drake_jointest.estimators.conditioning import DiscreteLowPassFilter, lowpass_step
+from drake_jointest.estimators.idk import (IdkConfig, InverseDifferentialKinematics,
+                                           idk_stage_step)
+from drake_jointest.estimators.kkf import (KinematicKalmanFilterBank, KkfConfig, _bank_step,
+                                           install_static_conditions)
+from drake_jointest.estimators.rough import (MotorSideRoughEstimator, RoughEstimatorConfig,
+                                             rough_stage_step)
 from drake_jointest.plant.drives import DriveParameters
 from drake_jointest.validation import ConfigError, require_nonnegative, require_positive
 
@@ -132,83 +155,269 @@ class EstimatorConfig:
 #: ``rough.use_desired_acceleration``).
 REQUIRED_PORTS = ("motor_position", "motor_torque", "ee_accel")
 
+#: The published outputs in the order of the ``estimates`` vector; sizes in joints (n) or
+#: absolute (a negative entry -k means k entries).
+OUTPUTS = (("q_rough", 1), ("v_rough", 1), ("a_estimate", 1), ("q_estimate", 1),
+           ("v_estimate", 1), ("kkf_covariance", 3), ("kkf_innovation", 1),
+           ("kkf_noise_covariance", 4), ("kkf_measurement_valid", 1), ("idk_residual", -1),
+           ("idk_singular", -1), ("idk_valid", -1), ("rough_valid", -1))
+(_Q, _V, _A, _QE, _VE, _P, _E, _N, _M, _RES, _SING, _IV, _RV) = range(len(OUTPUTS))
+# Hidden state segments: low-pass sections z, low-pass output, low-pass started flag, rough
+# hidden state, IDK q̂̇_l,k (eq. 12), IDK started flag, KKF internal accumulators.
+(_XZ, _XY, _XS, _XR, _XVI, _XINIT, _XI) = range(7)
+# Integer parameters after the offsets: prefilter width (0 = off), desired acceleration used,
+# the IDK's sensor link and structural directions dropped.
+_I_WIDTH, _I_QDD, _I_LINK, _I_DROP = range(4)
 
-@dc.dataclass
-class LoadSideEstimator:
-    """The systems :func:`AddLoadSideEstimator` added, and their output ports."""
 
-    config: EstimatorConfig
-    time_step: float
-    rough: MotorSideRoughEstimator
-    idk: InverseDifferentialKinematics
-    kkf: KinematicKalmanFilterBank
-    #: Prefilters on the raw signals, keyed by sensor port name (empty when off).
-    prefilters: dict[str, DiscreteLowPassFilter]
-    #: The one-sample alignment delays (ZeroOrderHolds: a state output like every stage;
-    #: Drake's DiscreteTimeDelay(1 step) would add two), keyed "ee_accel" and "q_rough".
-    delays: dict[str, ZeroOrderHold]
-    #: Estimator outputs: q_rough, v_rough, a_estimate, q_estimate, v_estimate, and the
-    #: diagnostics kkf_covariance, kkf_innovation, idk_residual, idk_singular, rough_valid,
-    #: idk_valid, kkf_measurement_valid.
-    ports: dict[str, OutputPort]
-    #: Per output port: sample periods from a sensor sample to its estimate on that port.
-    latency_ticks: dict[str, int]
+def _offsets(sizes) -> np.ndarray:
+    return np.concatenate(([0], np.cumsum(sizes))).astype(np.int64)
+
+
+@numba.njit(cache=False)  # calls other kernels: see the caching note of estimators/idk.py
+def _estimator_step(Y, X, q_m, tau_m, f_S, qdd_d, yo, xo, ints, fl, sos, zi, rough_p, R_JF,
+                    p_JF_J, S, kkf_params, run_kkf):
+    """One tick of the whole estimator in place on ``Y`` (the ``estimates`` vector, layout
+    OUTPUTS with offsets ``yo``) and ``X`` (hidden, offsets ``xo``). Returns 1 when the KKF's
+    static period has just ended (the caller installs its initial conditions)."""
+    n = q_m.shape[0]
+    width = ints[_I_WIDTH]
+    use_qdd = ints[_I_QDD] != 0
+    if width > 0:  # §V-B causal low-pass on the raw signals
+        u = np.empty(width)
+        u[:n] = q_m
+        u[n:2 * n] = tau_m
+        u[2 * n:2 * n + 3] = f_S
+        if use_qdd:
+            u[2 * n + 3:] = qdd_d
+        yf = X[xo[_XY]:xo[_XY + 1]]
+        lowpass_step(sos, zi, X[xo[_XZ]:xo[_XZ + 1]], yf, X[xo[_XS]:xo[_XS + 1]], u)
+        qf, tf, ff = yf[:n], yf[n:2 * n], yf[2 * n:2 * n + 3]
+        df = yf[2 * n + 3:] if use_qdd else qdd_d
+    else:
+        qf, tf, ff, df = q_m, tau_m, f_S, qdd_d
+    Yq, Yv, Yrv = Y[yo[_Q]:yo[_Q + 1]], Y[yo[_V]:yo[_V + 1]], Y[yo[_RV]:yo[_RV + 1]]
+    rough_stage_step(qf, tf, df, X[xo[_XR]:xo[_XR + 1]], Yq, Yv, Yrv,                # eq. (3)
+                     rough_p[0], rough_p[1], rough_p[2], rough_p[3], rough_p[4], rough_p[5],
+                     rough_p[6], fl[0], fl[1])
+    Ya, Yiv = Y[yo[_A]:yo[_A + 1]], Y[yo[_IV]:yo[_IV + 1]]
+    idk_stage_step(Yq, Yv, ff, Yrv[0] > 0.5, Ya, Y[yo[_RES]:yo[_RES + 1]],    # eq. (12)-(16)
+                   Y[yo[_SING]:yo[_SING + 1]], X[xo[_XVI]:xo[_XVI + 1]],
+                   X[xo[_XINIT]:xo[_XINIT + 1]], Yiv, R_JF, p_JF_J, S[0], ints[_I_LINK], S[1],
+                   S[2:5], fl[1], fl[2], fl[3], ints[_I_DROP])
+    if not run_kkf:
+        return 0
+    # A held rough estimate is no new measurement: the bank predicts only. A held q̂̈_l stays
+    # the input (the last acceleration is a better guess over a gap than u = 0 with inflated
+    # covariance: measured on the fault suite's saturated-accelerometer case).
+    y = Yq.copy() if Yrv[0] > 0.5 else np.full(n, np.nan)
+    return _bank_step(Y[yo[_QE]:yo[_QE + 1]], Y[yo[_VE]:yo[_VE + 1]],        # eq. (19), (24-25)
+                      Y[yo[_P]:yo[_P + 1]], Y[yo[_E]:yo[_E + 1]], Y[yo[_N]:yo[_N + 1]],
+                      Y[yo[_M]:yo[_M + 1]], X[xo[_XI]:xo[_XI + 1]], y, Ya, kkf_params)
+
+
+class LoadSideEstimatorCore(LeafSystem):
+    """The fused update of :class:`LoadSideEstimator` (prefilter → rough → IDK → KKF).
+
+    .. pydrake_system::
+
+        name: LoadSideEstimatorCore
+        input_ports:
+        - motor_position
+        - motor_torque
+        - ee_accel
+        - motor_acceleration_desired (only with rough.use_desired_acceleration)
+        output_ports:
+        - estimates
+
+    ``estimates`` (state) concatenates the outputs of :data:`OUTPUTS` (see
+    :attr:`output_slices`) for the latest sensor sample. The stage systems ``rough``, ``idk``,
+    ``kkf`` and ``prefilter`` are built from the same configs only to provide the kernels'
+    constant arguments and initial states; they are not part of any diagram.
+    """
+
+    def __init__(self, *, config: EstimatorConfig, time_step: float, prefilter: bool = True):
+        super().__init__()
+        config.validate("estimator")
+        require_positive("estimator.time_step", time_step)
+        self.config, self.time_step = config, float(time_step)
+        self.rough = MotorSideRoughEstimator(config=config.rough, time_step=time_step)
+        n = self.rough.num_joints
+        self.idk = InverseDifferentialKinematics(config=config.idk, time_step=time_step)
+        self.kkf = KinematicKalmanFilterBank(num_joints=n, time_step=time_step,
+                                             config=config.kkf)
+        use_qdd = bool(config.rough.use_desired_acceleration)
+        width = 2 * n + 3 + (n if use_qdd else 0)
+        cutoff = config.online_prefilter.cutoff_hz if prefilter else 0.0
+        self.prefilter = (DiscreteLowPassFilter(
+            width=width, cutoff_hz=cutoff, sample_rate_hz=1.0 / time_step,
+            order=config.online_prefilter.order) if cutoff > 0.0 else None)
+        sos = self.prefilter.sos if self.prefilter else np.zeros((0, 6))
+        zi = self.prefilter.zi if self.prefilter else np.zeros((0, 2))
+
+        sizes = [k * n if k > 0 else -k for _, k in OUTPUTS]
+        self._yo = _offsets(sizes)
+        #: Output name → slice of the ``estimates`` vector.
+        self.output_slices = {name: slice(int(self._yo[i]), int(self._yo[i + 1]))
+                              for i, (name, _) in enumerate(OUTPUTS)}
+        kkf_init = self.kkf.CreateDefaultContext().get_discrete_state()
+        hidden_sizes = [2 * sos.shape[0] * width if self.prefilter else 0,
+                        width if self.prefilter else 0, 1, 5 * n + 2, n, 1,
+                        kkf_init.get_vector(6).size()]
+        self._xo = _offsets(hidden_sizes)
+        y0 = np.zeros(self._yo[-1])
+        for i, name in enumerate(("q_estimate", "v_estimate", "kkf_covariance",
+                                  "kkf_innovation", "kkf_noise_covariance",
+                                  "kkf_measurement_valid")):
+            y0[self.output_slices[name]] = kkf_init.get_vector(i).get_value()
+        x0 = np.zeros(self._xo[-1])
+        x0[self._xo[_XI]:] = kkf_init.get_vector(6).get_value()
+
+        rough_args = self.rough.kernel_arguments()
+        idk_args = self.idk.kernel_arguments()
+        R_JF, p_JF_J, g_F0, link, d_J, R_JS, _, eps2, lam2, drop = idk_args
+        kkf_params, self._floor = self.kkf.kernel_arguments()
+        self._kernel_args = (
+            self._yo, self._xo,
+            np.array([width if self.prefilter else 0, int(use_qdd), link, drop], np.int64),
+            np.array([rough_args[7], self.time_step, eps2, lam2]),
+            np.ascontiguousarray(sos), np.ascontiguousarray(zi),
+            np.ascontiguousarray(np.stack(rough_args[:7])), R_JF, p_JF_J,
+            np.ascontiguousarray(np.vstack([g_F0, d_J, R_JS])), kkf_params)
+
+        self._inputs = [self.DeclareVectorInputPort(name, size) for name, size in
+                        (("motor_position", n), ("motor_torque", n), ("ee_accel", 3))]
+        self._qdd = self.DeclareVectorInputPort("motor_acceleration_desired", n) \
+            if use_qdd else None
+        self._no_qdd = np.zeros(0)
+        self._iy = self.DeclareDiscreteState(y0)
+        self._ix = self.DeclareDiscreteState(x0)
+        self.DeclareStateOutputPort("estimates", self._iy)
+        self.DeclarePeriodicDiscreteUpdateEvent(self.time_step, 0.0, self._update)
 
     @property
     def num_joints(self) -> int:
         return self.rough.num_joints
 
-    def stages(self) -> list[LeafSystem]:
-        """Every stage in data-flow order (the order :meth:`warm_start` settles them)."""
-        return [*self.prefilters.values(), self.rough, self.delays["ee_accel"], self.idk,
-                self.delays["q_rough"], self.kkf]
+    def step(self, Y: np.ndarray, X: np.ndarray, sample: Mapping[str, np.ndarray], *,
+             run_kkf: bool = True) -> None:
+        """One tick on the state arrays ``Y`` (estimates), ``X`` (hidden), in place, for a
+        sensor ``sample`` (port name → value); ``run_kkf`` False stops after the IDK."""
+        qdd = sample["motor_acceleration_desired"] if self._qdd is not None else self._no_qdd
+        self._step(Y, X, sample["motor_position"], sample["motor_torque"], sample["ee_accel"],
+                   qdd, run_kkf)
+
+    def _step(self, Y, X, q_m, tau_m, f_S, qdd, run_kkf) -> None:
+        as_f = np.asarray
+        if _estimator_step(Y, X, as_f(q_m, float), as_f(tau_m, float), as_f(f_S, float),
+                           as_f(qdd, float), *self._kernel_args, run_kkf):
+            sl = self.output_slices
+            install_static_conditions(
+                Y[sl["q_estimate"]], Y[sl["v_estimate"]], Y[sl["kkf_covariance"]],
+                Y[sl["kkf_innovation"]], Y[sl["kkf_noise_covariance"]],
+                Y[sl["kkf_measurement_valid"]], X[self._xo[_XI]:],
+                dt=self.time_step, floor=self._floor)
+
+    def _update(self, context, discrete_state) -> None:
+        q_m, tau_m, f_S = (port.Eval(context) for port in self._inputs)
+        qdd = self._qdd.Eval(context) if self._qdd is not None else self._no_qdd
+        self._step(discrete_state.get_mutable_value(self._iy),
+                   discrete_state.get_mutable_value(self._ix), q_m, tau_m, f_S, qdd, True)
+
+    def warm_start(self, context: Context, sample: Mapping[str, np.ndarray], *,
+                   iterations: int = 3) -> None:
+        """Settles the filter, rough and IDK states in ``context`` (this system's) on the
+        constant ``sample`` as if the robot had rested there; the KKF is left as is."""
+        Y = context.get_discrete_state(self._iy).get_value().copy()
+        X = context.get_discrete_state(self._ix).get_value().copy()
+        for _ in range(iterations):
+            self.step(Y, X, sample, run_kkf=False)
+        context.SetDiscreteState(self._iy, Y)
+        context.SetDiscreteState(self._ix, X)
+
+
+class LoadSideEstimator(Diagram):
+    """The causal load-side estimator (module doc): :class:`LoadSideEstimatorCore` and the
+    split of its ``estimates`` vector into named ports.
+
+    .. pydrake_system::
+
+        name: LoadSideEstimator
+        input_ports:
+        - motor_position
+        - motor_torque
+        - ee_accel
+        - motor_acceleration_desired (only with rough.use_desired_acceleration)
+        output_ports:
+        - estimates
+        - q_rough
+        - v_rough
+        - a_estimate
+        - q_estimate
+        - v_estimate
+        - kkf_covariance
+        - kkf_innovation
+        - kkf_noise_covariance
+        - kkf_measurement_valid
+        - idk_residual
+        - idk_singular
+        - idk_valid
+        - rough_valid
+
+    Sizes (n joints): q_rough, v_rough (q̂_l°, q̂̇_l°, eq. 3), a_estimate (q̂̈_l, eq. 15),
+    q_estimate, v_estimate (KKF x̂_k|k), kkf_innovation, kkf_measurement_valid: n;
+    kkf_covariance 3n ([P11, P12, P22] per joint); kkf_noise_covariance 4n ([Q11, Q12, Q22,
+    R] per joint); idk_residual (‖Aq̂̈ − b‖), idk_singular, idk_valid, rough_valid: 1.
+    ``estimates`` is all of them concatenated (:attr:`output_slices`). Every output holds the
+    estimate for the sensor sample read at the latest tick (:attr:`latency_ticks`).
+    """
+
+    def __init__(self, *, config: EstimatorConfig, time_step: float, prefilter: bool = True):
+        super().__init__()
+        builder = DiagramBuilder()
+        core = builder.AddNamedSystem("core", LoadSideEstimatorCore(
+            config=config, time_step=time_step, prefilter=prefilter))
+        sizes = [s.stop - s.start for s in core.output_slices.values()]
+        split = builder.AddNamedSystem("split", Demultiplexer(sizes))
+        builder.Connect(core.get_output_port(), split.get_input_port())
+        for i in range(core.num_input_ports()):
+            port = core.get_input_port(i)
+            builder.ExportInput(port, port.get_name())
+        builder.ExportOutput(core.get_output_port(), "estimates")
+        for i, name in enumerate(core.output_slices):
+            builder.ExportOutput(split.get_output_port(i), name)
+        builder.BuildInto(self)
+        self.core = core
+        self.config = config
+        self.time_step = float(time_step)
+        #: Output name → its port (every output of :data:`OUTPUTS`).
+        self.ports: dict[str, OutputPort] = {name: self.GetOutputPort(name)
+                                             for name in core.output_slices}
+        #: Output name → slice of the ``estimates`` vector.
+        self.output_slices = dict(core.output_slices)
+        #: Per output: sample periods from a sensor sample to its estimate (1 for all).
+        self.latency_ticks = {name: 1 for name in core.output_slices}
+
+    @property
+    def num_joints(self) -> int:
+        return self.core.num_joints
+
+    def required_ports(self) -> list[str]:
+        """The sensor-bus input port names."""
+        return [self.get_input_port(i).get_name() for i in range(self.num_input_ports())]
 
     def warm_start(self, root_context: Context, sample: Mapping[str, np.ndarray]) -> None:
         """Settles the stages on the sensor ``sample`` (port name → value) as if the robot had
         rested there before t = 0. The KKF is left as is: it initialises itself from the
         static period (Remark 1) and must not count settling ticks as data."""
-        values = {name: np.asarray(v, dtype=float) for name, v in sample.items()}
-        outputs: dict[tuple[str, int], np.ndarray] = {}  # port_key(OutputPort) -> value
-
-        for name, port in self._inputs.items():
-            outputs[port_key(port)] = values[name]
-        for stage in self.stages()[:-1]:
-            inputs = {i: outputs[self._sources[(stage.get_name(), i)]]
-                      for i in range(stage.num_input_ports())
-                      if (stage.get_name(), i) in self._sources}
-            settled = settle(stage, inputs, iterations=self._settle_iterations)
-            stage.GetMyMutableContextFromRoot(root_context).SetDiscreteState(
-                settled.get_discrete_state())
-            for k in range(stage.num_output_ports()):
-                port = stage.get_output_port(k)
-                outputs[port_key(port)] = port.Eval(settled)
-
-    # Wiring bookkeeping for warm_start: (stage name, input index) -> port_key(source).
-    _sources: dict = dc.field(default_factory=dict, repr=False)
-    _inputs: dict = dc.field(default_factory=dict, repr=False)
-    _settle_iterations: int = 3
-
-
-def port_key(port: OutputPort) -> tuple[str, int]:
-    """A stable key of an output port (its system's name is unique in the diagram)."""
-    return port.get_system().get_name(), int(port.get_index())
-
-
-def settle(system: LeafSystem, inputs: Mapping[int, np.ndarray], *,
-           iterations: int) -> Context:
-    """A context of ``system`` after ``iterations`` periodic updates with constant inputs."""
-    context = system.CreateDefaultContext()
-    for index, value in inputs.items():
-        system.get_input_port(index).FixValue(context, value)
-    for _ in range(iterations):
-        context.SetDiscreteState(system.EvalUniquePeriodicDiscreteUpdate(context))
-    return context
+        self.core.warm_start(self.core.GetMyMutableContextFromRoot(root_context), sample)
 
 
 def AddLoadSideEstimator(builder: DiagramBuilder, *, config: EstimatorConfig, time_step: float,
                          sensor_ports: Mapping[str, OutputPort], prefilter: bool = True,
                          name: str = "estimator") -> LoadSideEstimator:
-    """Adds the causal load-side estimator, reading ``sensor_ports`` (sensor-bus names).
+    """Adds the causal load-side estimator named ``name``, reading ``sensor_ports``
+    (sensor-bus names), and returns it.
 
     ``prefilter`` False skips the online low-pass (used for the offline path, which filters
     with a zero-phase filter instead). Raises ConfigError naming a missing sensor port.
@@ -222,80 +431,8 @@ def AddLoadSideEstimator(builder: DiagramBuilder, *, config: EstimatorConfig, ti
     if missing:
         raise ConfigError(f"the estimator needs sensor ports {missing}; the source has "
                           f"{sorted(sensor_ports)}")
-    rate = 1.0 / time_step
-    rough = AddMotorSideRoughEstimator(builder, config=config.rough, time_step=time_step,
-                                       name=f"{name}_rough")
-    n = rough.num_joints
-    idk = AddInverseDifferentialKinematics(builder, config=config.idk, time_step=time_step,
-                                           name=f"{name}_idk")
-    kkf = AddKinematicKalmanFilterBank(builder, num_joints=n, time_step=time_step,
-                                       config=config.kkf, name=f"{name}_kkf")
-    sources: dict = {}
-
-    def connect(src: OutputPort, dst_system: LeafSystem, dst_port: str) -> None:
-        dst = dst_system.GetInputPort(dst_port)
-        builder.Connect(src, dst)
-        sources[(dst_system.get_name(), int(dst.get_index()))] = port_key(src)
-
-    # Raw signals, optionally low-passed (§V-B); every filter adds one tick.
-    raw = {p: sensor_ports[p] for p in required}
-    prefilters: dict[str, DiscreteLowPassFilter] = {}
-    cutoff = config.online_prefilter.cutoff_hz if prefilter else 0.0
-    signals = dict(raw)
-    if cutoff > 0.0:
-        for port_name, port in raw.items():
-            lowpass = AddDiscreteLowPassFilter(
-                builder, width=port.size(), cutoff_hz=cutoff, sample_rate_hz=rate,
-                order=config.online_prefilter.order, name=f"{name}_lowpass_{port_name}")
-            connect(port, lowpass, "u")
-            prefilters[port_name] = lowpass
-            signals[port_name] = lowpass.get_output_port()
-    filter_ticks = 1 if prefilters else 0
-
-    connect(signals["motor_position"], rough, "motor_position")
-    connect(signals["motor_torque"], rough, "motor_torque")
-    if config.rough.use_desired_acceleration:
-        connect(signals["motor_acceleration_desired"], rough, "motor_acceleration_desired")
-
-    # f_a must meet q̂_l° from the same sample: the rough estimator adds one tick.
-    accel_delay = builder.AddNamedSystem(f"{name}_delay_ee_accel",
-                                         ZeroOrderHold(time_step, 3))
-    connect(signals["ee_accel"], accel_delay, "u")
-    connect(rough.GetOutputPort("q_rough"), idk, "q_rough")
-    connect(rough.GetOutputPort("v_rough"), idk, "v_rough")
-    connect(accel_delay.get_output_port(), idk, "ee_accel")
-    if idk.HasInputPort("rough_valid"):
-        connect(rough.GetOutputPort("sample_valid"), idk, "rough_valid")
-
-    # y = q̂_l° must meet u = q̂̈_l from the same sample: the IDK adds one tick.
-    y_delay = builder.AddNamedSystem(f"{name}_delay_q_rough", ZeroOrderHold(time_step, n))
-    connect(rough.GetOutputPort("q_rough"), y_delay, "u")
-    connect(y_delay.get_output_port(), kkf, "q_rough")
-    connect(idk.GetOutputPort("a_estimate"), kkf, "a_estimate")
-
-    ports = {
-        "q_rough": rough.GetOutputPort("q_rough"),
-        "v_rough": rough.GetOutputPort("v_rough"),
-        "a_estimate": idk.GetOutputPort("a_estimate"),
-        "q_estimate": kkf.GetOutputPort("q_estimate"),
-        "v_estimate": kkf.GetOutputPort("v_estimate"),
-        "kkf_covariance": kkf.GetOutputPort("covariance"),
-        "kkf_innovation": kkf.GetOutputPort("innovation"),
-        "kkf_measurement_valid": kkf.GetOutputPort("measurement_valid"),
-        "idk_residual": idk.GetOutputPort("residual"),
-        "idk_singular": idk.GetOutputPort("singular"),
-        "idk_valid": idk.GetOutputPort("sample_valid"),
-        "rough_valid": rough.GetOutputPort("sample_valid"),
-    }
-    rough_ticks = filter_ticks + 1
-    latency = {"q_rough": rough_ticks, "v_rough": rough_ticks, "rough_valid": rough_ticks,
-               "a_estimate": rough_ticks + 1, "idk_residual": rough_ticks + 1,
-               "idk_singular": rough_ticks + 1, "idk_valid": rough_ticks + 1}
-    for key in ("q_estimate", "v_estimate", "kkf_covariance", "kkf_innovation",
-                "kkf_measurement_valid"):
-        latency[key] = rough_ticks + 2
-    return LoadSideEstimator(
-        config=config, time_step=float(time_step), rough=rough, idk=idk, kkf=kkf,
-        prefilters=prefilters, delays={"ee_accel": accel_delay, "q_rough": y_delay},
-        ports=ports, latency_ticks=latency, _sources=sources,
-        _inputs={p: sensor_ports[p] for p in required})
+    estimator = builder.AddNamedSystem(name, LoadSideEstimator(
+        config=config, time_step=time_step, prefilter=prefilter))
+    for port_name in required:
+        builder.Connect(sensor_ports[port_name], estimator.GetInputPort(port_name))
+    return estimator

@@ -265,3 +265,23 @@ def test_wrong_port_size_is_refused_when_connecting():
     source = builder.AddSystem(ConstantVectorSource(np.zeros(5)))
     with pytest.raises(RuntimeError, match="size"):
         builder.Connect(source.get_output_port(), idk.GetInputPort("q_rough"))
+
+
+@pytest.mark.parametrize("model, mount, seed", [("fanuc_m16ib20", MOUNT, 7),
+                                                ("fanuc_m16ib20", SensorMount(body="tcp"), 8),
+                                                ("planar_2link", PLANAR_TIP, 9)])
+def test_compiled_chain_constraint_equals_the_plant_queries(model, mount, seed):
+    """The run-time kinematics (forward recursion in the sensor link's frame J) against the
+    plant's Jacobian, bias acceleration and R_WS: A_J = R_JW J̄, b_J = R_JW (R_WS f + g − J̄̇v)."""
+    idk, _ = make_idk(model=model, mount=mount)
+    kin = idk.kinematics
+    n = kin.num_joints
+    q, v, _ = random_state(seed, n)
+    f_S = np.random.default_rng(seed).normal(0.0, 5.0, 3)
+    A_J, b_J = idk.chain.constraint(q, v, f_S)
+    kin.set_state(q, v)
+    R_JS = idk.chain.arrays[5]
+    R_JW = R_JS @ kin.R_WS().T
+    np.testing.assert_allclose(A_J, R_JW @ kin.Jv_v_WS(), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(b_J, R_JW @ (kin.R_WS() @ f_S + kin.g_W - kin.abias_WS_W()),
+                               rtol=0, atol=1e-12)

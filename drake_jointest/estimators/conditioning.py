@@ -103,7 +103,7 @@ class DiscreteLowPassFilter(LeafSystem):
             raise ConfigError(f"width must be a positive integer, got {width!r}")
         self._sos = np.ascontiguousarray(butterworth_sos(
             cutoff_hz=cutoff_hz, sample_rate_hz=sample_rate_hz, order=order))
-        self._zi = signal.sosfilt_zi(self._sos)  # (n_sections, 2): steady state for input 1
+        self._zi = np.ascontiguousarray(signal.sosfilt_zi(self._sos))  # (n_sections, 2): steady state for input 1
         self._width = int(width)
         if initial_value is None:
             y0 = np.zeros(width)
@@ -130,15 +130,32 @@ class DiscreteLowPassFilter(LeafSystem):
     def _steady_state(self, value):
         return (self._zi[:, :, None] * np.asarray(value)[None, None, :]).ravel()
 
+    @property
+    def zi(self) -> np.ndarray:
+        """Steady-state section states for a unit input (n_sections, 2), C-contiguous."""
+        return self._zi.copy()
+
     def _update(self, context, discrete_state):
-        x = self.get_input_port().Eval(context)
-        z = discrete_state.get_mutable_vector(self._z).get_mutable_value()
-        y = discrete_state.get_mutable_vector(self._y).get_mutable_value()
-        started = discrete_state.get_mutable_vector(self._started).get_mutable_value()
-        if started[0] == 0.0:
-            z[:] = self._steady_state(np.where(np.isfinite(x), x, 0.0))
-            started[0] = 1.0
-        _sos_step(self._sos, z, x, y)
+        lowpass_step(self._sos, self._zi, discrete_state.get_mutable_value(self._z),
+                     discrete_state.get_mutable_value(self._y),
+                     discrete_state.get_mutable_value(self._started),
+                     self.get_input_port().Eval(context))
+
+
+@njit(cache=True)
+def lowpass_step(sos, zi, z, y, started, x):
+    """One tick of :class:`DiscreteLowPassFilter` in place on its state (``z``, ``y``,
+    ``started`` (1)): on the first tick (started 0) the sections start in steady state at the
+    sample (0 for a non-finite channel), then :func:`_sos_step`."""
+    if started[0] == 0.0:
+        width = x.shape[0]
+        for s in range(sos.shape[0]):
+            for k in range(2):
+                for c in range(width):
+                    v = x[c] if math.isfinite(x[c]) else 0.0
+                    z[(2 * s + k) * width + c] = zi[s, k] * v
+        started[0] = 1.0
+    _sos_step(sos, z, x, y)
 
 
 def AddDiscreteLowPassFilter(builder: DiagramBuilder, *, width: int, cutoff_hz: float,

@@ -19,6 +19,17 @@ acceleration, R_WS the sensor orientation, f_a the specific force measured in S 
 plant's gravity vector (g_s = −g_W = [0, 0, 9.81]). Eq. (15) is evaluated in the equivalent form
 q̂̈ = Δq̂ + Aᵀ(AAᵀ)⁻¹(b − AΔq̂) (one 3×3 solve).
 
+Kinematics. J̄, J̄̇q̇ and R_WS are not queried from the plant at run time: the constraint is
+written in the frame J of the sensor's link, where eq. (14), (16) read R_JW J̄ q̈ = R_JS f_a −
+h₀ with h₀ = R_JW (J̄̇q̇ − g_W) the specific force at S for q̈ = 0. Both sides come from the
+compiled forward recursion of :mod:`drake_jointest.kinematics.recursion` (eq. 4-6 of Wang et
+al. with the base accelerating at −g): it is affine in q̈, so h₀ is one pass at q̈ = 0 and
+column j of R_JW J̄ one pass at q̈ = e_j minus h₀ (:class:`SensorChain`). Rotating both sides
+of A q̈ = b by the same R_JW leaves eq. (15), σ_min and the residual unchanged (AAᵀ becomes
+R AAᵀ Rᵀ), so the result is the plant's, to round-off (tests/test_idk.py compares the two).
+A step costs a few µs instead of ~50 µs of plant calls and Python glue. The plant-based
+queries remain in :class:`SensorKinematics` (tests, IDK variants).
+
 Singularities. (AAᵀ)⁻¹ is replaced by the damped inverse (AAᵀ + λ²I)⁻¹ near singular
 configurations, with the rule of Nakamura & Hanafusa (1986): σ_min the smallest singular value
 of A, ε = ``singular_value_threshold`` [m/rad], λ_max = ``max_damping`` [m/rad],
@@ -49,11 +60,13 @@ import dataclasses as dc
 
 import numba
 import numpy as np
-from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.tree import BodyIndex, JacobianWrtVariable
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
 from drake_jointest.estimators.rough import declare_state_output_groups
+from drake_jointest.kinematics.chain import SerialChain
+from drake_jointest.kinematics.recursion import measurement_into, propagate_link
 from drake_jointest.plant.rigid import MakeRigidRobot, RigidRobot
 from drake_jointest.validation import (ConfigError, require_finite, require_length,
                                        require_positive)
@@ -171,11 +184,69 @@ def _damped_constrained_lsq(A, b, prior, eps2, lam2_max, drop):
 
 
 @numba.njit(cache=False)  # see the caching note in the module docstring
-def _idk_kernel(A, R_WS, f_S, g_W, abias, v, v_int_prev, inv_dt, eps2, lam2_max, drop):
-    """Eq. (12)-(16) after the plant queries; returns (q̂̈, ‖Aq̂̈ − b‖, σ_min²)."""
-    b = R_WS @ f_S + g_W - abias                                               # eq. (14), (16)
+def _chain_constraint(R_JF, p_JF_J, g_F0, link, d_J, R_JS, q, v, f_S):
+    """A and b of eq. (14), (16) expressed in the frame J of the sensor's link (module doc
+    "Kinematics"): the specific force model f_S = R_SJ (h₀ + A q̈) is affine in q̈, so
+    h₀ = h(q, q̇, 0) and column j of A is h(q, q̇, e_j) − h₀; b = R_JS f_S − h₀."""
+    n = q.shape[0]
+    W = np.empty((link + 1, 3))
+    Ac = np.empty((link + 1, 3))
+    P = np.empty((link + 1, 3))
+    qdd = np.zeros(n)
+    h0 = np.empty(3)
+    h = np.empty(3)
+    A = np.zeros((3, n))
+    for j in range(-1, link + 1):  # j = -1: q̈ = 0
+        if j >= 0:
+            qdd[j] = 1.0
+        for k in range(3):
+            W[0, k] = 0.0
+            Ac[0, k] = 0.0
+            P[0, k] = -g_F0[k]  # gravity folded into the base acceleration: specific force
+        for i in range(link):
+            propagate_link(R_JF[i], p_JF_J[i], W[i], Ac[i], P[i], q[i], v[i], qdd[i],
+                           W[i + 1], Ac[i + 1], P[i + 1])
+        measurement_into(W[link], Ac[link], P[link], q[link], v[link], qdd[link], d_J,
+                         h0 if j < 0 else h)
+        if j >= 0:
+            qdd[j] = 0.0
+            for k in range(3):
+                A[k, j] = h[k] - h0[k]                                             # eq. (14)
+    b = R_JS @ f_S - h0                                                     # eq. (14), (16)
+    return A, b
+
+
+@numba.njit(cache=False)  # see the caching note in the module docstring
+def _idk_kernel(R_JF, p_JF_J, g_F0, link, d_J, R_JS, q, v, f_S, v_int_prev, inv_dt, eps2,
+                lam2_max, drop):
+    """Eq. (12)-(16) at the rough estimates; returns (q̂̈, ‖Aq̂̈ − b‖, σ_min²)."""
+    A, b = _chain_constraint(R_JF, p_JF_J, g_F0, link, d_J, R_JS, q, v, f_S)
     dq = (v - v_int_prev) * inv_dt                                             # eq. (12)-(13)
     return _damped_constrained_lsq(A, b, dq, eps2, lam2_max, drop)             # eq. (15)
+
+
+@numba.njit(cache=False)  # see the caching note in the module docstring
+def idk_stage_step(q, v, f_S, inputs_ok, a_out, residual_out, singular_out, v_int, init,
+                   valid_out, R_JF, p_JF_J, g_F0, link, d_J, R_JS, dt, eps2, lam2_max, drop):
+    """One tick of the IDK stage, in place on its state slices (``a_out`` (n),
+    ``residual_out``, ``singular_out``, ``valid_out``, ``init`` (1 each), ``v_int`` (n) = q̂̇_l,k
+    of eq. 12). A held sample (``inputs_ok`` False or a non-finite input) only clears
+    ``valid_out``; the first valid sample starts eq. (12) at q̂̇_l,−1 = q̂̇_l°."""
+    if not (inputs_ok and np.isfinite(q).all() and np.isfinite(v).all()
+            and np.isfinite(f_S).all()):
+        valid_out[0] = 0.0
+        return
+    if init[0] == 0.0:
+        v_int[:] = v
+        init[0] = 1.0
+    a, residual, s2 = _idk_kernel(R_JF, p_JF_J, g_F0, link, d_J, R_JS, q, v, f_S, v_int,
+                                  1.0 / dt, eps2, lam2_max, drop)
+    a_out[:] = a
+    residual_out[0] = residual
+    singular_out[0] = 1.0 if s2 < eps2 else 0.0
+    for i in range(v_int.shape[0]):
+        v_int[i] += a[i] * dt                                                      # eq. (12)
+    valid_out[0] = 1.0
 
 
 @numba.njit(cache=True)
@@ -293,6 +364,40 @@ class SensorKinematics:
         return generic_rank(at, self.num_joints)
 
 
+class SensorChain:
+    """The sensor frame S on the rigid plant's serial chain, in the frames of
+    :mod:`drake_jointest.kinematics.recursion`: the constant arguments of the compiled
+    kernels (:attr:`arrays`), so a step needs no plant query (module doc "Kinematics")."""
+
+    def __init__(self, *, kinematics: SensorKinematics, prefix: str):
+        chain = SerialChain.FromPlant(kinematics.plant)  # ConfigError unless a serial chain
+        plant, body = kinematics.plant, kinematics.body
+        # The chain link that carries S: S's body itself or the link it is welded to.
+        welded = {b.name() for b in plant.GetBodiesWeldedTo(body)} | {body.name()}
+        links = [i for i, name in enumerate(chain.body_names) if name in welded]
+        if not links:
+            raise ConfigError(f"{prefix}.body = {body.name()!r} is not (welded to) the child "
+                              f"body of one of the chain's joints {list(chain.body_names)}")
+        #: Index of the joint whose child body carries S.
+        self.link = links[0]
+        link_body = plant.GetBodyByName(chain.body_names[self.link])
+        X_LB = plant.CalcRelativeTransform(plant.CreateDefaultContext(),
+                                           link_body.body_frame(), body.body_frame())
+        X_LS = X_LB @ RigidTransform(RotationMatrix(kinematics.R_BS), kinematics.p_BS_B[:, 0])
+        X_JS = chain.X_BJ[self.link].inverse() @ X_LS
+        #: (R_JF, p_JF_J, g_F0, link, d_J = p_JS_J, R_JS): the chain and S in J_link.
+        self.arrays = (np.ascontiguousarray(chain.R_JF), np.ascontiguousarray(chain.p_JF_J),
+                       np.ascontiguousarray(chain.g_F0, dtype=float), self.link,
+                       np.ascontiguousarray(X_JS.translation()),
+                       np.ascontiguousarray(X_JS.rotation().matrix()))
+
+    def constraint(self, q: np.ndarray, v: np.ndarray, f_S: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """(A, b) of eq. (14), (16) in the frame J_link (A q̈ = b for the true q̈)."""
+        return _chain_constraint(*self.arrays, np.asarray(q, float), np.asarray(v, float),
+                                 np.asarray(f_S, float))
+
+
 class KinematicStage(LeafSystem):
     """Common construction of the IDK stage and its variants: a rigid plant of its own with a
     sensor frame, the damped solver of eq. (15) for ``jacobian`` (a SensorKinematics method
@@ -323,7 +428,7 @@ class KinematicStage(LeafSystem):
         port = self._rough_valid_port
         if port is not None and port.HasValue(context) and port.Eval(context)[0] < 0.5:
             return False
-        return all_finite(*arrays)
+        return all_finite(*arrays) if arrays else True
 
     @property
     def num_joints(self) -> int:
@@ -377,42 +482,39 @@ class InverseDifferentialKinematics(KinematicStage):
         self._v_port = self.DeclareVectorInputPort("v_rough", n)
         self._f_port = self.DeclareVectorInputPort("ee_accel", 3)
         self._declare_rough_valid_port()
-        (self._ia, self._ires, self._ising, self._ivint, self._ivalid), (self._iinit,) = \
-            declare_state_output_groups(self, [("a_estimate", n), ("residual", 1),
-                                               ("singular", 1), ("v_integral", n),
-                                               ("sample_valid", 1)], [1])
+        self._chain = SensorChain(kinematics=self._kin, prefix="idk.accel")
+        self._groups = list(declare_state_output_groups(
+            self, [("a_estimate", n), ("residual", 1), ("singular", 1), ("v_integral", n),
+                   ("sample_valid", 1)], [1]))
+        self._groups = self._groups[0] + self._groups[1]  # ..., then the hidden init flag
         self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
+
+    @property
+    def chain(self) -> SensorChain:
+        """The compiled kinematics of the sensor point (the fused estimator reuses it)."""
+        return self._chain
+
+    def kernel_arguments(self) -> tuple:
+        """The constant trailing arguments of :func:`idk_stage_step`."""
+        return (*self._chain.arrays, self._dt, *self._dls.parameters)
 
     def solve(self, q: np.ndarray, v: np.ndarray, f_S: np.ndarray, v_integral_prev: np.ndarray
               ) -> tuple[np.ndarray, float, bool]:
         """One step of eq. (13)-(16) at the rough estimates (q, v) with the reading f_S.
 
-        Returns (q̂̈, ‖A q̂̈ − b‖, singular). Uses (and overwrites) the system's own context.
-        """
-        kin = self._kin
-        kin.set_state(q, v)
-        a, residual, s2 = _idk_kernel(kin.Jv_v_WS(), kin.R_WS(), f_S, kin.g_W,  # eq. (12)-(16)
-                                      kin.abias_WS_W(), v, v_integral_prev, self._inv_dt,
+        Returns (q̂̈, ‖A q̂̈ − b‖, singular)."""
+        a, residual, s2 = _idk_kernel(*self._chain.arrays, np.asarray(q, float),  # eq. (12)-(16)
+                                      np.asarray(v, float), np.asarray(f_S, float),
+                                      np.asarray(v_integral_prev, float), self._inv_dt,
                                       *self._dls.parameters)
         return a, residual, self._dls.is_singular(s2)
 
     def _update(self, context, discrete_state) -> None:
-        q = self._q_port.Eval(context)
-        v = self._v_port.Eval(context)
-        f_S = self._f_port.Eval(context)
-        if not self._inputs_valid(context, q, v, f_S):
-            discrete_state.set_value(self._ivalid, self._flags[0])
-            return
-        initialized = context.get_discrete_state(self._iinit).GetAtIndex(0) > 0.0
-        v_int = context.get_discrete_state(self._ivint).get_value() if initialized else v
-        a, residual, singular = self.solve(q, v, f_S, v_int)
-        discrete_state.set_value(self._ia, a)
-        discrete_state.set_value(self._ires, np.array([residual]))
-        discrete_state.set_value(self._ising, self._flags[int(singular)])
-        discrete_state.set_value(self._ivint, v_int + a * self._dt)                 # eq. (12)
-        discrete_state.set_value(self._ivalid, self._flags[1])
-        if not initialized:
-            discrete_state.set_value(self._iinit, self._flags[1])
+        a, res, sing, v_int, valid, init = (discrete_state.get_mutable_value(i)
+                                            for i in self._groups)
+        idk_stage_step(self._q_port.Eval(context), self._v_port.Eval(context),
+                       self._f_port.Eval(context), self._inputs_valid(context), a, res, sing,
+                       v_int, init, valid, *self.kernel_arguments())
 
 
 def AddInverseDifferentialKinematics(builder: DiagramBuilder, *, config: IdkConfig,

@@ -264,29 +264,38 @@ class KinematicKalmanFilterBank(LeafSystem):
         """Samples of the initial static warm-up (0 when initial: config)."""
         return self._static_samples
 
+    def kernel_arguments(self) -> tuple:
+        """(params of :func:`_bank_step`, covariance floor) for a fused caller."""
+        return self._params, self._config.covariance_floor
+
     def _update(self, context, discrete_state):
         views = [discrete_state.get_mutable_value(i) for i in self._groups]
         if _bank_step(*views, self._q_rough.Eval(context), self._a_estimate.Eval(context),
                       self._params):
-            self._install_static(views)
+            install_static_conditions(*views, dt=self._dt,
+                                      floor=self._config.covariance_floor)
 
-    def _install_static(self, views):
-        """End of the static period: x̂ = [mean, 0], P = P_1, Q, R of Remark 1."""
-        n, I = self._n, views[-1]
-        cnt_y, cnt_u = I[1 + n * _I_NY:][:n], I[1 + n * _I_NU:][:n]
-        short = np.flatnonzero((cnt_y < 2) | (cnt_u < 2))
-        if short.size:
-            raise DataError(f"kkf: joint {short[0]} has fewer than 2 finite q_rough/a_estimate "
-                            f"samples in the {self._static_samples}-sample static period")
-        my, vy = I[1 + n * _I_SY:][:n] / cnt_y, I[1 + n * _I_SY2:][:n] / cnt_y
-        mu, vu = I[1 + n * _I_SU:][:n] / cnt_u, I[1 + n * _I_SU2:][:n] / cnt_u
-        x1, P1, Q, R = static_initial_conditions(
-            I[1 + n * _I_YREF:][:n] + my, np.maximum(vy - my * my, 0.0),
-            np.maximum(vu - mu * mu, 0.0), self._dt, floor=self._config.covariance_floor)
-        views[0][:] = x1[:, 0]
-        views[1][:] = 0.0
-        views[2][:] = np.column_stack([P1[:, 0, 0], P1[:, 0, 1], P1[:, 1, 1]]).ravel()
-        views[4][:] = np.column_stack([Q[:, 0, 0], Q[:, 0, 1], Q[:, 1, 1], R]).ravel()
+
+def install_static_conditions(qs, vs, P, E, N, M, I, *, dt: float, floor: float) -> None:
+    """End of the static period (after :func:`_bank_step` returned 1), in place on the bank's
+    state slices: x̂ = [mean, 0], P = P_1, Q, R of Remark 1. ``E``, ``M`` are untouched.
+
+    Raises DataError when a joint had fewer than 2 finite samples of y or u."""
+    n = qs.shape[0]
+    cnt_y, cnt_u = I[1 + n * _I_NY:][:n], I[1 + n * _I_NU:][:n]
+    short = np.flatnonzero((cnt_y < 2) | (cnt_u < 2))
+    if short.size:
+        raise DataError(f"kkf: joint {short[0]} has fewer than 2 finite q_rough/a_estimate "
+                        f"samples in the {int(I[0])}-sample static period")
+    my, vy = I[1 + n * _I_SY:][:n] / cnt_y, I[1 + n * _I_SY2:][:n] / cnt_y
+    mu, vu = I[1 + n * _I_SU:][:n] / cnt_u, I[1 + n * _I_SU2:][:n] / cnt_u
+    x1, P1, Q, R = static_initial_conditions(
+        I[1 + n * _I_YREF:][:n] + my, np.maximum(vy - my * my, 0.0),
+        np.maximum(vu - mu * mu, 0.0), dt, floor=floor)
+    qs[:] = x1[:, 0]
+    vs[:] = 0.0
+    P[:] = np.column_stack([P1[:, 0, 0], P1[:, 0, 1], P1[:, 1, 1]]).ravel()
+    N[:] = np.column_stack([Q[:, 0, 0], Q[:, 0, 1], Q[:, 1, 1], R]).ravel()
 
 
 def AddKinematicKalmanFilterBank(builder: DiagramBuilder, *, num_joints: int, time_step: float,

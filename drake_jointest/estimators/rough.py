@@ -213,7 +213,6 @@ class MotorSideRoughEstimator(LeafSystem):
         self._qdd_port = (self.DeclareVectorInputPort("motor_acceleration_desired", n)
                           if self._use_qdd_desired else None)
         self._no_qdd = np.zeros(0)
-        self._valid_values = (np.zeros(1), np.ones(1))
         # Hidden state: see _rough_step.
         (self._iq, self._iv, self._ivalid), (self._ix,) = declare_state_output_groups(
             self, [("q_rough", n), ("v_rough", n), ("sample_valid", 1)], [5 * n + 2])
@@ -228,19 +227,32 @@ class MotorSideRoughEstimator(LeafSystem):
         """Per-joint discrete pole of the eq. (3) lag (1 − a for Euler, e^(−a) for ZOH)."""
         return self._pole.copy()
 
+    def kernel_arguments(self) -> tuple:
+        """The constant trailing arguments of :func:`rough_stage_step`."""
+        return (self._inv_N, self._J_m, self._D_m, self._F_mc, self._N_over_K, self._pole,
+                self._v_scale, self._alpha, self._dt)
+
     def _update(self, context, discrete_state) -> None:
-        x = context.get_discrete_state(self._ix).get_value()
         qdd_d = self._qdd_port.Eval(context) if self._use_qdd_desired else self._no_qdd
-        x_new, valid = _rough_step(
-            self._q_m_port.Eval(context), self._tau_port.Eval(context), qdd_d, x,
-            self._inv_N, self._J_m, self._D_m, self._F_mc, self._N_over_K, self._pole,
-            self._v_scale, self._alpha, self._dt)
-        n = self._n
-        discrete_state.set_value(self._ix, x_new)
-        discrete_state.set_value(self._ivalid, self._valid_values[int(valid)])
-        if valid:
-            discrete_state.set_value(self._iq, x_new[3 * n:4 * n])
-            discrete_state.set_value(self._iv, x_new[4 * n:5 * n])
+        rough_stage_step(self._q_m_port.Eval(context), self._tau_port.Eval(context), qdd_d,
+                         *(discrete_state.get_mutable_value(i)
+                           for i in (self._ix, self._iq, self._iv, self._ivalid)),
+                         *self.kernel_arguments())
+
+
+@numba.njit(cache=False)  # calls another kernel: see the caching note of estimators/idk.py
+def rough_stage_step(q_m, tau_m, qdd_d, x, q_out, v_out, valid_out, inv_N, J_m, D_m, F_mc,
+                     N_over_K, pole, v_scale, alpha, dt):
+    """One tick of :class:`MotorSideRoughEstimator` in place on its state (hidden ``x``,
+    ``q_out``, ``v_out`` (n), ``valid_out`` (1)); a non-finite sample holds the estimate."""
+    x_new, valid = _rough_step(q_m, tau_m, qdd_d, x, inv_N, J_m, D_m, F_mc, N_over_K, pole,
+                               v_scale, alpha, dt)
+    n = q_out.shape[0]
+    x[:] = x_new
+    valid_out[0] = 1.0 if valid else 0.0
+    if valid:
+        q_out[:] = x_new[3 * n:4 * n]
+        v_out[:] = x_new[4 * n:5 * n]
 
 
 @numba.njit(cache=True)

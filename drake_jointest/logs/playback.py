@@ -6,13 +6,16 @@ sensor is a ``ZeroOrderHold`` (or a discrete sensor system) at the sensor period
 t_k reads (the hold's state before its own update at t_k). So a log sample stamped t_k is *the
 value available to an update at t_k*, held until the next sample.
 
-LogPlayback is itself a discrete-state hold with the same contract: its update at tick
-tau_j latches the latest sample stamped at or before tau_j + h, which is what the estimator's
-update at tau_{j+1} then reads. A downstream system updating at the same ticks therefore sees
-exactly the samples the live estimator saw (sample for sample, difference 0.0), and a log sink
-on a playback port records the log back unchanged. Timestamps are matched to ticks within
-``timestamp_tolerance`` (default half the log's sample period), so jittered time stamps land
-on their nominal tick and a skipped sample keeps the previous one held.
+LogPlayback honours that contract with Drake's own compiled blocks: a ``TrajectorySource`` of
+``PiecewisePolynomial.ZeroOrderHold`` over the stacked channels whose breaks are the time
+stamps shifted back by ``timestamp_tolerance`` (default h/2), and a ``Demultiplexer`` into one
+port per channel. An update at tick τ therefore reads the latest sample stamped at or before
+τ + tolerance: a downstream system updating at the ticks sees exactly the samples the live
+estimator saw (sample for sample, difference 0.0), a log sink on a playback port records the
+log back unchanged, jittered time stamps land on their nominal tick (the mid-sample breaks
+are far from every tick, so no round-off decides) and a skipped sample keeps the previous one
+held. Nothing runs in Python per tick (the former discrete-state LeafSystem cost ~14 µs a
+tick for three channels).
 """
 
 from __future__ import annotations
@@ -20,14 +23,16 @@ from __future__ import annotations
 from typing import Sequence
 
 import numpy as np
-from pydrake.systems.framework import Context, DiagramBuilder, DiscreteValues, LeafSystem
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import Demultiplexer, TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
 
 from drake_jointest.logs.format import Log
 from drake_jointest.validation import ConfigError, DataError, require_nonnegative, \
     require_positive
 
 
-class LogPlayback(LeafSystem):
+class LogPlayback(Diagram):
     r"""Plays a :class:`~drake_jointest.logs.format.Log` back as zero-order-held output ports.
 
     .. pydrake_system::
@@ -38,8 +43,8 @@ class LogPlayback(LeafSystem):
         - ...
         - <channel N-1> (e.g. ee_accel)
 
-    One output port per played channel, named after it, of the channel's width; every output
-    is a discrete state (``DeclareStateOutputPort``), so the playback can sit anywhere in a
+    One output port per played channel, named after it, of the channel's width. Outputs
+    depend on time only (no inputs, no feedthrough), so the playback can sit anywhere in a
     diagram. Simulator time 0 is log time ``log_time_at_zero`` (default ``log.t[0]``); before
     the first sample and after the last, the first/last sample is held.
     """
@@ -51,8 +56,9 @@ class LogPlayback(LeafSystem):
         Args:
             log: the log to play (its channels are copied).
             channels: the channels to export (default: all, in the log's order).
-            period: the update period h (s), normally the estimator's period; default the
-                log's median sample period (rounded to 12 significant digits).
+            period: the sample period h (s) of the systems reading the playback, normally the
+                estimator's period (:attr:`period`, the hold after the last sample); default
+                the log's median sample period (rounded to 12 significant digits).
             timestamp_tolerance: a sample stamped up to this long after a tick belongs to that
                 tick (s); default half the log's median sample period.
             log_time_at_zero: the log time that simulator time 0 corresponds to.
@@ -74,19 +80,22 @@ class LogPlayback(LeafSystem):
             tolerance = float(timestamp_tolerance)
         require_nonnegative("LogPlayback.timestamp_tolerance", tolerance)
         t0 = float(t[0]) if log_time_at_zero is None else float(log_time_at_zero)
-        # Sample times on the simulator clock, shifted by the tolerance once, so an update at
-        # tick tau picks index searchsorted(_t, tau + h, "right") - 1.
-        self._t = t - t0 - tolerance
-        self._end_time = float(t[-1] - t0)
-        self._values = [np.ascontiguousarray(log.channel(name), dtype=float) for name in names]
+        values = [np.asarray(log.channel(name), dtype=float) for name in names]
         self._names = names
-        self._last = t.size - 1
-        k0 = self._index(0.0)
-        self._groups = [self.DeclareDiscreteState(y[k0]) for y in self._values]
-        self._ports = {name: self.DeclareStateOutputPort(name, group)
-                       for name, group in zip(names, self._groups)}
-        self.DeclarePeriodicDiscreteUpdateEvent(self._period, 0.0, self._latch_next)
-        self.DeclareInitializationDiscreteUpdateEvent(self._latch_now)
+        self._end_time = float(t[-1] - t0)
+        # Breaks on the simulator clock, shifted by the tolerance; one more break after the
+        # last sample, because a ZOH trajectory's last sample only ends its last segment.
+        breaks = np.append(t - t0 - tolerance, t[-1] - t0 - tolerance + self._period)
+        samples = np.hstack(values)
+        samples = np.vstack([samples, samples[-1:]]).T
+        builder = DiagramBuilder()
+        source = builder.AddNamedSystem("samples", TrajectorySource(
+            PiecewisePolynomial.ZeroOrderHold(breaks, samples)))
+        split = builder.AddNamedSystem("split", Demultiplexer([y.shape[1] for y in values]))
+        builder.Connect(source.get_output_port(), split.get_input_port())
+        for i, name in enumerate(names):
+            builder.ExportOutput(split.get_output_port(i), name)
+        builder.BuildInto(self)
 
     @property
     def period(self) -> float:
@@ -100,22 +109,6 @@ class LogPlayback(LeafSystem):
     @property
     def channel_names(self) -> list[str]:
         return list(self._names)
-
-    def _index(self, time: float) -> int:
-        k = int(np.searchsorted(self._t, time, side="right")) - 1
-        return min(max(k, 0), self._last)
-
-    def _latch(self, k: int, discrete_state: DiscreteValues) -> None:
-        for group, y in zip(self._groups, self._values):
-            discrete_state.set_value(group, y[k])  # ~1 us per channel
-
-    def _latch_now(self, context: Context, discrete_state: DiscreteValues) -> None:
-        # The value an update at the start time reads.
-        self._latch(self._index(context.get_time()), discrete_state)
-
-    def _latch_next(self, context: Context, discrete_state: DiscreteValues) -> None:
-        # The value the next tick's updates read (see the module docstring).
-        self._latch(self._index(context.get_time() + self._period), discrete_state)
 
 
 def AddLogPlayback(builder: DiagramBuilder, *, log: Log, channels: Sequence[str] | None = None,

@@ -1,0 +1,173 @@
+"""Issue 6: the estimator live next to the simulated robot, and the same estimator replayed
+from the run's log (npz round trip and a CSV in other units), give the same estimates; and
+the fused estimator update equals the chain of the separate stage systems."""
+
+import dataclasses as dc
+import math
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput
+from scipy import signal
+
+from drake_jointest.diagrams import LOGGED_OUTPUTS, estimate_from_log, simulate_with_estimator
+from drake_jointest.estimator import EstimatorConfig
+from drake_jointest.estimators.conditioning import butterworth_sos
+from drake_jointest.estimators.idk import AddInverseDifferentialKinematics
+from drake_jointest.estimators.kkf import AddKinematicKalmanFilterBank
+from drake_jointest.estimators.rough import AddMotorSideRoughEstimator
+from drake_jointest.logs.csv_import import CsvChannel, CsvColumnMap, import_csv
+from drake_jointest.logs.format import Log, load_log, save_log
+from drake_jointest.logs.playback import AddLogPlayback
+from drake_jointest.scenario import default_scenario
+
+SENSORS = ("motor_position", "motor_torque", "ee_accel")
+
+
+@pytest.fixture(scope="module")
+def live_run():
+    """One second of the square path with the estimator running next to the robot."""
+    return simulate_with_estimator(dc.replace(default_scenario(), duration=1.0),
+                                   EstimatorConfig())
+
+
+def test_live_and_replay_from_the_saved_log_are_equal(live_run, tmp_path):
+    loaded = load_log(save_log(tmp_path / "run.npz", live_run.log), required=list(SENSORS))
+    for name in SENSORS:
+        np.testing.assert_array_equal(loaded.channel(name), live_run.log.channel(name))
+    replay = estimate_from_log(loaded, EstimatorConfig())
+    np.testing.assert_array_equal(replay.t, live_run.t)
+    assert set(replay.outputs) == set(LOGGED_OUTPUTS)
+    for name in LOGGED_OUTPUTS:
+        live, played = live_run.outputs[name], replay.outputs[name]
+        assert played.shape == live.shape == (live_run.t.size, played.shape[1]), name
+        np.testing.assert_allclose(played, live, rtol=0, atol=1e-12, err_msg=name)
+    # The live estimate is a real estimate (not, e.g., all zeros or held).
+    truth = live_run.log.channel("q_load")
+    assert np.sqrt(np.mean((live_run.outputs["q_estimate"] - truth) ** 2)) < 1e-3
+    assert np.all(live_run.outputs["rough_valid"] == 1.0)
+
+
+def test_csv_in_other_units_and_column_order_gives_the_same_estimates(live_run, tmp_path):
+    """The sensor channels written as CSV in ms, deg, mN*m and g, columns shuffled."""
+    log = live_run.log
+    n = log.channel("motor_position").shape[1]
+    columns = {"acc_z_g": log.channel("ee_accel")[:, 2] / 9.80665}
+    for j in reversed(range(n)):
+        columns[f"tau{j}_mNm"] = log.channel("motor_torque")[:, j] * 1e3
+        columns[f"enc{j}_deg"] = np.degrees(log.channel("motor_position")[:, j])
+    columns["acc_x_g"] = log.channel("ee_accel")[:, 0] / 9.80665
+    columns["time_ms"] = log.t * 1e3
+    columns["acc_y_g"] = log.channel("ee_accel")[:, 1] / 9.80665
+    lines = [",".join(columns)] + [",".join(repr(float(c[k])) for c in columns.values())
+                                   for k in range(log.t.size)]
+    path = tmp_path / "run.csv"
+    path.write_text("\n".join(lines) + "\n")
+    column_map = CsvColumnMap(time_column="time_ms", time_unit="ms", channels={
+        "motor_position": CsvChannel(columns=[f"enc{j}_deg" for j in range(n)], unit="deg"),
+        "motor_torque": CsvChannel(columns=[f"tau{j}_mNm" for j in range(n)], unit="mN*m"),
+        "ee_accel": CsvChannel(columns=["acc_x_g", "acc_y_g", "acc_z_g"], unit="g")})
+    imported = import_csv(path, column_map, required=list(SENSORS), expected_rate_hz=1000.0)
+    np.testing.assert_allclose(imported.t, log.t, rtol=1e-14, atol=1e-15)
+    for name in SENSORS:
+        np.testing.assert_allclose(imported.channel(name), log.channel(name), rtol=1e-14,
+                                   atol=1e-14, err_msg=name)
+    replay = estimate_from_log(imported, EstimatorConfig())
+    # Unit conversions perturb the inputs by ~1e-16 relative; the estimates move by orders of
+    # magnitude less than their errors (~1e-4 rad, ~1e-2 rad/s, ~1 rad/s²).
+    for name, atol in (("q_rough", 1e-12), ("q_estimate", 1e-12), ("v_estimate", 1e-8),
+                       ("a_estimate", 1e-5)):
+        np.testing.assert_allclose(replay.outputs[name], live_run.outputs[name], rtol=0,
+                                   atol=atol, err_msg=name)
+
+
+def _stage(builder_fn, channels: dict, h: float, outputs: list[str]) -> dict:
+    """Runs one stage LeafSystem on sample-aligned arrays; row k is its output for row k."""
+    T = next(iter(channels.values())).shape[0]
+    builder = DiagramBuilder()
+    playback = AddLogPlayback(builder, log=Log(t=np.arange(T) * h, channels=channels, meta={}),
+                              period=h)
+    stage = builder_fn(builder)
+    for name in channels:
+        builder.Connect(playback.GetOutputPort(name), stage.GetInputPort(name))
+    sinks = {name: LogVectorOutput(stage.GetOutputPort(name), builder, h) for name in outputs}
+    simulator = Simulator(builder.Build())
+    simulator.AdvanceTo(T * h + 1e-9 * h)
+    return {name: s.FindLog(simulator.get_context()).data().T[1:T + 1] for name, s in
+            sinks.items()}
+
+
+def test_fused_update_equals_the_chain_of_stage_systems(live_run):
+    """The fused update against the separate systems, each run on the previous one's output
+    (the prefilter by scipy's sosfilt), with the warm start written out: three settling
+    samples equal to the first sample for the filter, rough and IDK stages, none for the KKF."""
+    config = EstimatorConfig()
+    h = 1e-3
+    log = live_run.log
+    settle = 3
+    raw = {name: np.vstack([np.repeat(log.channel(name)[:1], settle, 0), log.channel(name)])
+           for name in SENSORS}
+    f = config.online_prefilter
+    sos = butterworth_sos(cutoff_hz=f.cutoff_hz, sample_rate_hz=1.0 / h, order=f.order)
+    zi = signal.sosfilt_zi(sos)
+    filtered = {name: signal.sosfilt(sos, x, axis=0, zi=zi[:, :, None] * x[0])[0]
+                for name, x in raw.items()}
+    rough = _stage(lambda b: AddMotorSideRoughEstimator(b, config=config.rough, time_step=h),
+                   {k: filtered[k] for k in ("motor_position", "motor_torque")}, h,
+                   ["q_rough", "v_rough", "sample_valid"])
+    idk = _stage(lambda b: AddInverseDifferentialKinematics(b, config=config.idk, time_step=h),
+                 {"q_rough": rough["q_rough"], "v_rough": rough["v_rough"],
+                  "ee_accel": filtered["ee_accel"], "rough_valid": rough["sample_valid"]}, h,
+                 ["a_estimate", "residual", "sample_valid"])
+    n = rough["q_rough"].shape[1]
+    kkf = _stage(lambda b: AddKinematicKalmanFilterBank(b, num_joints=n, time_step=h,
+                                                        config=config.kkf),
+                 {"q_rough": rough["q_rough"][settle:], "a_estimate": idk["a_estimate"][settle:]},
+                 h, ["q_estimate", "v_estimate", "covariance", "innovation",
+                     "measurement_valid"])
+    expected = {"q_rough": rough["q_rough"][settle:], "v_rough": rough["v_rough"][settle:],
+                "rough_valid": rough["sample_valid"][settle:],
+                "a_estimate": idk["a_estimate"][settle:],
+                "idk_residual": idk["residual"][settle:],
+                "idk_valid": idk["sample_valid"][settle:],
+                "q_estimate": kkf["q_estimate"], "v_estimate": kkf["v_estimate"],
+                "kkf_covariance": kkf["covariance"], "kkf_innovation": kkf["innovation"],
+                "kkf_measurement_valid": kkf["measurement_valid"]}
+    for name, x in expected.items():
+        np.testing.assert_allclose(live_run.outputs[name], x, rtol=1e-9, atol=1e-12,
+                                   err_msg=name)
+
+
+@pytest.mark.parametrize("prefilter", [True, False])
+def test_missing_samples_hold_the_stages_and_the_kkf_predicts(live_run, prefilter):
+    """Without the prefilter a NaN accelerometer row holds the IDK and a NaN encoder row the
+    rough estimate, and the KKF only predicts at the encoder gap; with it the filter holds
+    the channels and the stages run on the held values."""
+    log = live_run.log
+    bad_accel, bad_encoder = 700, 800
+    channels = {name: log.channel(name).copy() for name in SENSORS}
+    channels["ee_accel"][bad_accel] = np.nan
+    channels["motor_position"][bad_encoder, 2] = np.nan
+    run = estimate_from_log(Log(t=log.t, channels=channels, meta={}), EstimatorConfig(),
+                            prefilter=prefilter)
+    o = run.outputs
+    for name in LOGGED_OUTPUTS:
+        assert np.isfinite(o[name]).all(), name
+    if prefilter:
+        for name in ("rough_valid", "idk_valid", "kkf_measurement_valid"):
+            assert np.all(o[name] == 1.0), name
+        return
+    assert o["idk_valid"][bad_accel, 0] == 0.0 and o["rough_valid"][bad_accel, 0] == 1.0
+    np.testing.assert_array_equal(o["a_estimate"][bad_accel], o["a_estimate"][bad_accel - 1])
+    assert o["rough_valid"][bad_encoder, 0] == 0.0 and o["idk_valid"][bad_encoder, 0] == 0.0
+    np.testing.assert_array_equal(o["q_rough"][bad_encoder], o["q_rough"][bad_encoder - 1])
+    np.testing.assert_array_equal(o["kkf_measurement_valid"][bad_accel], 1.0)  # y is fine
+    np.testing.assert_array_equal(o["kkf_measurement_valid"][bad_encoder], 0.0)
+    # Prediction only at the encoder gap: q̂_k = q̂_k-1 + Δt v̂_k-1 + ½Δt² u_k-1 (eq. 19a).
+    k, dt = bad_encoder, 1e-3
+    q_pred = (o["q_estimate"][k - 1] + dt * o["v_estimate"][k - 1]
+              + 0.5 * dt ** 2 * o["a_estimate"][k - 1])
+    np.testing.assert_allclose(o["q_estimate"][k], q_pred, rtol=0, atol=1e-12)
+    assert math.isfinite(float(o["v_estimate"][-1, 0]))

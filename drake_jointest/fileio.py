@@ -86,3 +86,35 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes, *, force: bool = Fa
     with atomic_output(path, force=force) as tmp:
         tmp.write_bytes(data)
     return Path(path)
+
+
+@contextlib.contextmanager
+def staged_output_dir(path: str | os.PathLike, *, force: bool = False) -> Iterator[Path]:
+    """Yields a hidden staging folder beside ``path``; on success its files move into
+    ``path`` (each by an atomic rename), on any exception or interrupt the staging folder is
+    removed — and so is ``path`` if this call created it — so a run that does not finish
+    leaves nothing behind. ``path`` is checked (and created) first, as by
+    :func:`check_output_dir`; an existing file in ``path`` is replaced only with ``force``.
+    """
+    import shutil
+
+    path = Path(path)
+    created = not path.exists()
+    check_output_dir(path, force=force)
+    stage = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".partial",
+                                  dir=path.parent if str(path.parent) else "."))
+    try:
+        yield stage
+        for item in sorted(stage.iterdir()):
+            target = path / item.name
+            if target.exists() and not force:
+                raise OutputExistsError(f"{target} appeared while writing; not overwritten")
+            if target.is_dir() and not item.is_dir():
+                raise OutputExistsError(f"{target} is a folder; not replaced by a file")
+            os.replace(item, target)
+    except BaseException:
+        if created and path.is_dir() and not any(path.iterdir()):
+            path.rmdir()
+        raise
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)

@@ -34,17 +34,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from drake_jointest.animation import write_animation_html
     from drake_jointest.config import load_config
-    from drake_jointest.estimation import ALL_METHODS, estimate_methods
     from drake_jointest.estimator import EstimatorConfig
-    from drake_jointest.fileio import check_output_dir
-    from drake_jointest.logs.format import save_log
-    from drake_jointest.plant.rigid import MakeRigidRobot
-    from drake_jointest.report import evaluate_study, write_figures, write_report
-    from drake_jointest.results import save_estimates
+    from drake_jointest.fileio import staged_output_dir
     from drake_jointest.scenario import default_scenario, load_scenario
-    from drake_jointest.simulation import print_progress, simulate
 
     def say(message: str) -> None:
         if not args.quiet:
@@ -59,7 +52,23 @@ def run(args: argparse.Namespace) -> int:
               else EstimatorConfig())
     config = config.with_model(scenario.robot.model)
     config.validate("estimator")
-    out = check_output_dir(args.out, force=args.force)
+    with staged_output_dir(args.out, force=args.force) as stage:
+        report = _run_study(args, scenario, config, stage, say)
+    _summary(args, report, say)
+    return 0
+
+
+def _run_study(args, scenario, config, out: Path, say) -> dict:
+    """Simulates, estimates, evaluates and writes everything into ``out`` (a staging folder:
+    the caller moves the files into --out once all of them are written)."""
+    from drake_jointest.animation import write_animation_html
+    from drake_jointest.estimation import ALL_METHODS, estimate_methods
+    from drake_jointest.logs.format import save_log
+    from drake_jointest.plant.rigid import MakeRigidRobot
+    from drake_jointest.report import evaluate_study, write_figures, write_report
+    from drake_jointest.results import save_estimates
+    from drake_jointest.simulation import print_progress, simulate
+
     start = time.perf_counter()
 
     say(f"simulating the square path (seed {scenario.seed}) ...")
@@ -89,7 +98,11 @@ def run(args: argparse.Namespace) -> int:
             exaggeration=30.0, force=args.force)
     report["wall_time_s"] = time.perf_counter() - start
     write_report(out, report, figures=figures, force=args.force)
-    say(f"done in {report['wall_time_s']:.1f} s: {out / 'report.md'}")
+    return report
+
+
+def _summary(args, report: dict, say) -> None:
+    say(f"done in {report['wall_time_s']:.1f} s: {Path(args.out) / 'report.md'}")
     if not args.quiet:
         ratios = report.get("tcp_rms_ratio_to_motor", {})
         for name in ("KKF-Offline", "KKF-Online", "InvKine"):
@@ -97,4 +110,3 @@ def run(args: argparse.Namespace) -> int:
             if r:
                 print(f"{name:12s} TCP RMS / Motor: pos {r['pos_mm']:.2f}, vel "
                       f"{r['vel_mm_s']:.2f}, acc {r['acc_mm_s2']:.2f}", file=sys.stderr)
-    return 0

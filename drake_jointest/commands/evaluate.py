@@ -23,7 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from drake_jointest.fileio import check_output_dir
+    from drake_jointest.fileio import staged_output_dir
     from drake_jointest.logs.format import load_log
     from drake_jointest.plant.rigid import MakeRigidRobot
     from drake_jointest.report import evaluate_study, write_figures, write_report
@@ -36,10 +36,10 @@ def run(args: argparse.Namespace) -> int:
     if estimates.t.shape != log.t.shape or not np.allclose(estimates.t, log.t, atol=1e-9):
         raise DataError(f"{args.estimates} is not on the time grid of {args.log} "
                         f"({estimates.t.shape[0]} vs {log.t.shape[0]} samples)")
-    out = check_output_dir(args.out, force=args.force)
     rigid = MakeRigidRobot(log.meta.get("model", "fanuc_m16ib20"))
-    report = evaluate_study(log, estimates, rigid=rigid)
-    figures = write_figures(out, log, estimates, report, rigid=rigid, force=args.force)
-    write_report(out, report, figures=figures, force=args.force)
-    print(f"wrote {out / 'report.json'}", file=sys.stderr)
+    with staged_output_dir(args.out, force=args.force) as stage:
+        report = evaluate_study(log, estimates, rigid=rigid)
+        figures = write_figures(stage, log, estimates, report, rigid=rigid, force=args.force)
+        write_report(stage, report, figures=figures, force=args.force)
+    print(f"wrote {args.out}/report.json", file=sys.stderr)
     return 0

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 DEFAULT_OUT = "jointest_out/ilc"
 
@@ -38,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     from drake_jointest.closed_loop import LEARNERS, plot_ilc_convergence, run_ilc
     from drake_jointest.config import load_config
     from drake_jointest.control.ilc import IlcConfig
-    from drake_jointest.fileio import check_output_dir, write_text_atomic
+    from drake_jointest.fileio import staged_output_dir, write_text_atomic
     from drake_jointest.plotting import save_figure
     from drake_jointest.report import to_json
     from drake_jointest.scenario import default_scenario, load_scenario
@@ -58,10 +59,12 @@ def run(args: argparse.Namespace) -> int:
     if unknown or not learners:
         raise ConfigError(f"--learners: unknown {unknown or [args.learners]}; choose from "
                           f"{list(LEARNERS)}")
-    out = check_output_dir(args.out, force=args.force)
-    result = run_ilc(scenario, config=config, learners=learners, progress=say)
-    write_text_atomic(out / "ilc.json", to_json(result.as_json()), force=args.force)
-    save_figure(plot_ilc_convergence(result), out / "ilc_convergence.png", force=args.force)
+    with staged_output_dir(args.out, force=args.force) as stage:
+        result = run_ilc(scenario, config=config, learners=learners, progress=say)
+        write_text_atomic(stage / "ilc.json", to_json(result.as_json()), force=args.force)
+        save_figure(plot_ilc_convergence(result), stage / "ilc_convergence.png",
+                    force=args.force)
+    out = Path(args.out)
     for name, h in result.histories.items():
         say(f"{name:8s} TCP RMS [mm]: " + " ".join(f"{x:.3f}" for x in h.tcp_rms_mm))
     say(f"wrote {out / 'ilc.json'}")

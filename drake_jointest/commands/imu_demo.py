@@ -10,7 +10,7 @@ import argparse
 import json
 from pathlib import Path
 
-from drake_jointest.fileio import atomic_output, check_output_dir, write_text_atomic
+from drake_jointest.fileio import atomic_output, staged_output_dir, write_text_atomic
 from drake_jointest.validation import require_positive
 
 
@@ -63,14 +63,16 @@ def run(args: argparse.Namespace) -> int:
     from drake_jointest.imu_experiment import ImuExperimentConfig, run_imu_experiment
 
     require_positive("--duration", args.duration)
-    out = check_output_dir(args.out, force=args.force)
-    results = run_imu_experiment(ImuExperimentConfig(), seed=args.seed,
-                                 duration_s=args.duration)
-    figures = _figures(results, out, args.force)
-    report = {"joint_rms_deg": results.joint_rms_deg, "joint_peak_deg": results.joint_peak_deg,
-              "seed": args.seed, "duration_s": args.duration, "figures": figures,
-              "truth": "exact plant joint angles"}
-    write_text_atomic(out / "report.json", json.dumps(report, indent=2) + "\n", force=args.force)
+    with staged_output_dir(args.out, force=args.force) as out:
+        results = run_imu_experiment(ImuExperimentConfig(), seed=args.seed,
+                                     duration_s=args.duration)
+        figures = _figures(results, out, args.force)
+        report = {"joint_rms_deg": results.joint_rms_deg,
+                  "joint_peak_deg": results.joint_peak_deg, "seed": args.seed,
+                  "duration_s": args.duration, "figures": figures,
+                  "truth": "exact plant joint angles"}
+        write_text_atomic(out / "report.json", json.dumps(report, indent=2) + "\n",
+                          force=args.force)
     for method, rms in results.joint_rms_deg.items():
         print(f"{method:5s} rms [deg] " + " ".join(f"{x:6.2f}" for x in rms)
               + "   peak " + " ".join(f"{x:6.2f}" for x in results.joint_peak_deg[method]))

@@ -1,6 +1,12 @@
 """Shared fixtures: one simulated square-path run (and its estimates) per test session."""
 
 import pytest
+from hypothesis import settings
+
+# Property tests are seeded like every other random source: the same examples on every run
+# (a failure is then reproducible, and CI cannot go red by chance).
+settings.register_profile("derandomized", derandomize=True, print_blob=True)
+settings.load_profile("derandomized")
 
 
 @pytest.fixture(scope="session")

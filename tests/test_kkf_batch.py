@@ -186,5 +186,5 @@ def test_floor_spd_floors_eigenvalues_and_keeps_eigenvectors(a, b, c, floor):
     expected = V @ np.diag(np.maximum(w, floor)) @ V.T  # independent eigendecomposition
     scale = max(1.0, np.abs(M).max())
     np.testing.assert_allclose(F, expected, atol=1e-9 * scale)
-    if w[0] >= floor:
+    if w[0] > floor * (1.0 + 1e-9):  # clearly above the floor (at equality rounding decides)
         np.testing.assert_array_equal(F, M)

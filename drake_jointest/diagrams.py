@@ -6,6 +6,25 @@ builds the estimator of :mod:`drake_jointest.estimator` and connects it to a sou
 ``"log"``, a :class:`~drake_jointest.logs.playback.LogPlayback` exporting the same sensor-bus
 port names. :func:`run_estimation` runs either and returns the estimates on the sensor sample
 times (each output shifted back by its latency, so row k is the estimate for sample k).
+
+Replaying a log (:func:`estimate_from_log`, :func:`log_sample_grid`): the estimator ticks at
+the log's *nominal* rate, the playback holds each sample from its time stamp to the next one,
+and row k of the result is the output of the tick that first saw sample k (its nearest tick,
+:class:`~drake_jointest.logs.playback.SampleGrid`). So jittered stamps land on their nominal
+ticks (the estimator sees exactly the samples of a clean log) and a skipped sample leaves one
+tick that re-reads the previous sample, with every later sample on its own tick. The rate:
+
+1. ``rate_hz`` given by the caller (the stamps must fit it);
+2. else the rate the log declares, ``meta["control_rate_hz"]`` (the simulator samples its
+   logs on the control clock), else the fastest ``meta["rates"]`` entry of the played
+   channels — used when the median interval is one such period and the stamps fit it
+   (every sample within 0.45 periods of a tick of its own): a declared rate can be wrong for
+   a log decimated, resampled or recorded elsewhere;
+3. else a least-squares fit of the stamps (rounded to 12 significant digits: exactly 1e-3 s
+   for a clean 1 kHz log, so the live-vs-replay round trip stays exact).
+
+The median interval (the former rule) is no nominal rate: under ±0.2 ms uniform jitter on a
+5.5 s, 1 kHz log it came out as 1.0006 ms, and the ticks drifted 3 samples off the stamps.
 """
 
 from __future__ import annotations
@@ -21,7 +40,7 @@ from pydrake.systems.primitives import Gain, LogVectorOutput, VectorLogSink
 
 from drake_jointest.estimator import AddLoadSideEstimator, EstimatorConfig, LoadSideEstimator
 from drake_jointest.logs.format import Log
-from drake_jointest.logs.playback import AddLogPlayback
+from drake_jointest.logs.playback import AddLogPlayback, SampleGrid, sample_grid
 from drake_jointest.scenario import Scenario
 from drake_jointest.validation import ConfigError, DataError
 
@@ -49,6 +68,8 @@ class EstimationHandles:
     simulation: object = None
     #: Log source: the playback system.
     playback: object = None
+    #: Log source: the log's samples on the estimator's tick grid.
+    grid: Optional[SampleGrid] = None
 
 
 def _log_outputs(builder: DiagramBuilder, estimator: LoadSideEstimator,
@@ -72,20 +93,50 @@ def _log_sensor_ports(log: Log, use_desired_acceleration: bool) -> list[str]:
     return channels
 
 
+def log_sample_grid(log: Log, *, channels: Optional[list[str]] = None,
+                    rate_hz: Optional[float] = None) -> SampleGrid:
+    """The tick grid a replay of ``log`` runs on (rules in the module docstring);
+    ``channels``: the played channels whose ``meta["rates"]`` may declare the rate."""
+    if rate_hz is not None:
+        if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz > 0):
+            raise ConfigError(f"rate_hz must be positive and finite, got {rate_hz!r}")
+        return sample_grid(log.t, period=1.0 / rate_hz)
+    declared = [log.meta.get("control_rate_hz")]
+    rates = log.meta.get("rates") or {}
+    played = [rates[c] for c in (channels or []) if c in rates]
+    declared.append(max(played) if played else None)
+    median = log.sample_period if log.t.shape[0] > 1 else math.nan
+    for rate in declared:
+        # A declared rate must be the rows' rate: a log decimated after recording keeps its
+        # meta but would otherwise replay with a held sample on every other tick.
+        if (isinstance(rate, (int, float)) and math.isfinite(rate) and rate > 0
+                and round(median * rate) == 1):
+            try:
+                return sample_grid(log.t, period=1.0 / float(rate))
+            except DataError:
+                continue  # the stamps contradict the declared rate: fit them instead
+    return sample_grid(log.t)
+
+
 def MakeEstimationDiagram(*, config: EstimatorConfig, source: str, log: Log | None = None,
-                          scenario: Scenario | None = None, prefilter: bool = True
+                          scenario: Scenario | None = None, prefilter: bool = True,
+                          rate_hz: Optional[float] = None
                           ) -> tuple[Diagram, EstimationHandles]:
-    """Builds the estimator fed by ``source`` = "sim" (``scenario``) or "log" (``log``)."""
+    """Builds the estimator fed by ``source`` = "sim" (``scenario``) or "log" (``log``,
+    replayed on :func:`log_sample_grid` with ``rate_hz``)."""
     builder = DiagramBuilder()
+    grid = None
     if source == "log":
         if log is None:
             raise ConfigError("source 'log' needs a log")
         channels = _log_sensor_ports(log, config.rough.use_desired_acceleration)
-        # The playback's period: the median sample period to 12 significant digits, so a
-        # 1 kHz log runs the estimator at exactly the live 1e-3 s (the filter, lag and IDK
-        # coefficients depend on it; the live-vs-replay round trip is then exact).
-        playback = AddLogPlayback(builder, log=log, channels=channels)
-        time_step = playback.period
+        # The filter, lag and IDK coefficients depend on the period: a clean 1 kHz log runs
+        # the estimator at exactly the live 1e-3 s, so the round trip is exact.
+        grid = log_sample_grid(log, channels=channels, rate_hz=rate_hz)
+        playback = AddLogPlayback(builder, log=log, channels=channels, period=grid.period,
+                                  timestamp_tolerance=0.5 * grid.period,
+                                  log_time_at_zero=grid.t0)
+        time_step = grid.period
         ports = {name: playback.GetOutputPort(name) for name in channels}
         if "a_motor_desired" in ports:
             ports["motor_acceleration_desired"] = ports.pop("a_motor_desired")
@@ -113,7 +164,7 @@ def MakeEstimationDiagram(*, config: EstimatorConfig, source: str, log: Log | No
     diagram.set_name(f"estimation_from_{source}")
     return diagram, EstimationHandles(source=source, estimator=estimator, logger=logger,
                                       time_step=time_step, first_sample=first,
-                                      simulation=sim_handles, playback=playback)
+                                      simulation=sim_handles, playback=playback, grid=grid)
 
 
 def _motor_acceleration_desired(builder: DiagramBuilder, sim_handles) -> OutputPort:
@@ -134,6 +185,9 @@ class EstimationRun:
     latency_ticks: dict[str, int]
     #: The simulation log (simulation source only).
     log: Optional[Log] = None
+    #: Log source: the tick grid the estimator ran on (row k is the output of the tick
+    #: ``grid.ticks[k]``; the period is ``grid.period``).
+    grid: Optional[SampleGrid] = None
 
 
 def run_estimation(diagram: Diagram, handles: EstimationHandles, *, num_samples: int,
@@ -183,13 +237,20 @@ def run_estimation(diagram: Diagram, handles: EstimationHandles, *, num_samples:
 
 
 def estimate_from_log(log: Log, config: EstimatorConfig, *, prefilter: bool = True,
+                      rate_hz: Optional[float] = None,
                       progress: Optional[Callable[[float, float], None]] = None
                       ) -> EstimationRun:
-    """Replays ``log`` through the causal estimator; row k of each output is for sample k."""
+    """Replays ``log`` through the causal estimator at its nominal rate (module docstring;
+    ``rate_hz`` overrides it); row k of each output is the estimate for sample k, from the
+    tick that first saw it. ``run.grid`` says which tick that was."""
     diagram, handles = MakeEstimationDiagram(config=config, source="log", log=log,
-                                             prefilter=prefilter)
-    run = run_estimation(diagram, handles, num_samples=log.t.shape[0], progress=progress)
+                                             prefilter=prefilter, rate_hz=rate_hz)
+    grid = handles.grid
+    run = run_estimation(diagram, handles, num_samples=grid.num_ticks, progress=progress)
+    if grid.skipped:
+        run.outputs = {name: value[grid.ticks] for name, value in run.outputs.items()}
     run.t = log.t.copy()
+    run.grid = grid
     return run
 
 

@@ -31,7 +31,7 @@ from drake_jointest.estimators.idk import AddInverseDifferentialKinematics
 from drake_jointest.estimators.kkf_batch import EmResult, em_fit
 from drake_jointest.evaluation import MethodEstimates
 from drake_jointest.logs.format import Log
-from drake_jointest.logs.playback import AddLogPlayback
+from drake_jointest.logs.playback import AddLogPlayback, SampleGrid
 from drake_jointest.validation import ConfigError, DataError
 
 BASE_METHODS = ("Motor", "InvKine", "KKF-Online", "KKF-Offline")
@@ -102,14 +102,16 @@ def interpolate_missing(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def kkf_offline(log: Log, config: EstimatorConfig, *, q_rough: np.ndarray,
-                rough_valid: np.ndarray | None = None) -> OfflineResult:
+                rough_valid: np.ndarray | None = None,
+                grid: SampleGrid | None = None) -> OfflineResult:
     """KKF-Offline (§V-B 1): zero-phase pre-filter, IDK, then EM + RTS smoother.
 
     Missing samples (non-finite accelerometer rows, rough estimates the causal stage held)
     are interpolated for the filter only: the EM masks those measurements and treats those
-    inputs as missing (prediction with inflated covariance).
+    inputs as missing (prediction with inflated covariance). ``grid``: the tick grid the
+    causal stages ran on (the nominal period of a jittered log); default the median period.
     """
-    h = float(log.sample_period)
+    h = float(log.sample_period) if grid is None else float(grid.period)
     rate = 1.0 / h
     f = config.offline_prefilter
 
@@ -128,7 +130,9 @@ def kkf_offline(log: Log, config: EstimatorConfig, *, q_rough: np.ndarray,
     accel = prefilter(accel_filled)
     # Euler differentiation of q̂_l° (§II-A), started at rest (Remark 1).
     v = np.vstack([np.zeros((1, y.shape[1])), np.diff(y, axis=0) / h])
-    u = run_idk_on_arrays(t=log.t, q_rough=y, v_rough=v, ee_accel=accel, config=config)
+    # On the nominal grid: the samples are equally spaced for the filter and the KKF model.
+    u = run_idk_on_arrays(t=log.t[0] + h * np.arange(log.t.shape[0]), q_rough=y, v_rough=v,
+                          ee_accel=accel, config=config)
     u_em = u.copy()
     u_em[accel_missing] = np.nan  # a missing input: em_fit predicts with inflated covariance
     static_samples = max(10, int(round(config.kkf.static_duration_s / h)))
@@ -215,7 +219,7 @@ def estimate_methods(log: Log, config: EstimatorConfig | None = None, *,
             say(f"offline smoother + EM{suffix}")
             raw = estimate_from_log(log, cfg, prefilter=False)
             offline = kkf_offline(log, cfg, q_rough=raw.outputs["q_rough"],
-                                  rough_valid=raw.outputs["rough_valid"])
+                                  rough_valid=raw.outputs["rough_valid"], grid=raw.grid)
             result.offline[suffix] = offline
             xs = offline.em.x_smooth
             estimates.add("KKF-Offline" + suffix, q=xs[:, :, 0], v=xs[:, :, 1], a=offline.u)

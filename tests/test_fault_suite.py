@@ -36,10 +36,6 @@ T_EVAL = 0.6
 BURST = (2.0, 0.2)          # the 200 ms accelerometer burst [start, duration]
 SATURATION = 2.0 * G0       # a 2 g accelerometer on the 1 m/s square (peaks ~3 g)
 GLITCH = (2.0, 0.005, 1, 5000.0)  # 5000 wrong counts on J2 for 5 ms
-TICK_XFAIL = pytest.mark.xfail(
-    strict=True, reason="diagrams.estimate_from_log ticks at the log's median sample period "
-    "(1.0006 ms under ±0.2 ms jitter: samples get read twice or skipped) and maps rows to "
-    "ticks, not to time stamps (one sample late after a gap) (docs/robustness.md)")
 
 
 @dc.dataclass
@@ -147,8 +143,8 @@ def near_clean(runs, clean_runs, method, rel=0.10):
 @pytest.mark.parametrize("case", [
     "accel dropouts 5 %", "accel burst 200 ms", "accel spikes 10 σ, 0.5 %",
     "accel saturation 2 g (masked)",
-    pytest.param("timestamp jitter ±0.2 h", marks=TICK_XFAIL),
-    pytest.param("skipped sample at 2.5 s", marks=TICK_XFAIL)])
+    "timestamp jitter ±0.2 h",
+    "skipped sample at 2.5 s"])
 def test_online_estimates_stay_finite_and_near_the_clean_run(case, clean, results):
     assert_finite(results[case], ONLINE)
     near_clean(results[case], clean[2], ONLINE)
@@ -159,8 +155,8 @@ def test_online_estimates_stay_finite_and_near_the_clean_run(case, clean, result
     "accel burst 200 ms",
     "accel spikes 10 σ, 0.5 %",
     "accel saturation 2 g (masked)",
-    pytest.param("timestamp jitter ±0.2 h", marks=TICK_XFAIL),
-    pytest.param("skipped sample at 2.5 s", marks=TICK_XFAIL)])
+    "timestamp jitter ±0.2 h",
+    "skipped sample at 2.5 s"])
 def test_offline_estimates_stay_finite_and_near_the_clean_run(case, clean, results):
     assert_finite(results[case], OFFLINE)
     near_clean(results[case], clean[2], OFFLINE)

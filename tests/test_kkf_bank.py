@@ -125,11 +125,13 @@ def test_adaptive_bank_equals_plain_numpy_transcription_of_the_paper():
                                    [Q[0, 0], Q[0, 1], Q[1, 1], R], rtol=1e-7)
 
 
-def test_static_start_matches_remark_1_and_batch():
+@pytest.mark.parametrize("mode", ["fixed", "adaptive"])
+def test_static_start_matches_remark_1_and_batch(mode):
     y, u = _data(500, seed=2)
     y[:200] = 0.1 + np.random.default_rng(9).normal(scale=1e-3, size=(200, N))
     u[:200] = np.random.default_rng(10).normal(scale=0.3, size=(200, N))
-    config = KkfConfig(mode="fixed", initial="static", static_duration_s=0.2)
+    y[[260, 300, 301], [0, 1, 1]] = np.nan  # gaps after the warm-up (adaptive: Q skips)
+    config = KkfConfig(mode=mode, initial="static", static_duration_s=0.2)
     kkf, out = _run_bank(config, y, u)
     ns = kkf.static_samples
     assert ns == 200
@@ -137,13 +139,20 @@ def test_static_start_matches_remark_1_and_batch():
     # The last static sample plays the masked first sample of the batch pass.
     mask = np.zeros((len(y) - ns + 1, N), bool)
     mask[0] = True
-    f = kalman_filter(y[ns - 1:], u[ns - 1:], DT, x1, P1, Q, R, mask=mask)
+    w = (config.window_q, config.window_r) if mode == "adaptive" else (0, 0)
+    f = kalman_filter(y[ns - 1:], u[ns - 1:], DT, x1, P1, Q, R, mask=mask, window_q=w[0],
+                      window_r=w[1])
     # During the warm-up the bank outputs the running mean with zero velocity.
     np.testing.assert_allclose(out["q_estimate"][:ns], np.cumsum(y[:ns], 0) /
                                np.arange(1, ns + 1)[:, None], rtol=1e-12)
     np.testing.assert_array_equal(out["v_estimate"][:ns], 0.0)
     _check_against({k: v[ns:] for k, v in out.items()}, f, skip=1)
-    np.testing.assert_allclose(out["noise_covariance"][-1].reshape(N, 4)[:, 3], R, rtol=1e-12)
+    if mode == "fixed":
+        np.testing.assert_allclose(out["noise_covariance"][-1].reshape(N, 4)[:, 3], R,
+                                   rtol=1e-12)
+    else:  # noise_covariance after tick k = the values used at tick k + 1
+        np.testing.assert_allclose(out["noise_covariance"][ns:-1].reshape(-1, N, 4),
+                                   f.noise_covariance[2:], rtol=1e-12, atol=0)
 
 
 def test_bank_outputs_are_state_so_it_closes_a_loop():

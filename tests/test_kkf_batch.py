@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.stats import multivariate_normal
 
-from drake_jointest.estimators.kkf_batch import (_floor_spd, initial_conditions_from_static,
+from drake_jointest.estimators.kkf_batch import (_adapt, _floor_spd, initial_conditions_from_static,
                                                  kalman_filter, rts_smoother)
 from drake_jointest.validation import ConfigError, DataError
 
@@ -188,3 +188,74 @@ def test_floor_spd_floors_eigenvalues_and_keeps_eigenvectors(a, b, c, floor):
     np.testing.assert_allclose(F, expected, atol=1e-9 * scale)
     if w[0] > floor * (1.0 + 1e-9):  # clearly above the floor (at equality rounding decides)
         np.testing.assert_array_equal(F, M)
+
+
+# ---------------------------------------------------------------- adaptive Q (24a) after gaps
+def test_eq24a_is_the_exact_lag_one_moment_plus_the_derived_excess():
+    """kkf_batch.adapt_q_allowed's derivation, checked with independent Gaussian
+    conditioning: E[w wᵀ | Y_k] from the joint prior of (x_{k-1}, w_{k-1}) given Y_{k-1}
+    conditioned on y_k, plus (e²/s²)[(M+Q)CᵀC(M+Q) − QCᵀCQ] + M CᵀC M / s, equals (24a) as
+    the kernel computes it (read back through (25a) with N_Q = 2)."""
+    rng = np.random.default_rng(11)
+    C = np.array([[1.0, 0.0]])
+    for _ in range(5):
+        L = rng.normal(size=(2, 2))
+        P = L @ L.T + 0.1 * np.eye(2)                      # P_{k-1|k-1}
+        G = rng.normal(size=(2, 2))
+        Q = G @ G.T + 0.1 * np.eye(2)
+        r, x, u = 0.3, rng.normal(size=2), 0.7
+        y = float((A @ x + B * u)[0] + rng.normal())
+        # Kalman step (19a-f) in numpy.
+        M = A @ P @ A.T
+        Pp = M + Q
+        s = (C @ Pp @ C.T).item() + r
+        K = Pp @ C.T / s
+        e = y - float((A @ x + B * u)[0])
+        xf = A @ x + B * u + K[:, 0] * e
+        Pf = (np.eye(2) - K @ C) @ Pp
+        Pc = (np.eye(2) - K @ C) @ A @ P
+        # Exact E[w wᵀ | Y_k]: z = [x_{k-1}, w] ~ N([x, 0], blkdiag(P, Q)), y = H z + v.
+        H = np.hstack([C @ A, C])
+        S = np.block([[P, np.zeros((2, 2))], [np.zeros((2, 2)), Q]])
+        gain = S @ H.T / ((H @ S @ H.T).item() + r)
+        mean_w = (gain[:, 0] * e)[2:]
+        cov_w = (S - gain @ H @ S)[2:, 2:]
+        exact = np.outer(mean_w, mean_w) + cov_w
+        excess = (e * e / s ** 2) * (Pp @ C.T @ C @ Pp - Q @ C.T @ C @ Q) + M @ C.T @ C @ M / s
+        expected = exact + excess
+        assert np.all(np.linalg.eigvalsh(expected) > 0)
+        q = np.array([Q[0, 0], Q[0, 1], Q[1, 1]])
+        _adapt(q, r, xf[0], xf[1], Pf[0, 0], Pf[0, 1], Pf[1, 1], x[0], x[1], P[0, 0],
+               P[0, 1], P[1, 1], Pc[0, 0], Pc[0, 1], Pc[1, 0], Pc[1, 1], u, y, DT, 0.5, 0.0,
+               1e-300)
+        o = 2.0 * q - np.array([Q[0, 0], Q[0, 1], Q[1, 1]])
+        np.testing.assert_allclose(o, [expected[0, 0], expected[0, 1], expected[1, 1]],
+                                   rtol=1e-9, atol=1e-12)
+        # The exact moment has mean Q over e ~ N(0, s): Q + (e²/s² - 1/s) Q Cᵀ C Q.
+        np.testing.assert_allclose(exact, Q + (e * e / s ** 2 - 1 / s) * Q @ C.T @ C @ Q,
+                                   rtol=1e-9, atol=1e-12)
+
+
+def test_adaptive_q_skips_the_step_after_a_prediction_only_step():
+    """Q (not R) stays put on the first update after a gap (y masked, or u missing before
+    the previous update) and adapts again on the next one."""
+    rng = np.random.default_rng(12)
+    T = 30
+    y = np.cumsum(rng.normal(size=T)) * 0.01
+    u = rng.normal(size=T)
+    y[10] = np.nan        # step 10 predicts only
+    u[19] = np.nan        # step 20's prediction has no input, step 21 follows it
+    x1, P1, Q, R = _params(1)
+    f = kalman_filter(y, u, DT, x1[0], P1[0], Q[0], R[0], window_q=5, window_r=5)
+    QR = f.noise_covariance[:, 0]      # QR[k] = what step k used, i.e. after step k-1
+
+    def changed(k):                    # did step k change Q, R?
+        return (not np.array_equal(QR[k + 1, :3], QR[k, :3]), QR[k + 1, 3] != QR[k, 3])
+
+    assert changed(9) == (True, True)
+    assert changed(10) == (False, False)   # prediction only
+    assert changed(11) == (False, True)    # first update after the gap: R only
+    assert changed(12) == (True, True)
+    assert changed(20) == (False, False)   # missing input u_19: no (24) at all
+    assert changed(21) == (False, True)    # P_{20|20} came from the inflated prediction
+    assert changed(22) == (True, True)

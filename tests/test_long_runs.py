@@ -46,6 +46,15 @@ def joint_motion(t):
     return q, qdd
 
 
+def joint_velocity(t):
+    """q̇ of :func:`joint_motion` (analytic derivative)."""
+    f = np.array([0.11, 0.17, 0.23, 0.31, 0.37, 0.43])[None, :]
+    w = 2.0 * np.pi * f
+    phase = np.arange(N_JOINTS)[None, :]
+    return 0.5 * w * np.cos(w * t[:, None] + phase) \
+        + 0.2 * np.sqrt(7.0) * w * np.cos(np.sqrt(7.0) * w * t[:, None])
+
+
 def chunk_data(c, rng, dropout):
     t = (c * CHUNK / H + np.arange(int(CHUNK / H))) * H
     q, qdd = joint_motion(t)
@@ -60,14 +69,10 @@ def assert_spd_sym3(P11, P12, P22, what):
     assert np.all(P11 * P22 - P12 * P12 > 0), what
 
 
-ADAPTIVE_Q_XFAIL = pytest.mark.xfail(
-    strict=True, reason="known: with missing y samples the adaptive Q of eq. (24a)-(25a) "
-    "grows without bound (Q22 ~1e-4 -> 1e8 in 300 s at 5 % dropouts, overflow to NaN after "
-    "~56 min); eq. (24a) after a prediction-only step counts Q twice (docs/robustness.md)")
-
-
-@pytest.mark.parametrize("dropout", [0.0, pytest.param(0.05, marks=ADAPTIVE_Q_XFAIL)])
+@pytest.mark.parametrize("dropout", [0.0, 0.05])
 def test_one_hour_of_the_kkf_bank_math_at_1khz(dropout):
+    """With 5 % dropouts this diverged (Q22 1e-4 → 1e8 in 300 s, NaN after ~56 min) until
+    Q skipped the step after a prediction-only step (kkf_batch.adapt_q_allowed)."""
     rng = np.random.default_rng(0)
     n_chunks = int(HOUR / CHUNK)
     x1, P1 = np.zeros((N_JOINTS, 2)), np.tile(np.diag([1e-6, 1e-4]), (N_JOINTS, 1, 1))
@@ -75,7 +80,10 @@ def test_one_hour_of_the_kkf_bank_math_at_1khz(dropout):
     Q = np.tile(np.outer(B, B) * SIGMA_U ** 2 + 1e-18 * np.eye(2), (N_JOINTS, 1, 1))
     R = np.full(N_JOINTS, SIGMA_Y ** 2)
     q0, _ = joint_motion(np.zeros(1))
-    x1[:, 0] = q0[0]
+    # The prior is the true initial state (within P1): the motion starts at up to 1.8 rad/s,
+    # 180 σ of P1 away from v = 0, and the first 10 minutes' RMS would measure the recovery
+    # from that start instead of drift.
+    x1[:, 0], x1[:, 1] = q0[0], joint_velocity(np.zeros(1))[0]
     A = np.array([[1.0, H], [0.0, 1.0]])
     stats, memory = [], []
     tracemalloc.start()

@@ -8,7 +8,7 @@ from pydrake.systems.primitives import LogVectorOutput, TrajectorySource, ZeroOr
 from pydrake.trajectories import PiecewisePolynomial
 
 from drake_jointest.logs.format import Log
-from drake_jointest.logs.playback import AddLogPlayback, LogPlayback
+from drake_jointest.logs.playback import AddLogPlayback, LogPlayback, sample_grid
 from drake_jointest.validation import DataError
 
 H = 1e-3
@@ -181,3 +181,49 @@ def test_simulated_log_survives_save_load_and_replay(tmp_path):
     for (name, y), replayed in zip(loaded.channels.items(), logs):
         np.testing.assert_array_equal(replayed.sample_times(), log.t)
         np.testing.assert_array_equal(replayed.data().T, y, err_msg=name)
+
+
+# ---------------------------------------------------------------- sample_grid (nominal ticks)
+def test_sample_grid_of_a_clean_log_is_exact():
+    t = 100.0 + np.arange(2000) * H
+    grid = sample_grid(t)
+    assert grid.period == H and grid.t0 == t[0] and grid.skipped == 0
+    np.testing.assert_array_equal(grid.ticks, np.arange(t.size))
+
+
+def test_sample_grid_recovers_ticks_and_rate_under_jitter_gaps_and_clock_offset():
+    """Stamps of a 999.98 Hz clock with ±0.3 h uniform jitter and gaps of 1 and 3 samples:
+    the ticks are the true indices and the period is the least-squares slope on them
+    (np.polyfit as the independent solve), where the median interval is far off."""
+    rng = np.random.default_rng(3)
+    h_true = 1.0 / 999.98
+    index = np.delete(np.arange(6000), [1000, 4000, 4001, 4002])
+    t = 5.0 + index * h_true + rng.uniform(-0.3, 0.3, index.size) * h_true
+    grid = sample_grid(t)
+    np.testing.assert_array_equal(grid.ticks, index)
+    assert grid.skipped == 4 and grid.max_offset < 0.31
+    slope, _ = np.polyfit(index, t - t[0], 1)
+    assert grid.period == pytest.approx(slope, rel=1e-11)  # the 12-digit rounding
+    assert abs(grid.period / h_true - 1.0) < 1e-5
+    # The median interval misses by more than a stamp's worth over the log:
+    median = np.median(np.diff(t))
+    assert abs(median - h_true) * index[-1] > 0.5 * h_true
+
+
+def test_sample_grid_with_a_given_period_and_refusals():
+    t = np.arange(100) * H + 0.2 * H
+    grid = sample_grid(t, period=H)
+    np.testing.assert_array_equal(grid.ticks, np.arange(100))
+    assert grid.t0 == pytest.approx(0.2 * H, abs=1e-15)
+    # A period 1 % off: the stamps drift away from the ticks.
+    with pytest.raises(DataError, match=r"samples? \d+ .* tick at period 0.00101 s"):
+        sample_grid(t, period=1.01 * H)
+    late = np.arange(20) * H
+    late[10] += 0.48 * H  # 0.456 periods from its tick once t0 takes the mean offset 0.024 h
+    with pytest.raises(DataError, match=r"sample 10 .* 0.456 periods from its nominal tick"):
+        sample_grid(late, period=H)
+    # Sampled twice as fast as the period: two samples per tick.
+    with pytest.raises(DataError, match="same tick"):
+        sample_grid(np.arange(10) * 0.5 * H, period=H)
+    with pytest.raises(DataError, match="at least 2 samples"):
+        sample_grid(np.zeros(1))

@@ -12,7 +12,8 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 from scipy import signal
 
-from drake_jointest.diagrams import LOGGED_OUTPUTS, estimate_from_log, simulate_with_estimator
+from drake_jointest.diagrams import (LOGGED_OUTPUTS, estimate_from_log, log_sample_grid,
+                                     simulate_with_estimator)
 from drake_jointest.estimator import EstimatorConfig
 from drake_jointest.estimators.conditioning import butterworth_sos
 from drake_jointest.estimators.idk import AddInverseDifferentialKinematics
@@ -22,6 +23,7 @@ from drake_jointest.logs.csv_import import CsvChannel, CsvColumnMap, import_csv
 from drake_jointest.logs.format import Log, load_log, save_log
 from drake_jointest.logs.playback import AddLogPlayback
 from drake_jointest.scenario import default_scenario
+from drake_jointest.validation import DataError
 
 SENSORS = ("motor_position", "motor_torque", "ee_accel")
 
@@ -171,3 +173,78 @@ def test_missing_samples_hold_the_stages_and_the_kkf_predicts(live_run, prefilte
               + 0.5 * dt ** 2 * o["a_estimate"][k - 1])
     np.testing.assert_allclose(o["q_estimate"][k], q_pred, rtol=0, atol=1e-12)
     assert math.isfinite(float(o["v_estimate"][-1, 0]))
+
+
+def test_jittered_time_stamps_replay_on_their_nominal_ticks(live_run):
+    """±0.3 h uniform jitter on the stamps (the samples themselves are the clean ones): at the
+    declared control rate the estimator sees exactly the clean log (difference 0.0); with no
+    declared rate the fitted period differs from 1 ms by ε, and the estimates by about ε
+    times the signal (velocity scales with 1/h), far below the estimator's own error."""
+    log = live_run.log
+    h = 1e-3
+    rng = np.random.default_rng(4)
+    t = log.t + rng.uniform(-0.3 * h, 0.3 * h, log.t.size)
+    declared = estimate_from_log(Log(t=t, channels=dict(log.channels), meta=dict(log.meta)),
+                                 EstimatorConfig())
+    assert declared.grid.period == h and declared.grid.skipped == 0
+    np.testing.assert_array_equal(declared.t, t)
+    for name in LOGGED_OUTPUTS:
+        np.testing.assert_array_equal(declared.outputs[name], live_run.outputs[name], name)
+    fitted = estimate_from_log(Log(t=t, channels=dict(log.channels), meta={}),
+                               EstimatorConfig())
+    np.testing.assert_array_equal(fitted.grid.ticks, np.arange(t.size))
+    eps = abs(fitted.grid.period / h - 1.0)
+    assert eps < 1e-4  # the median interval of these stamps is further off
+    for name, truth in (("q_estimate", "q_load"), ("v_estimate", "v_load")):
+        live = live_run.outputs[name]
+        diff = np.abs(fitted.outputs[name] - live).max()
+        assert diff <= 3.0 * eps * np.abs(live).max(), (name, diff, eps)
+        error = np.sqrt(np.mean((live - log.channel(truth)) ** 2))
+        assert diff < 0.01 * error, (name, diff, error)
+
+
+def test_a_skipped_sample_is_held_one_tick_and_later_rows_keep_their_samples(live_run):
+    """Sample m missing: tick m re-reads sample m-1 (the playback's hold) and every later row
+    is the estimate of its own sample. Reading rows as ticks instead (the former mapping)
+    puts every later row one sample late: an error of the one-sample change of the estimate."""
+    log = live_run.log
+    m = 500
+    keep = np.arange(log.t.size) != m
+    run = estimate_from_log(log.select(keep), EstimatorConfig())
+    np.testing.assert_array_equal(run.grid.ticks, np.flatnonzero(keep))
+    assert run.grid.skipped == 1 and run.grid.period == 1e-3
+    np.testing.assert_array_equal(run.t, log.t[keep])
+    for name, truth in (("q_estimate", "q_load"), ("v_estimate", "v_load")):
+        got, live = run.outputs[name], live_run.outputs[name][keep]
+        np.testing.assert_array_equal(got[:m], live[:m])  # before the gap: the clean run
+        one_sample = np.sqrt(np.mean(np.diff(live_run.outputs[name], axis=0) ** 2))
+        # The held sample is a transient that is gone 0.1 s later ...
+        assert np.abs(got[m + 100:] - live[m + 100:]).max() < 0.01 * one_sample, name
+        # ... and the whole run is as good as the clean one.
+        err_got = np.sqrt(np.mean((got - log.channel(truth)[keep]) ** 2))
+        err_live = np.sqrt(np.mean((live - log.channel(truth)[keep]) ** 2))
+        assert err_got <= 1.01 * err_live, (name, err_got, err_live)
+
+
+def test_replay_rate_rules_given_declared_or_fitted():
+    """rate_hz wins (and must fit the stamps); a declared rate is used only when the rows are
+    at that rate and the stamps fit it (a decimated log or a wrong declaration falls back to
+    the fit, which on jittered stamps is close to, but not exactly, the nominal period)."""
+    rng = np.random.default_rng(6)
+    t = 2.0 + (np.arange(400) + rng.uniform(-0.1, 0.1, 400)) * 1e-3
+    channels = {"motor_position": np.zeros((400, 1))}
+    fitted = log_sample_grid(Log(t=t, channels=channels, meta={})).period
+    assert fitted != 1e-3 and fitted == pytest.approx(1e-3, rel=1e-4)
+    log = Log(t=t, channels=channels, meta={"control_rate_hz": 1000.0})
+    assert log_sample_grid(log).period == 1e-3
+    with pytest.raises(DataError, match="same tick"):
+        log_sample_grid(log, rate_hz=250.0)  # 4 samples per tick: refused
+    decimated = log.select(np.arange(400) % 2 == 0)  # meta still says 1 kHz
+    grid = log_sample_grid(decimated)
+    assert grid.period == pytest.approx(2e-3, rel=1e-4) and grid.skipped == 0
+    wrong = Log(t=t, channels=channels, meta={"control_rate_hz": 1010.0})
+    assert log_sample_grid(wrong).period == fitted  # 1 % off drifts 4 periods
+    rates = Log(t=t, channels=channels, meta={"rates": {"motor_position": 1000.0,
+                                                        "link_gyro": 500.0}})
+    assert log_sample_grid(rates, channels=["motor_position"]).period == 1e-3
+    assert log_sample_grid(rates).period == fitted  # no played channel declares a rate

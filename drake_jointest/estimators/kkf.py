@@ -25,7 +25,8 @@ from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
 from drake_jointest.estimators.kkf_batch import (DEFAULT_COVARIANCE_FLOOR,
                                                  DEFAULT_INPUT_MISSING_VARIANCE, _adapt,
                                                  _as_cov, _as_state, _cross, _predict,
-                                                 _update, static_initial_conditions)
+                                                 _update, adapt_q_allowed,
+                                                 static_initial_conditions)
 from drake_jointest.validation import (ConfigError, DataError, require_choice, require_nonnegative,
                                        require_positive)
 
@@ -101,8 +102,12 @@ class KkfConfig:
 
 
 # Internal state group layout: [step, u_prev (n), u_prev_ok (n), then the static-period
-# accumulators sum_y, sum_y2, sum_u, sum_u2, y_ref, u_ref, count_y, count_u (n each)].
-_I_UPREV, _I_UOK, _I_SY, _I_SY2, _I_SU, _I_SU2, _I_YREF, _I_UREF, _I_NY, _I_NU = range(10)
+# accumulators sum_y, sum_y2, sum_u, sum_u2, y_ref, u_ref, count_y, count_u (n each), then
+# clean (n): the previous tick was a measurement update after a valid input
+# (kkf_batch.adapt_q_allowed)].
+(_I_UPREV, _I_UOK, _I_SY, _I_SY2, _I_SU, _I_SU2, _I_YREF, _I_UREF, _I_NY, _I_NU,
+ _I_CLEAN) = range(11)
+_I_SLOTS = 11
 
 
 @njit(cache=True)
@@ -145,6 +150,7 @@ def _bank_step(qs, vs, P, E, N, M, I, y, u, params):
             M[j] = 1.0 if math.isfinite(y[j]) else 0.0
             I[1 + n * _I_UPREV + j] = u[j] if math.isfinite(u[j]) else 0.0
             I[1 + n * _I_UOK + j] = 1.0 if math.isfinite(u[j]) else 0.0
+            I[1 + n * _I_CLEAN + j] = 0.0  # the installed x̂_1, P_1 is a prior, no posterior
         I[0] = step + 1
         return 1 if step + 1 == static_samples else 0
     for j in range(n):
@@ -168,7 +174,8 @@ def _bank_step(qs, vs, P, E, N, M, I, y, u, params):
         if step > 0 and ok and uok and (inv_nq > 0.0 or inv_nr > 0.0):
             c11, c12, c21, c22 = _cross(a11, a12, a22, k1, k2, dt)
             r = _adapt(q, r, fq, fv, f11, f12, f22, aq, av, a11, a12, a22,
-                       c11, c12, c21, c22, uk, yj, dt, inv_nq, inv_nr, floor)
+                       c11, c12, c21, c22, uk, yj, dt,
+                       adapt_q_allowed(I[1 + n * _I_CLEAN + j] != 0.0, inv_nq), inv_nr, floor)
             N[4 * j], N[4 * j + 1], N[4 * j + 2], N[4 * j + 3] = q[0], q[1], q[2], r
         qs[j], vs[j] = fq, fv
         P[3 * j], P[3 * j + 1], P[3 * j + 2] = f11, f12, f22
@@ -177,6 +184,7 @@ def _bank_step(qs, vs, P, E, N, M, I, y, u, params):
         uj = u[j]
         I[1 + n * _I_UPREV + j] = uj if math.isfinite(uj) else 0.0
         I[1 + n * _I_UOK + j] = 1.0 if math.isfinite(uj) else 0.0
+        I[1 + n * _I_CLEAN + j] = 1.0 if ok and uok else 0.0
     I[0] = step + 1
     return 0
 
@@ -211,7 +219,10 @@ class KinematicKalmanFilterBank(LeafSystem):
     A non-finite ``a_estimate`` sample is replaced by 0 and the next prediction's covariance
     grows by B Bᵀ σ_u² (``input_missing_variance``). The adaptive mode skips eq. (24)-(25) on
     ticks without a used measurement or with a missing input (for a prediction-only step
-    (24a) would return Q̂_k itself anyway).
+    (24a) would return Q̂_k itself anyway), and skips Q (not R) on the tick right after such a
+    tick and on the first tick after the static period: there (24a) has an excess
+    proportional to Q itself that made Q grow without bound under dropouts
+    (:func:`~drake_jointest.estimators.kkf_batch.adapt_q_allowed`).
     """
 
     def __init__(self, *, num_joints: int, time_step: float, config: KkfConfig):
@@ -251,7 +262,7 @@ class KinematicKalmanFilterBank(LeafSystem):
             index = self.DeclareDiscreteState(BasicVector(np.asarray(value, dtype=float)))
             self.DeclareStateOutputPort(name, index)
             self._groups.append(index)
-        self._groups.append(self.DeclareDiscreteState(np.zeros(1 + 10 * n)))  # internal
+        self._groups.append(self.DeclareDiscreteState(np.zeros(1 + _I_SLOTS * n)))  # internal
         self.DeclarePeriodicDiscreteUpdateEvent(period_sec=self._dt, offset_sec=0.0,
                                                 update=self._update)
 

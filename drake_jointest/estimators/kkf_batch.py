@@ -22,6 +22,10 @@ Conventions
 * A masked or non-finite y_k makes step k a prediction only. A non-finite u_k is replaced by 0
   and the prediction covariance of step k+1 is inflated by B Bᵀ σ_u²
   (``input_missing_variance``); EM leaves that transition out of the Q sum (eq. 23b).
+* Adaptive mode (24)-(25): R adapts on every step with a used y_k and a finite u_{k-1}; Q
+  only when step k-1 was such a step too (:func:`adapt_q_allowed` derives why: (24a) right
+  after a prediction-only step has an excess proportional to Q, which made Q grow without
+  bound under missing measurements).
 """
 
 import dataclasses as dc
@@ -124,23 +128,24 @@ def _adapt(q, r, xq, xv, f11, f12, f22, pq, pv, a11, a12, a22, c11, c12, c21, c2
     """eq. (24a,b) + (25a,b) for one joint; q = (Q11, Q12, Q22) in/out array view, returns R.
 
     x_{k|k} = (xq, xv), P_{k|k} = f, x_{k-1|k-1} = (pq, pv), P_{k-1|k-1} = a,
-    P_{(k,k-1)|k} = c.
+    P_{(k,k-1)|k} = c. ``inv_nq`` = 0 leaves Q as is, ``inv_nr`` = 0 leaves R (callers pass
+    inv_nq = 0 unless step k-1 was a clean update too: see :func:`adapt_q_allowed`).
     """
-    b1 = 0.5 * dt * dt
-    r0 = xq - (pq + dt * pv + b1 * u)           # x_{k|k} - A x_{k-1|k-1} - B u_{k-1}
-    r1 = xv - (pv + dt * u)
-    # A P_{k-1|k-1} Aᵀ
-    m11 = a11 + 2.0 * dt * a12 + dt * dt * a22
-    m12 = a12 + dt * a22
-    m22 = a22
-    # A cᵀ + c Aᵀ (symmetric); (A cᵀ) = [[c11 + dt c12, c21 + dt c22], [c12, c22]].
-    s11 = 2.0 * (c11 + dt * c12)
-    s12 = c21 + dt * c22 + c12
-    s22 = 2.0 * c22
-    o11 = r0 * r0 + f11 - s11 + m11                                    # eq. (24a)
-    o12 = r0 * r1 + f12 - s12 + m12
-    o22 = r1 * r1 + f22 - s22 + m22
     if inv_nq > 0.0:
+        b1 = 0.5 * dt * dt
+        r0 = xq - (pq + dt * pv + b1 * u)           # x_{k|k} - A x_{k-1|k-1} - B u_{k-1}
+        r1 = xv - (pv + dt * u)
+        # A P_{k-1|k-1} Aᵀ
+        m11 = a11 + 2.0 * dt * a12 + dt * dt * a22
+        m12 = a12 + dt * a22
+        m22 = a22
+        # A cᵀ + c Aᵀ (symmetric); (A cᵀ) = [[c11 + dt c12, c21 + dt c22], [c12, c22]].
+        s11 = 2.0 * (c11 + dt * c12)
+        s12 = c21 + dt * c22 + c12
+        s22 = 2.0 * c22
+        o11 = r0 * r0 + f11 - s11 + m11                                # eq. (24a)
+        o12 = r0 * r1 + f12 - s12 + m12
+        o22 = r1 * r1 + f22 - s22 + m22
         n11 = (1.0 - inv_nq) * q[0] + inv_nq * o11                    # eq. (25a)
         n12 = (1.0 - inv_nq) * q[1] + inv_nq * o12
         n22 = (1.0 - inv_nq) * q[2] + inv_nq * o22
@@ -149,6 +154,36 @@ def _adapt(q, r, xq, xv, f11, f12, f22, pq, pv, a11, a12, a22, c11, c12, c21, c2
         e = y - xq
         r = max((1.0 - inv_nr) * r + inv_nr * (e * e + f11), floor)   # eq. (24b), (25b)
     return r
+
+
+@njit(cache=True)
+def adapt_q_allowed(prev_clean, inv_nq):
+    """The Q window of step k: ``inv_nq`` if step k-1 was a clean update, else 0 (no Q step).
+
+    "Clean" = y_{k-1} was used and u_{k-2} was finite, i.e. P_{k-1|k-1} is a measurement
+    posterior. Why (per joint, C = [1 0], M = A P_{k-1|k-1} Aᵀ, s = C(M+Q)Cᵀ + R, e the
+    innovation of y_k): eq. (24a) pairs x_{k|k} with the *filtered* x_{k-1|k-1}, P_{k-1|k-1}
+    where E[w_{k-1} w_{k-1}ᵀ | Y_k] needs the one-step smoothed x_{k-1|k}, P_{k-1|k}. The
+    exact conditional second moment is Q + (e²/s² − 1/s) Q Cᵀ C Q (mean Q over e); (24a)
+    exceeds it by (tests/test_kkf_batch.py checks this against Gaussian conditioning)
+
+        (e²/s²) [(M+Q) Cᵀ C (M+Q) − Q Cᵀ C Q] + M Cᵀ C M / s.
+
+    After a measurement update the position row of P_{k-1|k-1} is held down by y_{k-1}
+    (≤ R). After a prediction-only step (y_{k-1} missing or gated, or u_{k-2} missing and
+    replaced by the B Bᵀ σ_u² inflation) P_{k-1|k-1} = A P_{k-2|k-2} Aᵀ + Q_{k-2} contains Q
+    itself, unmeasured: M ⊇ A Q Aᵀ, the excess scales with Q (its 22 entry ≈ Q22 once
+    Q ≫ R), and (25a) multiplies Q by ≈ 1 + 1/N_Q at each such step: exponential growth at
+    about (dropout fraction)/N_Q per sample (5 % dropouts, N_Q = 500: ×e every 10 s measured,
+    Q22 1e-4 → 1e8 in 300 s, NaN after ~56 min). Skipping Q on those steps leaves only
+    adaptations on pairs of consecutive clean updates, as on data without gaps. A smaller
+    remainder stays (P_{k-1|k-1}'s velocity still carries the gap's extra Q): measured over
+    3 h at 5 % dropouts Q22 levels off at ~2.6e-3, the value the no-dropout run also reaches
+    from a wide velocity prior (the paper's estimator drifts to that "follow y" point with R
+    far below the true noise; a bias of (24a) itself, not of the gaps). R (24b) needs no
+    guard: E[(y_k − q̂_{k|k})² + P_{k|k,11}] = R for any prior, gap or not.
+    """
+    return inv_nq if prev_clean else 0.0
 
 
 # ----------------------------------------------------------------------------------------------
@@ -170,6 +205,7 @@ def _filter_kernel(y, y_ok, u, u_ok, dt, x1, P1, Q, R, gate, u_var, inv_nq, inv_
         q[0], q[1], q[2] = Q[j, 0], Q[j, 1], Q[j, 2]
         r = R[j]
         ll = 0.0
+        clean = False  # step k-1 was a measurement update after a valid input (adapt_q_allowed)
         for k in range(T):
             if k == 0:
                 aq, av = x1[j, 0], x1[j, 1]
@@ -199,9 +235,11 @@ def _filter_kernel(y, y_ok, u, u_ok, dt, x1, P1, Q, R, gate, u_var, inv_nq, inv_
                     Pc[j, k, 0], Pc[j, k, 1], Pc[j, k, 2], Pc[j, k, 3] = c11, c12, c21, c22
                 if adaptive and ok and uok:
                     r = _adapt(q, r, fq, fv, f11, f12, f22, aq, av, a11, a12, a22,
-                               c11, c12, c21, c22, uk, y[j, k], dt, inv_nq, inv_nr, floor)
+                               c11, c12, c21, c22, uk, y[j, k], dt,
+                               adapt_q_allowed(clean, inv_nq), inv_nr, floor)
             elif store_cross:
                 Pc[j, k, 0], Pc[j, k, 1], Pc[j, k, 2], Pc[j, k, 3] = 0.0, 0.0, 0.0, 0.0
+            clean = ok and uok
         loglik[j] = ll
 
 

@@ -16,10 +16,16 @@ log back unchanged, jittered time stamps land on their nominal tick (the mid-sam
 are far from every tick, so no round-off decides) and a skipped sample keeps the previous one
 held. Nothing runs in Python per tick (the former discrete-state LeafSystem cost ~14 µs a
 tick for three channels).
+
+:func:`sample_grid` finds the tick grid of a log whose stamps are jittered or have gaps: the
+period (given, or a least-squares fit of the stamps to integer tick indices), the log time of
+tick 0, and the tick that first shows each sample (its nearest tick) — what a replay needs to
+tick at the nominal rate and to hand each estimate back at its own sample.
 """
 
 from __future__ import annotations
 
+import dataclasses as dc
 from typing import Sequence
 
 import numpy as np
@@ -30,6 +36,125 @@ from pydrake.trajectories import PiecewisePolynomial
 from drake_jointest.logs.format import Log
 from drake_jointest.validation import ConfigError, DataError, require_nonnegative, \
     require_positive
+
+#: A sample may sit at most this fraction of a period from its tick (the playback's default
+#: tolerance is half a period; the margin keeps the breaks away from the ticks).
+MAX_TICK_OFFSET = 0.45
+
+
+@dc.dataclass(frozen=True)
+class SampleGrid:
+    """A log's samples on a uniform tick grid: sample k (stamped ``t[k]``) belongs to tick
+    ``ticks[k]`` at log time ``t0 + ticks[k] * period``, the nearest tick. A playback with
+    ``period``, ``log_time_at_zero=t0`` and the default tolerance (half a period) shows sample
+    k first at that tick and holds it until the next sample's tick (a skipped sample leaves a
+    tick that re-reads the previous one)."""
+
+    period: float
+    t0: float
+    ticks: np.ndarray          # (T,) int64, strictly increasing, ticks[0] = 0
+    #: Largest |t[k] - t0 - ticks[k] period| / period.
+    max_offset: float
+
+    @property
+    def num_ticks(self) -> int:
+        return int(self.ticks[-1]) + 1
+
+    @property
+    def skipped(self) -> int:
+        """Ticks without a sample of their own (they re-read the previous sample)."""
+        return self.num_ticks - int(self.ticks.size)
+
+
+def _round_ticks(d: np.ndarray, t0: float, period: float) -> np.ndarray:
+    return np.rint((d - t0) / period).astype(np.int64)
+
+
+def _fit_line(d: np.ndarray, ticks: np.ndarray) -> tuple[float, float]:
+    """Least squares d ≈ t0 + ticks · h; returns (h, t0)."""
+    n = ticks.astype(float)
+    nm, dm = n.mean(), d.mean()
+    h = float(np.dot(n - nm, d - dm) / np.dot(n - nm, n - nm))
+    return h, float(dm - h * nm)
+
+
+def sample_grid(t: np.ndarray, *, period: float | None = None) -> SampleGrid:
+    """The tick grid of the stamps ``t`` (see :class:`SampleGrid`).
+
+    ``period`` given: t0 is the mean offset of the stamps from their ticks. ``period`` None:
+    the least-squares slope of t[k] against integer tick indices (started from the phase of
+    the stamps on the median interval's grid, re-indexed until stable), rounded to 12
+    significant digits so that a clean 1 kHz log gives exactly 1e-3 s. Unlike the median interval this averages
+    the jitter over the whole log: ±0.2 ms uniform jitter on 5500 samples leaves ~1e-6 of
+    relative error (the median of the intervals is off by ~6e-4, 3 samples after 5.5 s). The
+    offset t0 is then the mean of t[k] - ticks[k] period (jitter centred on the ticks).
+
+    Raises DataError naming the sample when a stamp is more than
+    :data:`MAX_TICK_OFFSET` periods from its tick or two samples share a tick.
+    """
+    t = np.asarray(t, dtype=float)
+    if t.ndim != 1 or t.size < 1 or not np.all(np.isfinite(t)):
+        raise DataError(f"sample_grid: the stamps must be a finite 1-D array, got shape "
+                        f"{t.shape}")
+    d = t - t[0]
+    if period is not None:
+        require_positive("sample_grid.period", period)
+        h = float(period)
+        ticks, t0 = _round_ticks(d, 0.0, h), 0.0
+        for _ in range(5):  # t0 from the stamps' mean offset, not from t[0]'s own jitter
+            t0 = float(np.mean(d - ticks * h))
+            new = _round_ticks(d, t0, h)
+            if np.array_equal(new, ticks):
+                break
+            ticks = new
+    else:
+        if t.size < 2:
+            raise DataError("sample_grid: need at least 2 samples to fit a period, got 1")
+        step = np.diff(d)
+        h0 = float(np.median(step))
+        if not h0 > 0.0:
+            raise DataError(f"sample_grid: the median sample interval is {h0!r}; the stamps "
+                            f"must increase")
+        # Index the samples by their phase on the median-interval grid, p = d / h0: the
+        # fractional part of p is each stamp's offset from a tick plus a slow drift (the
+        # median's error, ~1e-3 per sample). Its circular mean over 33 samples follows the
+        # drift, unwrapped it is the reference that rint(p - reference) needs; gaps do not
+        # move it. (Indexing by the intervals instead would read jitter above ±h/4 as
+        # skipped samples, and the median grid alone drifts periods off over a long log.)
+        p = d / h0
+        z = np.exp(2j * np.pi * (p - np.rint(p)))
+        smooth = np.convolve(z, np.ones(min(t.size, 33)), mode="same")
+        reference = np.unwrap(np.angle(smooth)) / (2.0 * np.pi)
+        ticks = np.rint(p - reference).astype(np.int64)
+        h, t0 = _fit_line(d, ticks) if ticks[-1] > ticks[0] else (h0, 0.0)
+        for _ in range(5):
+            new = _round_ticks(d, t0, h)
+            if np.array_equal(new, ticks):
+                break
+            ticks = new
+            if ticks[-1] > ticks[0]:
+                h, t0 = _fit_line(d, ticks)
+        h = float(f"{h:.12g}")
+        t0 = float(np.mean(d - ticks * h))
+        ticks = _round_ticks(d, t0, h)
+    shift = int(ticks[0])
+    ticks = ticks - shift
+    t0 += shift * h
+    same = np.flatnonzero(np.diff(ticks) < 1)
+    if same.size:
+        k = int(same[0])
+        raise DataError(f"samples {k} and {k + 1} (t = {float(t[k])!r}, {float(t[k + 1])!r} s) "
+                        f"fall on the same tick at period {h!r} s: the log is sampled faster "
+                        f"than that")
+    offset = np.abs(d - t0 - ticks * h) / h
+    far = np.flatnonzero(offset > MAX_TICK_OFFSET)
+    if far.size:
+        k = int(far[0])
+        raise DataError(f"sample {k} (t = {float(t[k])!r} s) is {offset[k]:.3f} periods from "
+                        f"its nominal tick at period {h!r} s (more than {MAX_TICK_OFFSET}): "
+                        f"the stamps do not fit a uniform grid at this rate")
+    return SampleGrid(period=h, t0=float(t[0] + t0), ticks=ticks,
+                      max_offset=float(offset.max()))
 
 
 class LogPlayback(Diagram):

@@ -49,7 +49,7 @@ from drake_jointest.validation import ConfigError, DataError
 LOGGED_OUTPUTS = ("q_rough", "v_rough", "a_estimate", "q_estimate", "v_estimate",
                   "kkf_covariance", "kkf_innovation", "kkf_noise_covariance",
                   "kkf_measurement_valid", "idk_residual", "idk_singular", "idk_valid",
-                  "rough_valid")
+                  "rough_valid", "idk_gated", "accel_saturated")
 
 
 @dc.dataclass

@@ -40,6 +40,11 @@ IDK (``idk_valid`` 0). While the rough estimate is held the KKF bank gets y as m
 predicts only (``kkf_measurement_valid`` 0) instead of taking the held value as a new
 measurement; a held q̂̈_l remains its input.
 
+Accelerometer outliers and saturation (issue 10, :mod:`drake_jointest.estimators.gating`):
+the IDK's chi-square innovation gate (``idk.gate``) replaces an inconsistent reading by its
+prediction (``idk_gated`` 1); a raw reading with an axis within ``idk.accel_lsb`` of
+±``idk.accel_full_scale`` raises ``accel_saturated`` (the pinned axes are used as bounds).
+
 The estimator assumes the robot is at rest before its first sample (Remark 1: the data start
 with a static period): :meth:`LoadSideEstimator.warm_start` settles the filter, rough and IDK
 states on the first sample, so nothing rings up from zero initial state; the KKF initialises
@@ -56,6 +61,7 @@ from pydrake.systems.framework import (Context, Diagram, DiagramBuilder, LeafSys
 from pydrake.systems.primitives import Demultiplexer
 
 from drake_jointest.estimators.conditioning import DiscreteLowPassFilter, lowpass_step
+from drake_jointest.estimators.gating import at_rail
 from drake_jointest.estimators.idk import (IdkConfig, InverseDifferentialKinematics,
                                            idk_stage_step)
 from drake_jointest.estimators.kkf import (KinematicKalmanFilterBank, KkfConfig, _bank_step,
@@ -160,11 +166,16 @@ REQUIRED_PORTS = ("motor_position", "motor_torque", "ee_accel")
 OUTPUTS = (("q_rough", 1), ("v_rough", 1), ("a_estimate", 1), ("q_estimate", 1),
            ("v_estimate", 1), ("kkf_covariance", 3), ("kkf_innovation", 1),
            ("kkf_noise_covariance", 4), ("kkf_measurement_valid", 1), ("idk_residual", -1),
-           ("idk_singular", -1), ("idk_valid", -1), ("rough_valid", -1))
-(_Q, _V, _A, _QE, _VE, _P, _E, _N, _M, _RES, _SING, _IV, _RV) = range(len(OUTPUTS))
+           ("idk_singular", -1), ("idk_valid", -1), ("rough_valid", -1), ("idk_gated", -1),
+           ("accel_saturated", -1))
+(_Q, _V, _A, _QE, _VE, _P, _E, _N, _M, _RES, _SING, _IV, _RV, _GATED,
+ _SAT) = range(len(OUTPUTS))
 # Hidden state segments: low-pass sections z, low-pass output, low-pass started flag, rough
-# hidden state, IDK q̂̇_l,k (eq. 12), IDK started flag, KKF internal accumulators.
-(_XZ, _XY, _XS, _XR, _XVI, _XINIT, _XI) = range(7)
+# hidden state, IDK q̂̇_l,k (eq. 12), IDK [started, gate rejections], KKF internal accumulators.
+(_XZ, _XY, _XS, _XR, _XVI, _XIDK, _XI) = range(7)
+# Float parameters: rough Coulomb scale, time step, IDK ε², λ_max², gate threshold, 1/σ², M,
+# the saturation limit |f| >= full scale − LSB (0 = off).
+_F_GATE, _F_RAIL = 4, 7
 # Integer parameters after the offsets: prefilter width (0 = off), desired acceleration used,
 # the IDK's sensor link and structural directions dropped.
 _I_WIDTH, _I_QDD, _I_LINK, _I_DROP = range(4)
@@ -176,13 +187,19 @@ def _offsets(sizes) -> np.ndarray:
 
 @numba.njit(cache=False)  # calls other kernels: see the caching note of estimators/idk.py
 def _estimator_step(Y, X, q_m, tau_m, f_S, qdd_d, yo, xo, ints, fl, sos, zi, rough_p, R_JF,
-                    p_JF_J, S, kkf_params, run_kkf):
+                    p_JF_J, S, kkf_params, sat_scratch, run_kkf):
     """One tick of the whole estimator in place on ``Y`` (the ``estimates`` vector, layout
     OUTPUTS with offsets ``yo``) and ``X`` (hidden, offsets ``xo``). Returns 1 when the KKF's
-    static period has just ended (the caller installs its initial conditions)."""
+    static period has just ended (the caller installs its initial conditions). Saturation is
+    flagged on the raw reading here; the IDK treats the pinned axes as bounds only when it
+    reads the raw signal (no prefilter), ``sat_scratch`` (1) takes its copy of the flag."""
     n = q_m.shape[0]
     width = ints[_I_WIDTH]
     use_qdd = ints[_I_QDD] != 0
+    # Saturation at the input boundary (gating module doc): the clipped reading is the best
+    # value there is (a bound), so it passes on; the flag says it was pinned.
+    saturated = at_rail(f_S, fl[_F_RAIL])
+    Y[yo[_SAT]] = 1.0 if saturated else 0.0
     if width > 0:  # §V-B causal low-pass on the raw signals
         u = np.empty(width)
         u[:n] = q_m
@@ -202,9 +219,11 @@ def _estimator_step(Y, X, q_m, tau_m, f_S, qdd_d, yo, xo, ints, fl, sos, zi, rou
                      rough_p[6], fl[0], fl[1])
     Ya, Yiv = Y[yo[_A]:yo[_A + 1]], Y[yo[_IV]:yo[_IV + 1]]
     idk_stage_step(Yq, Yv, ff, Yrv[0] > 0.5, Ya, Y[yo[_RES]:yo[_RES + 1]],    # eq. (12)-(16)
-                   Y[yo[_SING]:yo[_SING + 1]], X[xo[_XVI]:xo[_XVI + 1]],
-                   X[xo[_XINIT]:xo[_XINIT + 1]], Yiv, R_JF, p_JF_J, S[0], ints[_I_LINK], S[1],
-                   S[2:5], fl[1], fl[2], fl[3], ints[_I_DROP])
+                   Y[yo[_SING]:yo[_SING + 1]], Y[yo[_GATED]:yo[_GATED + 1]],
+                   sat_scratch, X[xo[_XVI]:xo[_XVI + 1]], X[xo[_XIDK]:xo[_XIDK + 1]], Yiv,
+                   R_JF, p_JF_J, S[0], ints[_I_LINK], S[1], S[2:5], fl[1], fl[2], fl[3],
+                   ints[_I_DROP], fl[_F_GATE], fl[_F_GATE + 1], fl[_F_GATE + 2],
+                   0.0 if width > 0 else fl[_F_RAIL])
     if not run_kkf:
         return 0
     # A held rough estimate is no new measurement: the bank predicts only. A held q̂̈_l stays
@@ -262,7 +281,7 @@ class LoadSideEstimatorCore(LeafSystem):
                               for i, (name, _) in enumerate(OUTPUTS)}
         kkf_init = self.kkf.CreateDefaultContext().get_discrete_state()
         hidden_sizes = [2 * sos.shape[0] * width if self.prefilter else 0,
-                        width if self.prefilter else 0, 1, 5 * n + 2, n, 1,
+                        width if self.prefilter else 0, 1, 5 * n + 2, n, 2,
                         kkf_init.get_vector(6).size()]
         self._xo = _offsets(hidden_sizes)
         y0 = np.zeros(self._yo[-1])
@@ -275,15 +294,17 @@ class LoadSideEstimatorCore(LeafSystem):
 
         rough_args = self.rough.kernel_arguments()
         idk_args = self.idk.kernel_arguments()
-        R_JF, p_JF_J, g_F0, link, d_J, R_JS, _, eps2, lam2, drop = idk_args
+        (R_JF, p_JF_J, g_F0, link, d_J, R_JS, _, eps2, lam2, drop, gate_threshold,
+         gate_inv_sigma2, gate_max, rail) = idk_args
         kkf_params, self._floor = self.kkf.kernel_arguments()
         self._kernel_args = (
             self._yo, self._xo,
             np.array([width if self.prefilter else 0, int(use_qdd), link, drop], np.int64),
-            np.array([rough_args[7], self.time_step, eps2, lam2]),
+            np.array([rough_args[7], self.time_step, eps2, lam2, gate_threshold,
+                      gate_inv_sigma2, gate_max, rail]),
             np.ascontiguousarray(sos), np.ascontiguousarray(zi),
             np.ascontiguousarray(np.stack(rough_args[:7])), R_JF, p_JF_J,
-            np.ascontiguousarray(np.vstack([g_F0, d_J, R_JS])), kkf_params)
+            np.ascontiguousarray(np.vstack([g_F0, d_J, R_JS])), kkf_params, np.zeros(1))
 
         self._inputs = [self.DeclareVectorInputPort(name, size) for name, size in
                         (("motor_position", n), ("motor_torque", n), ("ee_accel", 3))]
@@ -363,11 +384,15 @@ class LoadSideEstimator(Diagram):
         - idk_singular
         - idk_valid
         - rough_valid
+        - idk_gated
+        - accel_saturated
 
     Sizes (n joints): q_rough, v_rough (q̂_l°, q̂̇_l°, eq. 3), a_estimate (q̂̈_l, eq. 15),
     q_estimate, v_estimate (KKF x̂_k|k), kkf_innovation, kkf_measurement_valid: n;
     kkf_covariance 3n ([P11, P12, P22] per joint); kkf_noise_covariance 4n ([Q11, Q12, Q22,
-    R] per joint); idk_residual (‖Aq̂̈ − b‖), idk_singular, idk_valid, rough_valid: 1.
+    R] per joint); idk_residual (‖Aq̂̈ − b‖), idk_singular, idk_valid, rough_valid, idk_gated
+    (the innovation gate replaced the reading), accel_saturated (the raw ee_accel was pinned
+    at its range): 1.
     ``estimates`` is all of them concatenated (:attr:`output_slices`). Every output holds the
     estimate for the sensor sample read at the latest tick (:attr:`latency_ticks`).
     """

@@ -19,13 +19,11 @@ like the sensors' noise); :func:`apply_rows` applies it. :func:`apply_faults` ru
 logged arrays; :class:`SensorFaultInjector` runs them on one sample per tick in a diagram. So
 the batch and the system give the same numbers by construction (tests/test_faults.py checks).
 
-Defences at the estimator input boundary (the estimator owns them, not the injector):
-
-* :func:`saturated_samples` / :func:`mask_saturated`: a reading pinned at ±range (within one
-  LSB) is not trustworthy — the true value is anywhere beyond — so the whole 3-axis sample is
-  treated as missing (NaN);
-* :func:`gate_constraint`: the chi-square innovation gate of the IDK constraint (eq. 13-15),
-  see :class:`ConstraintGateConfig`.
+The defences against these faults belong to the estimator, not to the injector: saturation
+detection and the chi-square innovation gate live in :mod:`drake_jointest.estimators.gating`
+and run inside the IDK step (``IdkConfig.gate``, ``IdkConfig.accel_full_scale``). The array
+helpers ``saturated_samples``, ``mask_saturated``, ``gate_constraint`` and
+``ConstraintGateConfig`` are re-exported here for callers of the fault suite.
 """
 
 import dataclasses as dc
@@ -34,7 +32,10 @@ import math
 import numpy as np
 from pydrake.systems.framework import DiagramBuilder, LeafSystem, OutputPort
 
-from drake_jointest.sensors.config import G0, SensorsConfig
+from drake_jointest.estimators.gating import (ADIS16400_ACCEL_LSB,  # noqa: F401 (re-exported)
+                                              ConstraintGateConfig, gate_constraint,
+                                              mask_saturated, saturated_samples)
+from drake_jointest.sensors.config import SensorsConfig
 from drake_jointest.sensors.noise import stream_id, white_noise_std
 from drake_jointest.validation import ConfigError, require_finite, require_nonnegative, \
     require_positive
@@ -42,8 +43,6 @@ from drake_jointest.validation import ConfigError, require_finite, require_nonne
 ACCEL, ENCODER, GYRO = "ee_accel", "motor_position", "link_gyro"
 #: The channels a fault can touch.
 FAULT_CHANNELS = (ACCEL, ENCODER, GYRO)
-#: ADIS16400 accelerometer resolution (3.33 mg/LSB): the default saturation tolerance.
-ADIS16400_ACCEL_LSB = 3.33e-3 * G0
 #: Columns of the ``fault_flags`` output and of :attr:`FaultRecord.flags`.
 FLAG_NAMES = ("accel_dropout", "accel_spike", "accel_clipped", "encoder_glitch",
               "gyro_bias_stepped")
@@ -308,69 +307,3 @@ def AddSensorFaultInjector(builder: DiagramBuilder, *, config: FaultConfig,
     for channel, port in ports.items():
         builder.Connect(port, injector.GetInputPort(channel))
     return injector
-
-
-# --------------------------------------------------------------------------------------------
-# Defences at the estimator input boundary.
-
-def saturated_samples(accel: np.ndarray, *, full_scale: float,
-                      lsb: float = ADIS16400_ACCEL_LSB) -> np.ndarray:
-    """(T,) bool: samples with any axis at ±``full_scale`` within one ``lsb`` (pinned at the
-    range, so the true value is unknown). ``accel`` (T, 3) or (3,); NaN rows are not flagged."""
-    require_positive("full_scale", full_scale)
-    require_nonnegative("lsb", lsb)
-    a = np.atleast_2d(np.asarray(accel, dtype=float))
-    with np.errstate(invalid="ignore"):
-        return (np.abs(a) >= full_scale - lsb).any(axis=1)
-
-
-def mask_saturated(accel: np.ndarray, *, full_scale: float, lsb: float = ADIS16400_ACCEL_LSB
-                   ) -> tuple[np.ndarray, np.ndarray]:
-    """(copy of ``accel`` with saturated samples set to NaN = missing, the (T,) mask)."""
-    mask = saturated_samples(accel, full_scale=full_scale, lsb=lsb)
-    out = np.array(accel, dtype=float, ndmin=2)
-    out[mask] = np.nan
-    return out, mask
-
-
-@dc.dataclass
-class ConstraintGateConfig:
-    """Chi-square gate on the IDK constraint innovation r = b − A Δq̂ (eq. 13-15).
-
-    r is what the accelerometer adds to the encoder-based prior Δq̂; for a consistent sample
-    its entries are about N(0, σ²) with σ² = σ_a² (sensor noise) + the model mismatch
-    (elastic vibration the prior does not see). d² = Σ r_i²/σ² ~ chi-square(3); a sample with
-    d² > ``threshold`` is rejected (treated as missing: q̂̈ = Δq̂). Escape from lock-out: after
-    ``max_consecutive_rejections`` rejected samples in a row the next one is accepted whatever
-    its d² (a real, sustained change — or a prior that started wrong — gets through after that
-    many samples; an isolated spike does not), and the count starts again.
-    """
-
-    #: chi-square(3) threshold; 0 = gate off. 16.27 = 0.1 % false rejections, 21.1 = 0.01 %.
-    threshold: float = 0.0
-    #: σ per axis [m/s²]: sensor noise and model mismatch combined.
-    sigma: float = 1.0
-    #: M: consecutive rejections after which a sample is accepted.
-    max_consecutive_rejections: int = 10
-
-    def validate(self, prefix: str = "gate") -> None:
-        p = f"{prefix}." if prefix else ""
-        require_nonnegative(f"{p}threshold", self.threshold)
-        require_positive(f"{p}sigma", self.sigma)
-        m = self.max_consecutive_rejections
-        if not (isinstance(m, int) and m >= 1):
-            raise ConfigError(f"{p}max_consecutive_rejections must be an integer >= 1, "
-                              f"got {m!r}")
-
-
-def gate_constraint(r: np.ndarray, rejections: int, config: ConstraintGateConfig
-                    ) -> tuple[bool, float, int]:
-    """One gate decision: (accept, d², consecutive rejections after this sample).
-
-    ``r`` the constraint innovation b − A Δq̂ (3,), ``rejections`` the count before it.
-    """
-    d2 = float(np.dot(r, r)) / (config.sigma * config.sigma)
-    if config.threshold <= 0.0 or d2 <= config.threshold \
-            or rejections >= config.max_consecutive_rejections:
-        return True, d2, 0
-    return False, d2, rejections + 1

@@ -18,6 +18,8 @@ import numpy as np
 import pytest
 
 from drake_jointest.estimation import estimate_methods
+from drake_jointest.estimator import EstimatorConfig
+from drake_jointest.estimators.gating import ConstraintGateConfig
 from drake_jointest.estimators.imu_ekf import ImuEkfConfig, run_cascade_imu_ekf
 from drake_jointest.faults import FaultConfig, apply_faults, mask_saturated
 from drake_jointest.fileio import write_text_atomic
@@ -55,12 +57,13 @@ class Run:
                 float(np.sqrt(np.mean(self.ev[m] ** 2))))
 
 
-def run_methods(log: Log, truth: Log) -> dict[str, Run]:
+def run_methods(log: Log, truth: Log, config: EstimatorConfig | None = None
+                ) -> dict[str, Run]:
     """Runs KKF-Online and KKF-Offline separately (one may fail without hiding the other)."""
     out = {}
     for method in (ONLINE, OFFLINE):
         try:
-            est = estimate_methods(log, methods=(method,)).estimates[method]
+            est = estimate_methods(log, config, methods=(method,)).estimates[method]
         except DataError as e:
             out[method] = Run(t=log.t, error=e)
             continue
@@ -112,6 +115,12 @@ def results(clean):
                 np.testing.assert_array_equal(mask, record["accel_clipped"])
                 faulty.channels["ee_accel"] = accel
             _RESULTS[name] = run_methods(faulty, log)
+        # For the table: the spikes with the IDK's innovation gate off (it is on by default).
+        gate_off = EstimatorConfig()
+        gate_off = dc.replace(gate_off, idk=dc.replace(
+            gate_off.idk, gate=ConstraintGateConfig(threshold=0.0)))
+        faulty, _ = faulted(log, sensors, CASES["accel spikes 10 σ, 0.5 %"])
+        _RESULTS["accel spikes 10 σ, 0.5 % (gate off)"] = run_methods(faulty, log, gate_off)
         # For the table: the same clipped readings fed to the estimators as if valid.
         faulty, _ = faulted(log, sensors, CASES["accel saturation 2 g (masked)"])
         _RESULTS["accel saturation 2 g (not masked)"] = run_methods(faulty, log)

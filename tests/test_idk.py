@@ -2,6 +2,8 @@
 differences, eq. (15) against an independent KKT solve, statics end to end, singularities,
 bad input."""
 
+import dataclasses as dc
+
 import numpy as np
 import pytest
 import scipy.optimize
@@ -10,11 +12,17 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
+from drake_jointest.estimator import EstimatorConfig, LoadSideEstimatorCore
+from drake_jointest.estimators.gating import ConstraintGateConfig
 from drake_jointest.estimators.idk import (AddInverseDifferentialKinematics,
                                            ConnectRoughEstimates, DampingConfig, IdkConfig,
                                            InverseDifferentialKinematics, SensorMount)
 from drake_jointest.estimators.rough import AddMotorSideRoughEstimator, RoughEstimatorConfig
+from drake_jointest.faults import FaultConfig, apply_faults
+from drake_jointest.logs.format import Log
 from drake_jointest.plant.rigid import MakeRigidRobot
+from drake_jointest.scenario import default_scenario
+from drake_jointest.simulation import simulate
 from drake_jointest.validation import ConfigError
 from test_rough import DT, fanuc_test_drives, outputs, static_equilibrium, step
 
@@ -285,3 +293,217 @@ def test_compiled_chain_constraint_equals_the_plant_queries(model, mount, seed):
     np.testing.assert_allclose(A_J, R_JW @ kin.Jv_v_WS(), rtol=0, atol=1e-12)
     np.testing.assert_allclose(b_J, R_JW @ (kin.R_WS() @ f_S + kin.g_W - kin.abias_WS_W()),
                                rtol=0, atol=1e-12)
+
+
+# ------------------------------------------------------------ issue 10: gate and saturation
+def gate_config(**gate):
+    return IdkConfig(accel=MOUNT, gate=ConstraintGateConfig(**gate))
+
+
+def innovation_from_the_plant(idk, q, v, f_S, a_prev):
+    """‖ν‖ = ‖J̄ q̂̈_{k−1} + J̄̇q̇ − (R_WS f_S + g_W)‖ from plant queries (eq. 14, 16 in W;
+    the compiled kernel works in the sensor link's frame, the norm is the same)."""
+    kin = idk.kinematics
+    kin.set_state(q, v)
+    nu = kin.R_WS() @ f_S + kin.g_W - kin.abias_WS_W() - kin.Jv_v_WS() @ a_prev
+    return float(np.linalg.norm(nu))
+
+
+def test_gate_rejects_a_spike_replaces_it_by_its_prediction_and_escapes_after_m():
+    """Constant (q, v): a 10 σ spike is rejected (the estimate keeps satisfying the old
+    reading, A q̂̈ = b_old), the next clean reading passes; a persistent change is rejected
+    M times, then accepted (A q̂̈ = b_new) and stays accepted."""
+    M = 3
+    idk, context = make_idk()
+    idk_ref = InverseDifferentialKinematics(config=gate_config(threshold=0.0), time_step=DT)
+    ref = Reference("fanuc_m16ib20", MOUNT)
+    q, v, vdot = random_state(11)
+    f0 = ref.specific_force_S(q, v, vdot)
+    chain = idk.chain
+    step(idk, context, {"q_rough": q, "v_rough": v, "ee_accel": f0}, steps=5)
+    a0 = outputs(idk, context, "a_estimate")[0]
+    spike = f0 + 10.0 * 0.155 * np.array([1.0, -1.0, 1.0])
+    step(idk, context, {"ee_accel": spike})
+    a, gated, residual = outputs(idk, context, "a_estimate", "gated", "residual")
+    assert gated[0] == 1.0
+    # The residual of a rejected reading is ‖ν‖ (independent plant-based value), and
+    # d² = ‖ν‖²/σ² is beyond the threshold.
+    assert residual[0] == pytest.approx(innovation_from_the_plant(idk, q, v, spike, a0),
+                                        rel=1e-9)
+    assert (residual[0] / 0.27) ** 2 > 21.1
+    A, b_old = chain.constraint(q, v, f0)
+    np.testing.assert_allclose(A @ a, b_old, atol=1e-9)  # the prediction, not the spike
+    step(idk, context, {"ee_accel": f0})
+    assert outputs(idk, context, "gated")[0][0] == 0.0
+    # A persistent change of 3 m/s² per axis (a real event): M rejections, then through.
+    f1 = f0 + 3.0
+    _, b_new = chain.constraint(q, v, f1)
+    flags = []
+    for _ in range(M + 4):
+        step(idk, context, {"ee_accel": f1})
+        a, gated = outputs(idk, context, "a_estimate", "gated")
+        flags.append(gated[0])
+        np.testing.assert_allclose(A @ a, b_old if gated[0] else b_new, atol=1e-9)
+    assert flags == [1.0] * M + [0.0] * 4
+    # With the gate off the same stage never flags.
+    ctx_ref = idk_ref.CreateDefaultContext()
+    step(idk_ref, ctx_ref, {"q_rough": q, "v_rough": v, "ee_accel": spike}, steps=3)
+    assert outputs(idk_ref, ctx_ref, "gated")[0][0] == 0.0
+
+
+def test_saturated_axis_is_flagged_and_used_as_a_bound():
+    """An axis within one LSB of the full scale is flagged; a prediction inside the rail
+    leaves the clipped reading in use (the output equals the detection-off stage's), one
+    beyond the rail replaces it on that axis only."""
+    ref = Reference("fanuc_m16ib20", MOUNT)
+    q, v, vdot = random_state(12)
+    f = ref.specific_force_S(q, v, vdot)
+    full_scale, lsb = abs(f[0]) + 0.5, 0.01
+    systems = [InverseDifferentialKinematics(
+        config=IdkConfig(accel=MOUNT, accel_full_scale=fs, accel_lsb=lsb,
+                         gate=ConstraintGateConfig(threshold=0.0)), time_step=DT)
+        for fs in (full_scale, 0.0)]
+    contexts = [s.CreateDefaultContext() for s in systems]
+    pinned = f.copy()
+    pinned[0] = np.sign(f[0]) * (full_scale - 0.5 * lsb)  # within one LSB of the rail
+    below = pinned.copy()
+    below[0] = np.sign(f[0]) * (full_scale - 1.5 * lsb)  # more than one LSB below: trusted
+    for s, c in zip(systems, contexts):
+        step(s, c, {"q_rough": q, "v_rough": v, "ee_accel": f}, steps=3)
+    for s, c in zip(systems, contexts):
+        step(s, c, {"ee_accel": below})
+    assert outputs(systems[0], contexts[0], "saturated")[0][0] == 0.0
+    # The previous estimate predicts |f_x| = |f[0]| < the rail: the rail reading is used.
+    for s, c in zip(systems, contexts):
+        step(s, c, {"ee_accel": pinned})
+    (a, sat, valid), (a_off, sat_off) = (outputs(systems[0], contexts[0], "a_estimate",
+                                                 "saturated", "sample_valid"),
+                                         outputs(systems[1], contexts[1], "a_estimate",
+                                                 "saturated"))
+    assert sat[0] == 1.0 and sat_off[0] == 0.0 and valid[0] == 1.0
+    np.testing.assert_array_equal(a, a_off)
+    # A rail below the predicted |f_x|: the x axis takes the prediction, y and z the reading.
+    low = InverseDifferentialKinematics(
+        config=IdkConfig(accel=MOUNT, accel_full_scale=abs(f[0]) - 1.0, accel_lsb=lsb,
+                         gate=ConstraintGateConfig(threshold=0.0)), time_step=DT)
+    c = low.CreateDefaultContext()
+    step(low, c, {"q_rough": q, "v_rough": v, "ee_accel": f}, steps=3)
+    a_prev = outputs(low, c, "a_estimate")[0]
+    clipped = f.copy()
+    clipped[0] = np.sign(f[0]) * (abs(f[0]) - 1.0)
+    step(low, c, {"ee_accel": clipped})
+    a, sat = outputs(low, c, "a_estimate", "saturated")
+    assert sat[0] == 1.0
+    A, b_pred = low.chain.constraint(q, v, f)  # the prediction of x from a_prev reads f_x
+    R_JS = low.chain.arrays[5]
+    f_pred_x = (R_JS.T @ (A @ a_prev + (R_JS @ f - b_pred)))[0]
+    expected_f = clipped.copy()
+    expected_f[0] = f_pred_x
+    _, b_expected = low.chain.constraint(q, v, expected_f)
+    np.testing.assert_allclose(A @ a, b_expected, atol=1e-9)
+
+
+@pytest.mark.parametrize("config, match", [
+    (IdkConfig(gate=ConstraintGateConfig(sigma=0.0)), r"idk\.gate\.sigma"),
+    (IdkConfig(gate=ConstraintGateConfig(max_consecutive_rejections=0)),
+     r"idk\.gate\.max_consecutive_rejections"),
+    (IdkConfig(accel_full_scale=-1.0), r"idk\.accel_full_scale"),
+    (IdkConfig(accel_full_scale=1.0, accel_lsb=2.0), r"idk\.accel_lsb"),
+])
+def test_bad_gate_and_saturation_config_names_the_field(config, match):
+    with pytest.raises(ConfigError, match=match):
+        InverseDifferentialKinematics(config=config, time_step=DT)
+
+
+# The square path: the gate against 10 σ spikes on 0.5 % of the samples.
+@pytest.fixture(scope="module")
+def square_path():
+    scenario = default_scenario()
+    log = simulate(scenario)
+    spiky, record = apply_faults({"ee_accel": log.channels["ee_accel"]}, log.t,
+                                 FaultConfig(accel_spike_fraction=0.005,
+                                             accel_spike_sigma=10.0, seed=2),
+                                 sensor_config=scenario.sensors_seeded)
+    return log, spiky["ee_accel"], record["accel_spike"]
+
+
+def with_gate(gate: ConstraintGateConfig) -> EstimatorConfig:
+    config = EstimatorConfig()
+    return dc.replace(config, idk=dc.replace(config.idk, gate=gate))
+
+
+def run_core(channels: dict, *, config: EstimatorConfig, prefilter: bool) -> dict:
+    """The fused estimator stepped over sensor ``channels`` (T rows each) after the warm start
+    of diagrams.run_estimation (three settling steps on the first sample, KKF not run);
+    returns output name -> (T, size)."""
+    core = LoadSideEstimatorCore(config=config, time_step=DT, prefilter=prefilter)
+    context = core.CreateDefaultContext()
+    Y = context.get_discrete_state(0).get_value().copy()
+    X = context.get_discrete_state(1).get_value().copy()
+    first = {name: x[0] for name, x in channels.items()}
+    for _ in range(3):
+        core.step(Y, X, first, run_kkf=False)
+    T = next(iter(channels.values())).shape[0]
+    rows = np.empty((T, Y.size))
+    for k in range(T):
+        core.step(Y, X, {name: x[k] for name, x in channels.items()})
+        rows[k] = Y
+    return {name: rows[:, s] for name, s in core.output_slices.items()}
+
+
+def sensor_channels(log: Log, accel: np.ndarray) -> dict:
+    return {"motor_position": log.channels["motor_position"],
+            "motor_torque": log.channels["motor_torque"], "ee_accel": accel}
+
+
+def test_gate_on_the_square_path_removes_spikes_and_leaves_the_clean_run(square_path):
+    """Unfiltered (the IDK on raw readings): every spike is rejected, the spikes' effect on
+    q̂̈_l at the spiked samples shrinks at least 3x, and the clean run keeps its error (1 %).
+    Behind the online 100 Hz prefilter the gate rejects nothing, and the clean run is the
+    gate-off run exactly."""
+    log, spiky, spiked = square_path
+    truth = log.channels["a_load"]
+    late = log.t >= 0.6
+    off, on = ConstraintGateConfig(threshold=0.0), ConstraintGateConfig()
+    runs = {(g, d): run_core(sensor_channels(log, accel), config=with_gate(gate),
+                             prefilter=False)
+            for g, gate in (("off", off), ("on", on))
+            for d, accel in (("clean", log.channels["ee_accel"]), ("spiky", spiky))}
+
+    def rms(x, mask=late):
+        return float(np.sqrt(np.mean(x[mask] ** 2)))
+
+    gated = {key: r["idk_gated"][:, 0] > 0.5 for key, r in runs.items()}
+    assert not gated["off", "spiky"].any()
+    assert gated["on", "spiky"][spiked].all()
+    assert gated["on", "clean"].mean() < 0.01
+    clean_a = runs["off", "clean"]["a_estimate"]
+    effect = {g: rms(runs[g, "spiky"]["a_estimate"] - clean_a, spiked) for g in ("off", "on")}
+    assert effect["on"] < effect["off"] / 3.0, effect
+    err = {key: rms(r["a_estimate"] - truth) for key, r in runs.items()}
+    assert err["on", "clean"] <= 1.01 * err["off", "clean"], err
+    assert err["on", "spiky"] <= err["off", "spiky"], err
+    clean = sensor_channels(log, log.channels["ee_accel"])
+    filtered = run_core(clean, config=with_gate(on), prefilter=True)
+    filtered_off = run_core(clean, config=with_gate(off), prefilter=True)
+    assert not filtered["idk_gated"].any()
+    for name in ("a_estimate", "q_estimate", "v_estimate"):
+        np.testing.assert_array_equal(filtered[name], filtered_off[name], name)
+
+
+def test_fused_estimator_flags_a_saturated_raw_reading(square_path):
+    """A range below the path's peaks: ``accel_saturated`` is exactly the clipped samples
+    (the raw reading is tested, before the prefilter)."""
+    log, _, _ = square_path
+    rail = 2.0 * 9.80665
+    clipped, record = apply_faults({"ee_accel": log.channels["ee_accel"][:2000]},
+                                   log.t[:2000], FaultConfig(accel_saturation_range=rail),
+                                   sensor_config=default_scenario().sensors_seeded)
+    assert record["accel_clipped"].sum() > 10
+    config = EstimatorConfig()
+    config = dc.replace(config, idk=dc.replace(config.idk, accel_full_scale=rail))
+    channels = {name: x[:2000] for name, x in sensor_channels(log, log.channels["ee_accel"])
+                .items()}
+    channels["ee_accel"] = clipped["ee_accel"]
+    flags = run_core(channels, config=config, prefilter=True)["accel_saturated"][:, 0]
+    np.testing.assert_array_equal(np.array(flags) > 0.5, record["accel_clipped"])

@@ -19,11 +19,13 @@ from drake_jointest.estimators.conditioning import butterworth_sos
 from drake_jointest.estimators.idk import AddInverseDifferentialKinematics
 from drake_jointest.estimators.kkf import AddKinematicKalmanFilterBank
 from drake_jointest.estimators.rough import AddMotorSideRoughEstimator
+from drake_jointest.faults import FaultConfig, apply_faults
 from drake_jointest.logs.csv_import import CsvChannel, CsvColumnMap, import_csv
 from drake_jointest.logs.format import Log, load_log, save_log
 from drake_jointest.logs.playback import AddLogPlayback
 from drake_jointest.scenario import default_scenario
 from drake_jointest.validation import DataError
+from test_idk import run_core
 
 SENSORS = ("motor_position", "motor_torque", "ee_accel")
 
@@ -248,3 +250,38 @@ def test_replay_rate_rules_given_declared_or_fitted():
                                                         "link_gyro": 500.0}})
     assert log_sample_grid(rates, channels=["motor_position"]).period == 1e-3
     assert log_sample_grid(rates).period == fitted  # no played channel declares a rate
+
+
+def test_fused_gate_and_saturation_flags_equal_the_stage_chain(live_run):
+    """Unfiltered, with 10 σ spikes on 2 % of the samples and a range the path exceeds: the
+    fused update's gate decisions (the rejection counter lives in its hidden state) and
+    saturation flags equal those of the separate rough and IDK stage systems."""
+    config = EstimatorConfig()
+    config = dc.replace(config, idk=dc.replace(config.idk, accel_full_scale=2.0 * 9.80665))
+    h, settle = 1e-3, 3
+    log = live_run.log
+    sensors = default_scenario().sensors_seeded
+    faulty, record = apply_faults({"ee_accel": log.channel("ee_accel")}, log.t,
+                                  FaultConfig(accel_spike_fraction=0.02,
+                                              accel_saturation_range=2.0 * 9.80665, seed=3),
+                                  sensor_config=sensors)
+    channels = {"motor_position": log.channel("motor_position"),
+                "motor_torque": log.channel("motor_torque"), "ee_accel": faulty["ee_accel"]}
+    fused = run_core(channels, config=config, prefilter=False)
+    raw = {name: np.vstack([np.repeat(x[:1], settle, 0), x]) for name, x in channels.items()}
+    rough = _stage(lambda b: AddMotorSideRoughEstimator(b, config=config.rough, time_step=h),
+                   {k: raw[k] for k in ("motor_position", "motor_torque")}, h,
+                   ["q_rough", "v_rough", "sample_valid"])
+    idk = _stage(lambda b: AddInverseDifferentialKinematics(b, config=config.idk, time_step=h),
+                 {"q_rough": rough["q_rough"], "v_rough": rough["v_rough"],
+                  "ee_accel": raw["ee_accel"], "rough_valid": rough["sample_valid"]}, h,
+                 ["a_estimate", "residual", "gated", "saturated"])
+    assert record["accel_clipped"].any() and record["accel_spike"].sum() > 5
+    gated = fused["idk_gated"][:, 0] > 0.5
+    assert gated[record["accel_spike"] & ~record["accel_clipped"]].all()
+    np.testing.assert_array_equal(fused["accel_saturated"][:, 0] > 0.5,
+                                  record["accel_clipped"])
+    for name, stage_name in (("idk_gated", "gated"), ("accel_saturated", "saturated"),
+                             ("a_estimate", "a_estimate"), ("idk_residual", "residual")):
+        np.testing.assert_allclose(fused[name], idk[stage_name][settle:], rtol=1e-9,
+                                   atol=1e-12, err_msg=name)

@@ -50,6 +50,13 @@ Jacobian loses rank, but the 3-row translational Jacobian of the accelerometer p
 rank 3 (J1-J3 still move the point in 3-D), so eq. (15) is regular there; the flag responds to
 translational singularities such as the stretched arm (tests/test_idk.py shows both).
 
+Input defences (issue 10, :mod:`drake_jointest.estimators.gating`, measured choices there): a
+chi-square gate on the innovation ν = b − A q̂̈_{k−1} rejects readings inconsistent with the
+last estimate (10 σ spikes); a rejected reading is replaced by its prediction A q̂̈_{k−1}
+(output ``gated``). The rejection counter is stage state. An axis within one LSB of
+±``accel_full_scale`` is flagged (output ``saturated``) and used as a bound: the prediction
+when that lies beyond the rail, else the rail reading.
+
 Caching note: the leaf kernels are numba-compiled with ``cache=True``; the two kernels that call
 other jitted kernels are compiled per process (~1-2 s once). With them cached, the first
 process after an edit of this file that compiled a new overload against cached callees
@@ -64,12 +71,15 @@ from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.tree import BodyIndex, JacobianWrtVariable
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
+from drake_jointest.estimators.gating import (ADIS16400_ACCEL_FULL_SCALE, ADIS16400_ACCEL_LSB,
+                                              ConstraintGateConfig, at_rail, gate_step,
+                                              rail_limit)
 from drake_jointest.estimators.rough import declare_state_output_groups
 from drake_jointest.kinematics.chain import SerialChain
 from drake_jointest.kinematics.recursion import measurement_into, propagate_link
 from drake_jointest.plant.rigid import MakeRigidRobot, RigidRobot
 from drake_jointest.validation import (ConfigError, require_finite, require_length,
-                                       require_positive)
+                                       require_nonnegative, require_positive)
 
 
 @dc.dataclass
@@ -116,10 +126,27 @@ class IdkConfig:
     #: The end-effector accelerometer mounting (same fields as the sensor config's ee_accel).
     accel: SensorMount = dc.field(default_factory=SensorMount)
     damping: DampingConfig = dc.field(default_factory=DampingConfig)
+    #: Chi-square innovation gate against accelerometer outliers (threshold 0 = off).
+    gate: ConstraintGateConfig = dc.field(default_factory=ConstraintGateConfig)
+    #: Accelerometer full scale [m/s²]: an axis within ``accel_lsb`` of it is saturated (flag,
+    #: used as a bound, gating module doc); 0 = off. Default: the ±18 g of the sensor config.
+    accel_full_scale: float = ADIS16400_ACCEL_FULL_SCALE
+    #: Accelerometer resolution [m/s²] (one LSB).
+    accel_lsb: float = ADIS16400_ACCEL_LSB
 
     def validate(self, prefix: str = "idk") -> None:
         self.accel.validate(f"{prefix}.accel")
         self.damping.validate(f"{prefix}.damping")
+        self.gate.validate(f"{prefix}.gate")
+        require_nonnegative(f"{prefix}.accel_full_scale", self.accel_full_scale)
+        require_nonnegative(f"{prefix}.accel_lsb", self.accel_lsb)
+        if self.accel_full_scale > 0.0 and self.accel_lsb >= self.accel_full_scale:
+            raise ConfigError(f"{prefix}.accel_lsb ({self.accel_lsb!r}) must be below "
+                              f"{prefix}.accel_full_scale ({self.accel_full_scale!r})")
+
+    def rail_limit(self) -> float:
+        """|reading| from which a sample is saturated (0 = detection off)."""
+        return rail_limit(self.accel_full_scale, self.accel_lsb)
 
 
 @numba.njit(cache=True)
@@ -217,35 +244,74 @@ def _chain_constraint(R_JF, p_JF_J, g_F0, link, d_J, R_JS, q, v, f_S):
 
 
 @numba.njit(cache=False)  # see the caching note in the module docstring
-def _idk_kernel(R_JF, p_JF_J, g_F0, link, d_J, R_JS, q, v, f_S, v_int_prev, inv_dt, eps2,
-                lam2_max, drop):
-    """Eq. (12)-(16) at the rough estimates; returns (q̂̈, ‖Aq̂̈ − b‖, σ_min²)."""
-    A, b = _chain_constraint(R_JF, p_JF_J, g_F0, link, d_J, R_JS, q, v, f_S)
+def _idk_solve(A, b, v, v_int_prev, inv_dt, eps2, lam2_max, drop):
+    """Eq. (12)-(15) for the constraint (A, b); returns (q̂̈, ‖Aq̂̈ − b‖, σ_min²)."""
     dq = (v - v_int_prev) * inv_dt                                             # eq. (12)-(13)
     return _damped_constrained_lsq(A, b, dq, eps2, lam2_max, drop)             # eq. (15)
 
 
 @numba.njit(cache=False)  # see the caching note in the module docstring
-def idk_stage_step(q, v, f_S, inputs_ok, a_out, residual_out, singular_out, v_int, init,
-                   valid_out, R_JF, p_JF_J, g_F0, link, d_J, R_JS, dt, eps2, lam2_max, drop):
+def _idk_kernel(R_JF, p_JF_J, g_F0, link, d_J, R_JS, q, v, f_S, v_int_prev, inv_dt, eps2,
+                lam2_max, drop):
+    """Eq. (12)-(16) at the rough estimates; returns (q̂̈, ‖Aq̂̈ − b‖, σ_min²)."""
+    A, b = _chain_constraint(R_JF, p_JF_J, g_F0, link, d_J, R_JS, q, v, f_S)
+    return _idk_solve(A, b, v, v_int_prev, inv_dt, eps2, lam2_max, drop)
+
+
+@numba.njit(cache=False)  # see the caching note in the module docstring
+def idk_stage_step(q, v, f_S, inputs_ok, a_out, residual_out, singular_out, gated_out,
+                   saturated_out, v_int, hidden, valid_out, R_JF, p_JF_J, g_F0, link, d_J,
+                   R_JS, dt, eps2, lam2_max, drop, gate_threshold, gate_inv_sigma2,
+                   gate_max_rejections, rail):
     """One tick of the IDK stage, in place on its state slices (``a_out`` (n),
-    ``residual_out``, ``singular_out``, ``valid_out``, ``init`` (1 each), ``v_int`` (n) = q̂̇_l,k
-    of eq. 12). A held sample (``inputs_ok`` False or a non-finite input) only clears
-    ``valid_out``; the first valid sample starts eq. (12) at q̂̇_l,−1 = q̂̇_l°."""
+    ``residual_out``, ``singular_out``, ``gated_out``, ``saturated_out``, ``valid_out`` (1
+    each), ``v_int`` (n) = q̂̇_l,k of eq. 12, ``hidden`` (2) = [started, consecutive gate
+    rejections]).
+
+    A missing sample (``inputs_ok`` False or a non-finite input) only clears ``valid_out`` and
+    makes the next sample pass the gate (the held estimate is stale); the first valid sample
+    starts eq. (12) at q̂̇_l,−1 = q̂̇_l° and passes the gate. A reading the gate rejects (module
+    :mod:`~drake_jointest.estimators.gating`) is replaced by its prediction A q̂̈_{k−1}
+    (``gated_out`` 1, ``residual_out`` = ‖ν‖, the reading's distance from it). A reading with
+    an axis at or beyond ``rail`` (> 0; ``saturated_out`` 1) bypasses the gate and uses the
+    pinned axes as bounds."""
+    saturated = at_rail(f_S, rail)
+    saturated_out[0] = 1.0 if saturated else 0.0
+    gated_out[0] = 0.0
     if not (inputs_ok and np.isfinite(q).all() and np.isfinite(v).all()
             and np.isfinite(f_S).all()):
         valid_out[0] = 0.0
+        hidden[1] = gate_max_rejections
         return
-    if init[0] == 0.0:
+    if hidden[0] == 0.0:
         v_int[:] = v
-        init[0] = 1.0
-    a, residual, s2 = _idk_kernel(R_JF, p_JF_J, g_F0, link, d_J, R_JS, q, v, f_S, v_int,
-                                  1.0 / dt, eps2, lam2_max, drop)
+        hidden[0] = 1.0
+        hidden[1] = gate_max_rejections
+    A, b = _chain_constraint(R_JF, p_JF_J, g_F0, link, d_J, R_JS, q, v, f_S)  # eq. (14), (16)
+    nu = b.copy()  # ν = b − A q̂̈_{k−1}: innovation against the last estimate (gating doc)
+    for j in range(a_out.shape[0]):
+        for k in range(3):
+            nu[k] -= A[k, j] * a_out[j]
+    if saturated:  # the pinned axes are bounds: |f_i| >= the rail (gating module doc)
+        accept = True
+        dn = R_JS.T @ nu  # f_S − its prediction, in S
+        df = np.zeros(3)
+        for i in range(3):
+            if abs(f_S[i]) >= rail and -dn[i] * np.sign(f_S[i]) > 0.0:
+                df[i] = -dn[i]  # the prediction lies beyond the rail: use it
+        b = b + R_JS @ df
+    else:
+        accept, _ = gate_step(nu, hidden[1:2], gate_threshold, gate_inv_sigma2,
+                              gate_max_rejections)
+    if not accept:  # the reading is replaced by its prediction A q̂̈_{k−1}
+        gated_out[0] = 1.0
+        b = b - nu
+    a, residual, s2 = _idk_solve(A, b, v, v_int, 1.0 / dt, eps2, lam2_max, drop)
     a_out[:] = a
-    residual_out[0] = residual
+    residual_out[0] = residual if accept else np.sqrt(nu @ nu)
     singular_out[0] = 1.0 if s2 < eps2 else 0.0
     for i in range(v_int.shape[0]):
-        v_int[i] += a[i] * dt                                                      # eq. (12)
+        v_int[i] += a_out[i] * dt                                                  # eq. (12)
     valid_out[0] = 1.0
 
 
@@ -463,14 +529,19 @@ class InverseDifferentialKinematics(KinematicStage):
         - singular
         - v_integral
         - sample_valid
+        - gated
+        - saturated
 
     ``q_rough``, ``v_rough``: q̂_l°, q̂̇_l° (n, the model's joint order); ``ee_accel``: f_a, the
     specific force a_WS − g in the sensor frame S (3); ``rough_valid`` (optional, 1): the rough
     estimator's ``sample_valid`` (see :func:`ConnectRoughEstimates`). ``a_estimate``: q̂̈_l (n);
     ``residual``: ‖A q̂̈ − b‖ [m/s²]; ``singular``: 1.0 while σ_min(J̄) < ε (damped);
     ``v_integral``: q̂̇_l,k of eq. (12) (n); ``sample_valid``: 0.0 when a non-finite or
-    not-yet-valid input was held. All outputs are discrete state, updated every ``time_step`` seconds (offset 0). The
-    first sample starts eq. (12) at q̂̇_l,−1 = q̂̇_l°, so there is no start-up kick.
+    not-yet-valid or saturated input was held; ``gated``: 1.0 when the innovation gate
+    rejected the sample (q̂̈_l held, module doc "Input defences"); ``saturated``: 1.0 when an
+    axis of ``ee_accel`` was within ``accel_lsb`` of ±``accel_full_scale`` (the sample is then
+    missing). All outputs are discrete state, updated every ``time_step`` seconds (offset 0).
+    The first sample starts eq. (12) at q̂̇_l,−1 = q̂̇_l°, so there is no start-up kick.
     """
 
     def __init__(self, *, config: IdkConfig, time_step: float):
@@ -485,8 +556,12 @@ class InverseDifferentialKinematics(KinematicStage):
         self._chain = SensorChain(kinematics=self._kin, prefix="idk.accel")
         self._groups = list(declare_state_output_groups(
             self, [("a_estimate", n), ("residual", 1), ("singular", 1), ("v_integral", n),
-                   ("sample_valid", 1)], [1]))
-        self._groups = self._groups[0] + self._groups[1]  # ..., then the hidden init flag
+                   ("sample_valid", 1), ("gated", 1), ("saturated", 1)], [2]))
+        # ..., then the hidden [started, consecutive gate rejections].
+        self._groups = self._groups[0] + self._groups[1]
+        self._gate_parameters = config.gate.kernel_parameters()
+        self._rail = config.rail_limit()
+        self._kernel_args = self.kernel_arguments()
         self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
 
     @property
@@ -494,9 +569,11 @@ class InverseDifferentialKinematics(KinematicStage):
         """The compiled kinematics of the sensor point (the fused estimator reuses it)."""
         return self._chain
 
-    def kernel_arguments(self) -> tuple:
-        """The constant trailing arguments of :func:`idk_stage_step`."""
-        return (*self._chain.arrays, self._dt, *self._dls.parameters)
+    def kernel_arguments(self, *, detect_saturation: bool = True) -> tuple:
+        """The constant trailing arguments of :func:`idk_stage_step`; ``detect_saturation``
+        False passes rail 0 (for a caller that tested the raw reading already)."""
+        return (*self._chain.arrays, self._dt, *self._dls.parameters, *self._gate_parameters,
+                self._rail if detect_saturation else 0.0)
 
     def solve(self, q: np.ndarray, v: np.ndarray, f_S: np.ndarray, v_integral_prev: np.ndarray
               ) -> tuple[np.ndarray, float, bool]:
@@ -510,11 +587,11 @@ class InverseDifferentialKinematics(KinematicStage):
         return a, residual, self._dls.is_singular(s2)
 
     def _update(self, context, discrete_state) -> None:
-        a, res, sing, v_int, valid, init = (discrete_state.get_mutable_value(i)
-                                            for i in self._groups)
+        a, res, sing, v_int, valid, gated, sat, hidden = (discrete_state.get_mutable_value(i)
+                                                          for i in self._groups)
         idk_stage_step(self._q_port.Eval(context), self._v_port.Eval(context),
                        self._f_port.Eval(context), self._inputs_valid(context), a, res, sing,
-                       v_int, init, valid, *self.kernel_arguments())
+                       gated, sat, v_int, hidden, valid, *self._kernel_args)
 
 
 def AddInverseDifferentialKinematics(builder: DiagramBuilder, *, config: IdkConfig,

@@ -20,7 +20,7 @@ from typing import Callable, Optional
 import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder, OutputPort
-from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
+from pydrake.systems.primitives import LogVectorOutput, Multiplexer, VectorLogSink
 
 from drake_jointest.config import dump_config
 from drake_jointest.control.controller import AddMotorSideController, MotorSideController
@@ -52,22 +52,32 @@ class SimulationHandles:
     trajectory_source: JointTrajectorySource
     controller: MotorSideController
     sensors: SensorBus
-    #: logged channel name -> its log sink (one sample per ``log_period``). The ground truth
-    #: is logged as the truth sampler's raw plant sample (``truth_logger``) and mapped to its
-    #: channels by :func:`collect_log`.
-    loggers: dict[str, VectorLogSink]
-    #: The sink of ``robot.truth``'s ``sample`` port ([q; v; v̇] of the plant).
-    truth_logger: VectorLogSink
+    #: The log sink (one sample per ``log_period``) of every logged port, stacked by one
+    #: Multiplexer (one publish per tick): ``log_columns`` gives each port's rows in it.
+    #: "truth_sample" is the truth sampler's raw plant sample [q; v; v̇], mapped to the
+    #: ground-truth channels by :func:`collect_log`; the desired and motor-reference
+    #: channels are known in advance and come from the trajectory and the controller's
+    #: table there.
+    logger: VectorLogSink
+    log_columns: dict[str, slice]
     #: channel name -> sampling rate of the underlying signal [Hz].
     rates: dict[str, float]
     log_period: float
 
 
-def _log(builder: DiagramBuilder, name: str, port: OutputPort, period: float
-         ) -> VectorLogSink:
-    sink = LogVectorOutput(port, builder, publish_period=period)
-    sink.set_name(f"log_{name}")
-    return sink
+def _log(builder: DiagramBuilder, ports: dict[str, OutputPort], period: float
+         ) -> tuple[VectorLogSink, dict[str, slice]]:
+    """One sink of all ``ports`` stacked, and each port's rows in it."""
+    sizes = [port.size() for port in ports.values()]
+    mux = builder.AddNamedSystem("log_mux", Multiplexer(sizes))
+    columns, start = {}, 0
+    for i, (name, port) in enumerate(ports.items()):
+        builder.Connect(port, mux.get_input_port(i))
+        columns[name] = slice(start, start + sizes[i])
+        start += sizes[i]
+    sink = LogVectorOutput(mux.get_output_port(), builder, publish_period=period)
+    sink.set_name("log")
+    return sink, columns
 
 
 def AddSimulatedCell(builder: DiagramBuilder, scenario: Scenario, *,
@@ -111,29 +121,24 @@ def AddSimulatedCell(builder: DiagramBuilder, scenario: Scenario, *,
     builder.Connect(sensors.ports["motor_position"], controller.GetInputPort("motor_position"))
     builder.Connect(torque, robot.motor_torque_input)
 
-    loggers: dict[str, VectorLogSink] = {}
     rates: dict[str, float] = {}
     s = scenario.sensors
     sensor_rates = {"motor_position": s.encoder.rate_hz, "motor_torque": s.torque.rate_hz,
                     "ee_accel": s.ee_accel.rate_hz, "link_gyro": s.link_imus.rate_hz,
                     "link_accel": s.link_imus.rate_hz}
-    for name, port in sensors.ports.items():
-        loggers[name] = _log(builder, name, port, h)
+    for name in sensors.ports:
         rates[name] = sensor_rates[name]
-    truth_logger = _log(builder, "truth_sample", robot.truth.GetOutputPort("sample"), h)
     for name in GROUND_TRUTH_PORTS:
         rates[name] = 1.0 / scenario.robot.time_step
-    for name in ("q_desired", "v_desired", "a_desired"):
-        loggers[name] = _log(builder, name, source.GetOutputPort(name), h)
+    for name in ("q_desired", "v_desired", "a_desired", "q_motor_desired", "v_motor_desired",
+                 "a_motor_desired", "motor_torque_command"):
         rates[name] = scenario.controller.rate_hz
-    loggers["motor_torque_command"] = _log(builder, "motor_torque_command", torque, h)
-    for name in ("q_motor_desired", "v_motor_desired", "a_motor_desired",
-                 "motor_torque_command"):
-        rates[name] = scenario.controller.rate_hz
+    logger, columns = _log(builder, {**sensors.ports, "motor_torque_command": torque,
+                                     "truth_sample": robot.truth.GetOutputPort("sample")}, h)
     return SimulationHandles(
         scenario=scenario, rigid=rigid, trajectory=trajectory, robot=robot,
-        trajectory_source=source, controller=controller, sensors=sensors, loggers=loggers,
-        truth_logger=truth_logger, rates=rates, log_period=h)
+        trajectory_source=source, controller=controller, sensors=sensors, logger=logger,
+        log_columns=columns, rates=rates, log_period=h)
 
 
 def MakeSimulationDiagram(scenario: Scenario, **hooks) -> tuple[Diagram, SimulationHandles]:
@@ -157,29 +162,32 @@ def SetInitialState(diagram: Diagram, context: Context, handles: SimulationHandl
 
 def collect_log(handles: SimulationHandles, context: Context, *,
                 num_samples: Optional[int] = None) -> Log:
-    """The log sinks' data as a Log on the common sample times (the first ``num_samples``
-    samples, or all)."""
-    sinks = {**handles.loggers, "": handles.truth_logger}
-    data = {name: sink.FindLog(context) for name, sink in sinks.items()}
-    t = data[""].sample_times()
+    """The log sink's data as a Log on its sample times (the first ``num_samples`` samples,
+    or all)."""
+    log = handles.logger.FindLog(context)
+    t = log.sample_times()
     T = t.size if num_samples is None else int(num_samples)
     if not 0 < T <= t.size:
         raise ValueError(f"num_samples = {num_samples!r} must lie in [1, {t.size}]")
-    for name, log in data.items():
-        if log.num_samples() != t.size or not np.array_equal(log.sample_times(), t):
-            raise RuntimeError(f"log sink {name or 'truth_sample'!r} is not aligned with "
-                               f"the others")
-    channels = {name: log.data()[:, :T].T.copy() for name, log in data.items() if name}
+    data = log.data()[:, :T]
+    # The desired trajectory and the controller's motor reference at t_k: trajectory sample
+    # min(k, last), what the trajectory source outputs at t_k and the controller's table row
+    # of that tick (its motor_reference state holds it one tick later): q_d, q̇_d, q̈_d and
+    # θ_d, N q̇_d, N q̈_d (q̈_md of eq. 3).
+    k = np.rint(t[:T] / handles.log_period).astype(int)
+    desired = handles.trajectory
+    channels = {name: data[rows].T.copy() for name, rows in handles.log_columns.items()
+                if name in handles.sensors.ports}
+    for name, values in (("q_desired", desired.q), ("v_desired", desired.v),
+                         ("a_desired", desired.a)):
+        channels[name] = values[np.minimum(k, len(values) - 1)].copy()
+    channels["motor_torque_command"] = data[handles.log_columns["motor_torque_command"]].T.copy()
     # The ground truth: the sampler's own output maps, applied to every logged sample.
-    truth = handles.robot.truth.values(data[""].data()[:, :T].T)
+    truth = handles.robot.truth.values(data[handles.log_columns["truth_sample"]].T)
     channels.update({name: truth[name] for name in GROUND_TRUTH_PORTS})
-    # The controller's motor reference for each desired sample: the desired channel at t_k
-    # holds trajectory sample min(k, last), and so does the controller's table (its
-    # motor_reference state holds it one tick later): θ_d, N q̇_d, N q̈_d (q̈_md of eq. 3).
     n = handles.rigid.num_joints
     table = handles.controller.table.motor_reference
-    k = np.minimum(np.rint(t[:T] / handles.log_period).astype(int), len(table) - 1)
-    motor = table[k]
+    motor = table[np.minimum(k, len(table) - 1)]
     channels["q_motor_desired"] = motor[:, :n].copy()
     channels["v_motor_desired"] = motor[:, n:2 * n].copy()
     channels["a_motor_desired"] = motor[:, 2 * n:].copy()

@@ -218,3 +218,23 @@ def test_precomputed_reference_equals_the_input_driven_controller(rigid, traject
         AddMotorSideController(DiagramBuilder(), robot=rigid, drives=drives,
                                config=ControllerConfig(),
                                trajectory=dc.replace(short, time_step=2 * H))
+
+
+def test_trajectory_source_holds_sample_k_on_each_step_and_the_last_after_the_end(trajectory):
+    """Sample k = floor(t / h) on [t_k, t_(k+1)), exactly at the ticks k·h Drake's periodic
+    events use (where k·h / h may round below k), and the last sample after the end."""
+    from drake_jointest.control.source import JointTrajectorySource
+
+    source = JointTrajectorySource(trajectory=trajectory)
+    context = source.CreateDefaultContext()
+    T = len(trajectory.t)
+    ports = [source.GetOutputPort(name) for name in ("q_desired", "v_desired", "a_desired")]
+    for k in [0, 1, 3, 29, 1000, T // 2, T - 1]:
+        for t, expected in ((k * H, k), (k * H + 0.5 * H, k), ((k + 1) * H - 1e-3 * H, k)):
+            context.SetTime(t)
+            for port, values in zip(ports, (trajectory.q, trajectory.v, trajectory.a)):
+                np.testing.assert_array_equal(port.Eval(context),
+                                              values[min(expected, T - 1)])
+    context.SetTime(T * H + 1.0)
+    np.testing.assert_array_equal(ports[0].Eval(context), trajectory.q[-1])
+    assert not source.HasAnyDirectFeedthrough()

@@ -127,3 +127,13 @@ def test_link_imu_noise_matches_configured_densities():
     # At rest with q = 0 the link points along +x; S = Rx(-pi/2): g_up = +z_W maps to -y_S.
     np.testing.assert_allclose(acc.mean(axis=1), [0.0, -9.81, 0.0],
                                atol=4 * sigma_a.max() / math.sqrt(N) + 1e-12)
+
+
+def test_stream_rows_equal_row_by_row_across_blocks():
+    """The vectorized rows() (what a SensorArray caches) equals row(n) for every n,
+    also across the block boundaries of the counter-based generator."""
+    stream = GaussianStream(seed=3, stream=stream_id("x"), width=5000)  # 13 rows a block
+    rows = stream.rows(7, 40)
+    for k in range(40):
+        np.testing.assert_array_equal(rows[k], stream.row(7 + k))
+    assert not np.array_equal(rows[0], rows[13])

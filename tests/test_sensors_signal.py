@@ -121,3 +121,68 @@ def test_ee_accelerometer_anti_alias_equals_scipy_lfilter_of_raw_reading():
     zi = scipy.signal.lfilter_zi(b, a)
     expected = np.array([scipy.signal.lfilter(b, a, r, zi=zi * r[0])[0] for r in y_raw])
     np.testing.assert_allclose(y_lpf, expected, atol=1e-9)
+
+
+
+def _swinging_arm_sensors(add_sensors, duration=0.3):
+    """Logs (every 1 ms) of the ports ``add_sensors(builder, plant, q_src)`` returns, on a
+    2-link arm released with velocity (a deterministic run: two calls see the same arm)."""
+    builder = DiagramBuilder()
+    plant, _ = AddMultibodyPlant(MultibodyPlantConfig(time_step=1e-3), builder)
+    Parser(plant).AddModels(str(model_path("planar_2link")))
+    plant.Finalize()
+    q_src = builder.AddSystem(Sine(np.array([1.0, 2.0]), np.array([3.0, 5.0]),
+                                   np.array([0.1, 0.2]))).get_output_port(0)
+    ports = add_sensors(builder, plant, q_src)
+    logs = {k: LogVectorOutput(p, builder, publish_period=1e-3) for k, p in ports.items()}
+    simulator = Simulator(builder.Build())
+    plant.SetPositionsAndVelocities(plant.GetMyMutableContextFromRoot(
+        simulator.get_mutable_context()), [0.3, -0.6, 1.0, -2.0])
+    simulator.AdvanceTo(duration)
+    return {k: log.FindLog(simulator.get_context()).data() for k, log in logs.items()}
+
+
+def test_bus_array_equals_the_single_sensor_helpers_bit_for_bit():
+    """AddSensors puts every channel into one SensorArray (concatenated, one update per
+    rate); each channel must equal the DiscreteSensor its Add... helper builds from the same
+    config, bit for bit: noise, bias random walk, gyro selector, clip, both quantizers, the
+    anti-alias filter, two rates (IMUs at 100 Hz, the rest at 1 kHz)."""
+    from drake_jointest.sensors import (AddLinkImus, AddSensors, ImuConfig, LinkImusConfig,
+                                        SensorsConfig)
+
+    config = SensorsConfig(
+        encoder=EncoderConfig(counts_per_revolution=4096),
+        torque=TorqueSensorConfig(noise_std=0.05),
+        ee_accel=AccelerometerConfig(body="link_2", xyz=[0.3, 0.0, 0.0], bias=[0.1, 0.0, -0.2],
+                                     anti_alias_hz=80.0, range=12.0),
+        link_imus=LinkImusConfig(rate_hz=100.0, imus=[
+            ImuConfig(body="link_1", rpy=[-math.pi / 2, 0.0, 0.0], gyro_range=2.0),
+            ImuConfig(body="link_2", xyz=[0.2, 0.0, 0.0], rpy=[-math.pi / 2, 0.0, 0.0])]),
+        seed=4)
+
+    def fused(builder, plant, q_src):
+        bus = AddSensors(builder, plant=plant, config=config, q_motor=q_src,
+                         motor_torque=q_src)
+        assert len({id(s) for s in bus.systems.values()}) == 1  # one system for the bus
+        return bus.ports
+
+    def singles(builder, plant, q_src):  # the names AddSensors gives the noise streams
+        return {
+            "motor_position": AddEncoders(builder, q_motor=q_src, config=config.encoder
+                                          ).get_output_port(),
+            "motor_torque": AddTorqueSensor(builder, motor_torque=q_src, config=config.torque,
+                                            seed=config.seed).get_output_port(),
+            "ee_accel": AddEeAccelerometer(builder, plant=plant, config=config.ee_accel,
+                                           seed=config.seed)[0].get_output_port(),
+            **AddLinkImus(builder, plant=plant, config=config.link_imus, seed=config.seed)}
+
+    a, b = _swinging_arm_sensors(fused), _swinging_arm_sensors(singles)
+    assert list(a) == ["motor_position", "motor_torque", "ee_accel", "link_gyro", "link_accel"]
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    # The channels are not trivially equal: noise, quantization and clipping are active.
+    assert np.any(np.abs(a["ee_accel"]) == 12.0)                          # clipped
+    counts = a["motor_position"] / (2 * math.pi / 4096)
+    np.testing.assert_allclose(counts, np.round(counts), rtol=0, atol=1e-6)  # whole counts
+    resolution = ImuConfig().gyro_resolution                              # gyro range, then
+    assert abs(np.max(np.abs(a["link_gyro"][0])) - 2.0) <= resolution     # quantized

@@ -192,6 +192,7 @@ class MotorSideController(LeafSystem):
         self._plant_context = self._plant.CreateDefaultContext()
         self._forces = MultibodyForces(self._plant)
         self.gains = design_gains(config, robot=robot, drives=drives, q_nominal=q_nominal)
+        self._kp, self._kd, self._ki = self.gains.kp, self.gains.kd, self.gains.ki
         self.config = config
         d = drives.arrays()
         self._n = n
@@ -223,6 +224,10 @@ class MotorSideController(LeafSystem):
             self._a_d = self.DeclareVectorInputPort("a_desired", n)
         else:
             self._table = self._precompute(trajectory, reference_offset)
+            # Per-tick lookups without attribute chains.
+            self._reference_rows = self._table.motor_reference
+            self._feedforward_rows = self._table.feedforward
+            self._last_row = self._table.num_samples - 1
         if reference_offset is not None and trajectory is None:
             raise ConfigError("reference_offset needs the trajectory (a precomputed table)")
         self._torque_input = (self.DeclareVectorInputPort("torque_correction", n)
@@ -284,7 +289,7 @@ class MotorSideController(LeafSystem):
                         a_d: np.ndarray) -> ReferenceTable:
         """:meth:`reference` of each row of (T, n) arrays (the elementwise arithmetic is
         vectorized over the samples; gravity and inverse dynamics are one Drake call per
-        sample), identical to calling :meth:`reference` row by row."""
+        distinct sample), identical to calling :meth:`reference` row by row."""
         q_d, v_d, a_d = (np.atleast_2d(np.asarray(x, dtype=float)) for x in (q_d, v_d, a_d))
         T, n = q_d.shape
         if n != self._n or v_d.shape != q_d.shape or a_d.shape != q_d.shape:
@@ -293,7 +298,15 @@ class MotorSideController(LeafSystem):
         plant, ctx = self._plant, self._plant_context
         G = np.empty((T, n))
         tau_id = np.zeros((T, n))
+        # A row equal (bit for bit) to the one before it (a trajectory at rest, dwells) has
+        # the same gravity and inverse dynamics: one Drake call per distinct row only.
+        bits = np.hstack([q_d, v_d, a_d]).view(np.int64)
+        repeats = np.zeros(T, dtype=bool)
+        repeats[1:] = np.all(bits[1:] == bits[:-1], axis=1)
         for k in range(T):
+            if repeats[k]:
+                G[k], tau_id[k] = G[k - 1], tau_id[k - 1]
+                continue
             self._qv[:n] = q_d[k]
             self._qv[n:] = v_d[k]
             plant.SetPositionsAndVelocities(ctx, self._qv)
@@ -354,22 +367,21 @@ class MotorSideController(LeafSystem):
                                              self._a_d.Eval(context))
             reference = self._reference_out
         else:
-            k = min(int(round(context.get_time() * self._inv_h)), self._table.num_samples - 1)
-            reference = self._table.motor_reference[k]
-            theta_d, tau_ff = reference[:n], self._table.feedforward[k]
+            k = min(int(round(context.get_time() * self._inv_h)), self._last_row)
+            reference = self._reference_rows[k]
+            theta_d, tau_ff = reference[:n], self._feedforward_rows[k]
         # The loop memory is updated in place (the update's discrete state starts as a copy
         # of the current one): [q_m previous, filtered q̇_m, error integral, started flag].
-        mem = discrete_state.get_mutable_vector(self._mem_index).get_mutable_value()
+        mem = discrete_state.get_mutable_value(self._mem_index)
         # q̇_m by backward differences (zero on the first tick), optionally low-passed.
         v_m = (q_m - mem[:n]) * (self._inv_h if mem[3 * n] > 0.0 else 0.0)
         if self._alpha:
             v_m = self._alpha * mem[n:2 * n] + (1.0 - self._alpha) * v_m
         e = theta_d - q_m
-        g = self.gains
-        tau = tau_ff + g.kp * e + g.kd * (reference[n:2 * n] - v_m)  # N q̇_d - q̇_m
+        tau = tau_ff + self._kp * e + self._kd * (reference[n:2 * n] - v_m)  # N q̇_d - q̇_m
         if self._integral:
             mem[2 * n:3 * n] += e * self._h
-            tau += g.ki * mem[2 * n:3 * n]
+            tau += self._ki * mem[2 * n:3 * n]
         if self._torque_input is not None:
             tau = tau + self._torque_input.Eval(context)
         if self._saturate:

@@ -37,24 +37,40 @@ class DriveFriction(LeafSystem):
                  friction_velocity_scale: float):
         super().__init__()
         c, p = coordinates, drives.arrays()
-        self._nq, self._im, self._ie = c.num_positions, c.motor_index, c.elastic_index
-        self._D_l, self._F_lc = p["load_damping"], p["load_coulomb"]
-        self._NF_mc = p["gear_ratio"] * p["motor_coulomb"]
+        nq = c.num_positions
+        # Index maps as slices where they are evenly spaced (views, no gather per step); the
+        # coefficients carry their sign, -D_l and -N F_mc (the same products as -(D_l) v).
+        self._v = slice(nq, 2 * nq)
+        self._im, self._ie = _as_slice(c.motor_index), _as_slice(c.elastic_index)
+        self._neg_D_l, self._F_lc = -p["load_damping"], p["load_coulomb"]
+        self._neg_NF_mc = -(p["gear_ratio"] * p["motor_coulomb"])
         self._inv_v_s = 1.0 / friction_velocity_scale
-        self._state = self.DeclareVectorInputPort("plant_state", 2 * c.num_positions)
-        self.DeclareVectorOutputPort("generalized_force", c.num_positions, self._calc)
+        self._state = self.DeclareVectorInputPort("plant_state", 2 * nq)
+        self.DeclareVectorOutputPort("generalized_force", nq, self._calc)
 
     def _calc(self, context, output: BasicVector) -> None:
-        v = self._state.Eval(context)[self._nq:]
+        v = self._state.Eval(context)[self._v]
         theta_dot = v[self._im]
         v_l = theta_dot + v[self._ie]
         # eq. (1): D_l q̇_l + F_lc sgn(q̇_l) moved to the right-hand side, acting on q_l.
-        tau_l = -self._D_l * v_l - self._F_lc * np.tanh(v_l * self._inv_v_s)
+        tau_l = self._neg_D_l * v_l - self._F_lc * np.tanh(v_l * self._inv_v_s)
         # eq. (2) times N, in θ = q_m/N: the motor friction N F_mc sgn(q̇_m) acts on θ.
-        tau_theta = -self._NF_mc * np.tanh(theta_dot * self._inv_v_s)
+        tau_theta = self._neg_NF_mc * np.tanh(theta_dot * self._inv_v_s)
         f = output.get_mutable_value()
         f[self._im] = tau_l + tau_theta  # q_l = θ + δ: τ_l acts on θ and δ alike
         f[self._ie] = tau_l
+
+
+def _as_slice(index: np.ndarray):
+    """``index`` as an equivalent slice when it is an arithmetic progression, else itself."""
+    index = np.asarray(index, dtype=int)
+    if index.size >= 2:
+        step = int(index[1] - index[0])
+        if step > 0 and np.array_equal(index, index[0] + step * np.arange(index.size)):
+            return slice(int(index[0]), int(index[-1]) + 1, step)
+    if index.size == 1:
+        return slice(int(index[0]), int(index[0]) + 1)
+    return index
 
 
 class TcpWrench(LeafSystem):
@@ -76,9 +92,11 @@ class TcpWrench(LeafSystem):
         self._body_index = body_index
         self._p_BoTo_B = np.asarray(p_BoTo_B, dtype=float).copy()
         self._wrench = self.DeclareVectorInputPort("F_T_W", 6)
+        # Depends on the input only: with the input unconnected (the usual case) the list is
+        # computed once, not at every plant step.
         self.DeclareAbstractOutputPort(
             "applied_spatial_force", lambda: Value[list[ExternallyAppliedSpatialForce]](),
-            self._calc)
+            self._calc, prerequisites_of_calc={self._wrench.ticket()})
 
     def _calc(self, context, output) -> None:
         if not self._wrench.HasValue(context):
@@ -150,6 +168,7 @@ class ElasticRobotTruth(LeafSystem):
         # Rows of [q; v; v̇] giving q_l = θ + δ, v_l, a_l, q_m = N θ, q̇_m = N θ̇.
         rows = np.arange(n)
         self._selectors = {}
+        self._gathers = {}
         for name, block, gain_m, gain_e in (
                 ("q_load", 0, 1.0, 1.0), ("v_load", 1, 1.0, 1.0), ("a_load", 2, 1.0, 1.0),
                 ("q_motor", 0, c.gear_ratio, 0.0), ("v_motor", 1, c.gear_ratio, 0.0)):
@@ -157,6 +176,11 @@ class ElasticRobotTruth(LeafSystem):
             S[rows, block * nq + c.motor_index] = gain_m
             S[rows, block * nq + c.elastic_index] += gain_e
             self._selectors[name] = S
+            # The same map as a gather, for values(): S @ x has two non-zero terms per row
+            # (gain_m θ + gain_e δ), so this is the same number without a BLAS call per
+            # array (OpenBLAS threads made a (T, 36) product take 40 ms on a loaded machine).
+            self._gathers[name] = (block * nq + c.motor_index, block * nq + c.elastic_index,
+                                   gain_m, gain_e)
             # Like DeclareStateOutputPort: state only, no feedthrough.
             self.DeclareVectorOutputPort(
                 name, n, lambda context, output, S=S: output.SetFromVector(
@@ -207,7 +231,10 @@ class ElasticRobotTruth(LeafSystem):
         """Every named output for (T, 3 nq) samples of the ``sample`` port: {name: (T, w)},
         the same numbers the ports give for each sample."""
         samples = np.atleast_2d(np.asarray(samples, dtype=float))
-        out = {name: samples @ S.T for name, S in self._selectors.items()}
+        out = {}
+        for name, (im, ie, gain_m, gain_e) in self._gathers.items():
+            theta = samples[:, im]
+            out[name] = theta + samples[:, ie] if gain_e else gain_m * theta  # θ + δ, or N θ
         if self._batch is not None:  # vectorized over the samples, equal to ~1e-15
             nq = self._nq
             tcp = self._batch.values(samples[:, :nq], samples[:, nq:2 * nq], samples[:, 2 * nq:])

@@ -1,5 +1,6 @@
 """The simulated sensor bus: ``motor_position``, ``motor_torque``, ``ee_accel``, ``link_gyro``,
-``link_accel`` (docs/conventions.md), each a sampled :class:`DiscreteSensor` output.
+``link_accel`` (docs/conventions.md), the outputs of one :class:`SensorArray` (the ``Add...``
+helpers of single sensors give :class:`DiscreteSensor` systems with the same signals).
 """
 
 from __future__ import annotations
@@ -14,10 +15,12 @@ from pydrake.systems.primitives import Multiplexer
 
 from drake_jointest.sensors.config import (AccelerometerConfig, EncoderConfig, LinkImusConfig,
                                            SensorsConfig, TorqueSensorConfig)
+from drake_jointest.sensors.device import SensorChannel
 from drake_jointest.sensors.discrete_sensor import AddDiscreteSensor, DiscreteSensor
 from drake_jointest.sensors.mounting import (AddTrueAccelerometer, AddTrueGyroscope,
                                              ResolveMounting)
 from drake_jointest.sensors.noise import random_walk_step_std, white_noise_std
+from drake_jointest.sensors.sensor_array import AddSensorArray, SensorArray
 
 #: Bus port names, in the order AddSensors creates them.
 BUS_PORTS = ("motor_position", "motor_torque", "ee_accel", "link_gyro", "link_accel")
@@ -26,12 +29,56 @@ BUS_PORTS = ("motor_position", "motor_torque", "ee_accel", "link_gyro", "link_ac
 @dc.dataclass
 class SensorBus:
     """What :func:`AddSensors` added: the exported ``ports`` (bus name -> output port), the
-    sampled sensor ``systems`` (same keys) and Drake's noise-free ``true_sensors``
-    (``Accelerometer`` / ``Gyroscope`` by system name)."""
+    system of each port (same keys; one :class:`SensorArray` for all) and Drake's noise-free
+    ``true_sensors`` (the end-effector ``Accelerometer`` by system name)."""
 
     ports: dict[str, OutputPort] = dc.field(default_factory=dict)
-    systems: dict[str, DiscreteSensor] = dc.field(default_factory=dict)
+    systems: dict[str, SensorArray] = dc.field(default_factory=dict)
     true_sensors: dict[str, LeafSystem] = dc.field(default_factory=dict)
+
+
+def _encoder_channel(config: EncoderConfig, *, num_inputs: int, stream: str) -> dict:
+    """DiscreteSensor arguments of the encoders (see AddEncoders)."""
+    return dict(num_inputs=num_inputs, rate_hz=config.rate_hz,
+                quantum=2.0 * math.pi / config.counts_per_revolution, quantization="floor",
+                stream=stream)
+
+
+def _torque_channel(config: TorqueSensorConfig, *, num_inputs: int, seed: int,
+                    stream: str) -> dict:
+    """DiscreteSensor arguments of the torque sensor (white noise of std ``noise_std``)."""
+    return dict(num_inputs=num_inputs, rate_hz=config.rate_hz, noise_std=config.noise_std,
+                seed=seed, stream=stream)
+
+
+def _ee_accel_channel(config: AccelerometerConfig, *, seed: int, stream: str) -> dict:
+    """DiscreteSensor arguments of the end-effector accelerometer (see AddEeAccelerometer)."""
+    return dict(num_inputs=3, rate_hz=config.rate_hz,
+                noise_std=white_noise_std(config.noise_density, config.rate_hz),
+                bias=config.bias, saturation=config.range, low_pass_hz=config.anti_alias_hz,
+                low_pass_order=config.anti_alias_order, seed=seed, stream=stream)
+
+
+def _link_imu_channels(config: LinkImusConfig, *, seed: int, name_prefix: str
+                       ) -> tuple[dict, dict]:
+    """DiscreteSensor arguments of the link gyros and accelerometers (see AddLinkImus)."""
+    imus, rate = config.imus, config.rate_hz
+    k = len(imus)
+    gyro = dict(
+        num_inputs=3 * k, selector=[3 * i + 2 for i in range(k)], rate_hz=rate,  # eq. (8)
+        noise_std=white_noise_std([m.gyro_noise_density for m in imus], rate),
+        bias=[m.gyro_initial_bias for m in imus],
+        bias_walk_std=random_walk_step_std([m.gyro_bias_random_walk for m in imus], rate),
+        saturation=[m.gyro_range for m in imus],
+        quantum=[m.gyro_resolution for m in imus], quantization="round",
+        seed=seed, stream=f"{name_prefix}link_gyro")
+    accel = dict(
+        num_inputs=3 * k, rate_hz=rate,
+        noise_std=white_noise_std(np.concatenate([m.accel_noise_density for m in imus]), rate),
+        saturation=np.repeat([m.accel_range for m in imus], 3),
+        quantum=np.repeat([m.accel_resolution for m in imus], 3), quantization="round",
+        seed=seed, stream=f"{name_prefix}link_accel")
+    return gyro, accel
 
 
 def AddEncoders(builder: DiagramBuilder, *, q_motor: OutputPort, config: EncoderConfig,
@@ -43,10 +90,8 @@ def AddEncoders(builder: DiagramBuilder, *, q_motor: OutputPort, config: Encoder
     Drake's ``RotaryEncoders``), so the error lies in [0, Delta).
     """
     config.validate(field)
-    sensor = AddDiscreteSensor(builder, name=name, num_inputs=q_motor.size(),
-                               rate_hz=config.rate_hz,
-                               quantum=2.0 * math.pi / config.counts_per_revolution,
-                               quantization="floor", stream=name)
+    sensor = AddDiscreteSensor(builder, name=name, **_encoder_channel(
+        config, num_inputs=q_motor.size(), stream=name))
     builder.Connect(q_motor, sensor.get_input_port())
     return sensor
 
@@ -58,11 +103,18 @@ def AddTorqueSensor(builder: DiagramBuilder, *, motor_torque: OutputPort,
     """Adds the sampled motor torque (the command ``motor_torque``, n) with optional
     current-measurement noise of std ``config.noise_std`` N m per sample."""
     config.validate(field)
-    sensor = AddDiscreteSensor(builder, name=name, num_inputs=motor_torque.size(),
-                               rate_hz=config.rate_hz, noise_std=config.noise_std,
-                               seed=seed, stream=name)
+    sensor = AddDiscreteSensor(builder, name=name, **_torque_channel(
+        config, num_inputs=motor_torque.size(), seed=seed, stream=name))
     builder.Connect(motor_torque, sensor.get_input_port())
     return sensor
+
+
+def _add_ee_accel_truth(builder: DiagramBuilder, *, plant: MultibodyPlant,
+                        config: AccelerometerConfig, name: str, field: str) -> LeafSystem:
+    body, X_BS = ResolveMounting(plant, name=config.body, xyz=config.xyz, rpy=config.rpy,
+                                 field=f"{field}.body")
+    return AddTrueAccelerometer(builder, plant=plant, body=body, X_BS=X_BS,
+                                name=f"{name}_true")
 
 
 def AddEeAccelerometer(builder: DiagramBuilder, *, plant: MultibodyPlant,
@@ -75,17 +127,30 @@ def AddEeAccelerometer(builder: DiagramBuilder, *, plant: MultibodyPlant,
     the gravity effect in the accelerometer frame; at rest it reads R_SW [0, 0, +9.81]).
     """
     config.validate(field)
-    body, X_BS = ResolveMounting(plant, name=config.body, xyz=config.xyz, rpy=config.rpy,
-                                 field=f"{field}.body")
-    true = AddTrueAccelerometer(builder, plant=plant, body=body, X_BS=X_BS,
-                                name=f"{name}_true")
-    sensor = AddDiscreteSensor(
-        builder, name=name, num_inputs=3, rate_hz=config.rate_hz,
-        noise_std=white_noise_std(config.noise_density, config.rate_hz),
-        bias=config.bias, saturation=config.range, low_pass_hz=config.anti_alias_hz,
-        low_pass_order=config.anti_alias_order, seed=seed, stream=name)
+    true = _add_ee_accel_truth(builder, plant=plant, config=config, name=name, field=field)
+    sensor = AddDiscreteSensor(builder, name=name, **_ee_accel_channel(
+        config, seed=seed, stream=name))
     builder.Connect(true.get_measurement_output_port(), sensor.get_input_port())
     return sensor, true
+
+
+def _add_link_imu_truth(builder: DiagramBuilder, *, plant: MultibodyPlant,
+                        config: LinkImusConfig, name_prefix: str, field: str
+                        ) -> tuple[OutputPort, OutputPort]:
+    """Drake's gyroscopes and accelerometers of the IMUs, stacked: (w_WS_S of all IMUs (3k),
+    specific forces (3k))."""
+    gyros, accels = [], []
+    for i, imu in enumerate(config.imus):
+        body, X_BS = ResolveMounting(plant, name=imu.body, xyz=imu.xyz, rpy=imu.rpy,
+                                     field=f"{field}.imus[{i}].body")
+        gyros.append(AddTrueGyroscope(builder, plant=plant, body=body, X_BS=X_BS,
+                                      name=f"{name_prefix}link_gyro_true_{i}"))
+        accels.append(AddTrueAccelerometer(builder, plant=plant, body=body, X_BS=X_BS,
+                                           name=f"{name_prefix}link_accel_true_{i}"))
+    return (_stack(builder, [g.get_measurement_output_port() for g in gyros],
+                   f"{name_prefix}link_gyro_mux"),
+            _stack(builder, [a.get_measurement_output_port() for a in accels],
+                   f"{name_prefix}link_accel_mux"))
 
 
 def AddLinkImus(builder: DiagramBuilder, *, plant: MultibodyPlant, config: LinkImusConfig,
@@ -100,38 +165,13 @@ def AddLinkImus(builder: DiagramBuilder, *, plant: MultibodyPlant, config: LinkI
     The sampled systems are reachable with ``port.get_system()``.
     """
     config.validate(field)
-    imus = config.imus
-    k = len(imus)
-    if k == 0:
+    if not config.imus:
         return {}
-    gyros, accels = [], []
-    for i, imu in enumerate(imus):
-        body, X_BS = ResolveMounting(plant, name=imu.body, xyz=imu.xyz, rpy=imu.rpy,
-                                     field=f"{field}.imus[{i}].body")
-        gyros.append(AddTrueGyroscope(builder, plant=plant, body=body, X_BS=X_BS,
-                                      name=f"{name_prefix}link_gyro_true_{i}"))
-        accels.append(AddTrueAccelerometer(builder, plant=plant, body=body, X_BS=X_BS,
-                                           name=f"{name_prefix}link_accel_true_{i}"))
-    gyro_in = _stack(builder, [g.get_measurement_output_port() for g in gyros],
-                     f"{name_prefix}link_gyro_mux")
-    accel_in = _stack(builder, [a.get_measurement_output_port() for a in accels],
-                      f"{name_prefix}link_accel_mux")
-    rate = config.rate_hz
-    gyro = AddDiscreteSensor(
-        builder, name=f"{name_prefix}link_gyro", num_inputs=3 * k,
-        selector=[3 * i + 2 for i in range(k)], rate_hz=rate,  # (w_WS_S)_z, eq. (8)
-        noise_std=white_noise_std([m.gyro_noise_density for m in imus], rate),
-        bias=[m.gyro_initial_bias for m in imus],
-        bias_walk_std=random_walk_step_std([m.gyro_bias_random_walk for m in imus], rate),
-        saturation=[m.gyro_range for m in imus],
-        quantum=[m.gyro_resolution for m in imus], quantization="round",
-        seed=seed, stream=f"{name_prefix}link_gyro")
-    accel = AddDiscreteSensor(
-        builder, name=f"{name_prefix}link_accel", num_inputs=3 * k, rate_hz=rate,
-        noise_std=white_noise_std(np.concatenate([m.accel_noise_density for m in imus]), rate),
-        saturation=np.repeat([m.accel_range for m in imus], 3),
-        quantum=np.repeat([m.accel_resolution for m in imus], 3), quantization="round",
-        seed=seed, stream=f"{name_prefix}link_accel")
+    gyro_in, accel_in = _add_link_imu_truth(builder, plant=plant, config=config,
+                                            name_prefix=name_prefix, field=field)
+    gyro_kw, accel_kw = _link_imu_channels(config, seed=seed, name_prefix=name_prefix)
+    gyro = AddDiscreteSensor(builder, name=f"{name_prefix}link_gyro", **gyro_kw)
+    accel = AddDiscreteSensor(builder, name=f"{name_prefix}link_accel", **accel_kw)
     builder.Connect(gyro_in, gyro.get_input_port())
     builder.Connect(accel_in, accel.get_input_port())
     return {"link_gyro": gyro.get_output_port(), "link_accel": accel.get_output_port()}
@@ -157,28 +197,47 @@ def AddSensors(builder: DiagramBuilder, *, plant: MultibodyPlant, config: Sensor
     ``config.link_imus.imus`` is empty. Raises ConfigError for invalid values or mounting
     bodies that the plant does not have (naming the field and the available bodies).
     Every noise realization is fixed by ``config.seed`` (see ``sensors.noise``).
+
+    All sampled channels are one :class:`SensorArray` ``{name_prefix}sensors`` (one Python
+    update per rate instead of one per sensor); each channel's signal equals that of the
+    matching ``Add...`` helper (same device model, same noise stream name) bit for bit. Its
+    inputs are named ``{bus name}_true``.
     """
     config.validate("sensors")
-    bus = SensorBus()
     p = name_prefix
+    channels: list[tuple[str, dict, OutputPort]] = []  # (bus name, device, true signal)
     if q_motor is not None:
-        bus.systems["motor_position"] = AddEncoders(
-            builder, q_motor=q_motor, config=config.encoder, name=f"{p}motor_encoders",
-            field="sensors.encoder")
+        config.encoder.validate("sensors.encoder")
+        channels.append(("motor_position", _encoder_channel(
+            config.encoder, num_inputs=q_motor.size(), stream=f"{p}motor_encoders"), q_motor))
     if motor_torque is not None:
-        bus.systems["motor_torque"] = AddTorqueSensor(
-            builder, motor_torque=motor_torque, config=config.torque, seed=config.seed,
-            name=f"{p}motor_torque_sensor", field="sensors.torque")
+        config.torque.validate("sensors.torque")
+        channels.append(("motor_torque", _torque_channel(
+            config.torque, num_inputs=motor_torque.size(), seed=config.seed,
+            stream=f"{p}motor_torque_sensor"), motor_torque))
+    bus = SensorBus()
     if config.ee_accel.enabled:
-        sensor, true = AddEeAccelerometer(builder, plant=plant, config=config.ee_accel,
-                                          seed=config.seed, name=f"{p}ee_accel",
-                                          field="sensors.ee_accel")
-        bus.systems["ee_accel"] = sensor
+        config.ee_accel.validate("sensors.ee_accel")
+        true = _add_ee_accel_truth(builder, plant=plant, config=config.ee_accel,
+                                   name=f"{p}ee_accel", field="sensors.ee_accel")
         bus.true_sensors[true.get_name()] = true
-    imu_ports = AddLinkImus(builder, plant=plant, config=config.link_imus, seed=config.seed,
-                            name_prefix=p, field="sensors.link_imus")
-    for key, port in imu_ports.items():
-        bus.systems[key] = port.get_system()
-    bus.ports = {key: bus.systems[key].get_output_port() for key in BUS_PORTS
-                 if key in bus.systems}
+        channels.append(("ee_accel", _ee_accel_channel(
+            config.ee_accel, seed=config.seed, stream=f"{p}ee_accel"),
+            true.get_measurement_output_port()))
+    if config.link_imus.imus:
+        config.link_imus.validate("sensors.link_imus")
+        gyro_in, accel_in = _add_link_imu_truth(builder, plant=plant, config=config.link_imus,
+                                                name_prefix=p, field="sensors.link_imus")
+        gyro_kw, accel_kw = _link_imu_channels(config.link_imus, seed=config.seed,
+                                               name_prefix=p)
+        channels += [("link_gyro", gyro_kw, gyro_in), ("link_accel", accel_kw, accel_in)]
+    if not channels:
+        return bus
+    array = AddSensorArray(builder, name=f"{p}sensors", channels=[
+        SensorChannel(name=key, input_name=f"{key}_true", **device)
+        for key, device, _ in channels])
+    for key, _, source in channels:
+        builder.Connect(source, array.GetInputPort(f"{key}_true"))
+        bus.systems[key] = array
+    bus.ports = {key: array.GetOutputPort(key) for key in BUS_PORTS if key in bus.systems}
     return bus

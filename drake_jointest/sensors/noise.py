@@ -89,8 +89,13 @@ class GaussianStream:
         return self.block(b)[i]
 
     def rows(self, start: int, count: int) -> np.ndarray:
-        """Rows ``start .. start+count-1`` as a (count, width) array (for tests and batch use)."""
+        """Rows ``start .. start+count-1`` as a (count, width) array (the same numbers as
+        :meth:`row`; copied block by block)."""
         out = np.empty((count, self._width))
-        for k in range(count):
-            out[k] = self.row(start + k)
+        k = 0
+        while k < count:
+            b, i = divmod(start + k, self._rows)
+            take = min(self._rows - i, count - k)
+            out[k:k + take] = self.block(b)[i:i + take]
+            k += take
         return out

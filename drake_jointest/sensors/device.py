@@ -1,0 +1,151 @@
+"""The device model of one sampled sensor channel vector, validated and precomputed.
+
+Per sample n (time t_n = n T, T = 1/rate):
+
+    raw_n  = u_n[selector] + b_n + sigma_w * w_n        # white noise, bias
+    z_n    = LPF(raw)_n                                  # optional discrete Butterworth
+    y_n    = quantize(clip(z_n, -range, +range))         # ADC full scale, resolution
+    b_n+1  = b_n + sigma_b * w'_n                        # bias random walk
+
+which is Wang et al. (2013) eq. (7) for the gyroscope (omega = omega_true + beta + eta_w,
+beta_dot = eta_beta) and eq. (9) for the accelerometers (a = a_true - g + eta_a), plus the
+saturation, anti-alias filter and quantization of real devices. :class:`SensorChannel` holds
+the parameters; :class:`DeviceModel` the arrays a :class:`~drake_jointest.sensors.sensor_array.
+SensorArray` applies at every tick (several channels at once).
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import math
+from typing import Optional, Sequence
+
+import numpy as np
+import scipy.signal
+
+from drake_jointest.sensors.noise import GaussianStream, stream_id
+from drake_jointest.validation import ConfigError, require_nonnegative, require_positive
+
+QUANTIZATION_MODES = ("floor", "round")
+
+
+def butterworth_state_space(order: int, cutoff_hz: float, rate_hz: float
+                            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """(A, B, C, D) of the discrete Butterworth low-pass (bilinear transform, pre-warped), so
+    that ``|H(exp(j 2 pi cutoff_hz / rate_hz))| = 1/sqrt(2)`` exactly (-3 dB at the cut-off)."""
+    if order not in (1, 2):
+        raise ConfigError(f"low-pass order must be 1 or 2, got {order!r}")
+    if not 0.0 < cutoff_hz < 0.5 * rate_hz:
+        raise ConfigError(f"low-pass cut-off must lie in (0, rate/2 = {0.5 * rate_hz}) Hz, "
+                          f"got {cutoff_hz!r}")
+    b, a = scipy.signal.butter(order, cutoff_hz, btype="low", fs=rate_hz)
+    A, B, C, D = scipy.signal.tf2ss(b, a)
+    return A, B.ravel(), C.ravel(), float(D.item())
+
+
+@dc.dataclass(frozen=True)
+class SensorChannel:
+    """One measured vector: its ports and device parameters (arrays broadcast to the number of
+    outputs).
+
+    Fields:
+        name: the output port (``measurement`` of a DiscreteSensor, a bus name in a bus).
+        input_name: the input port carrying the true signal (``num_inputs`` entries).
+        rate_hz: sampling rate.
+        selector: indices of the input that are measured (None: all).
+        noise_std: per-sample white-noise std (already discretized, see ``noise.py``).
+        bias: constant bias, and the initial value of the random-walk bias.
+        bias_walk_std: per-sample std of the bias increment (0: constant bias).
+        saturation: full-scale range, output clipped to [-saturation, saturation] (inf: off).
+        quantum: resolution (0: off); ``quantization`` is "floor" (an incremental encoder's
+            count of edges passed, error in [0, quantum)) or "round" (an ADC, error within
+            +-quantum/2).
+        low_pass_hz, low_pass_order: discrete Butterworth anti-alias filter at the sensor rate
+            (0: off).
+        seed, stream: select the noise realization (stream names make sensors independent).
+    """
+
+    name: str
+    input_name: str
+    num_inputs: int
+    rate_hz: float
+    selector: Optional[Sequence[int]] = None
+    noise_std: float | Sequence[float] = 0.0
+    bias: float | Sequence[float] = 0.0
+    bias_walk_std: float | Sequence[float] = 0.0
+    saturation: float | Sequence[float] = math.inf
+    quantum: float | Sequence[float] = 0.0
+    quantization: str = "round"
+    low_pass_hz: float = 0.0
+    low_pass_order: int = 2
+    seed: int = 0
+    stream: str = "sensor"
+
+
+class DeviceModel:
+    """The validated arrays of a :class:`SensorChannel` (raises ConfigError naming the
+    argument). Switches (``noisy``, ``walk``, ``biased``, ``clip``, ``quantize``, ``order``)
+    say which stages the channel has; ``stream`` gives its standard-normal rows (noise in the
+    first ``m`` columns, bias increments in the last ``m``), None without randomness."""
+
+    def __init__(self, channel: SensorChannel):
+        c = channel
+        require_positive("rate_hz", c.rate_hz)
+        if c.num_inputs < 1:
+            raise ConfigError(f"num_inputs must be >= 1, got {c.num_inputs!r}")
+        selector = range(c.num_inputs) if c.selector is None else c.selector
+        self.selector = np.asarray(list(selector), dtype=int)
+        m = self.selector.size
+        if m == 0 or self.selector.min() < 0 or self.selector.max() >= c.num_inputs:
+            raise ConfigError(f"selector entries must lie in [0, {c.num_inputs}), got "
+                              f"{self.selector.tolist()}")
+        self.selects = not np.array_equal(self.selector, np.arange(c.num_inputs))
+
+        def vec(field, value):
+            v = np.asarray(value, dtype=float)
+            if v.ndim > 1 or v.size not in (1, m):
+                raise ConfigError(f"{field} must be a scalar or have {m} entries, got "
+                                  f"{v.tolist()}")
+            return np.broadcast_to(v, (m,)).copy()
+
+        self.noise_std = vec("noise_std", c.noise_std)
+        self.walk_std = vec("bias_walk_std", c.bias_walk_std)
+        self.bias0 = vec("bias", c.bias)
+        self.range = vec("saturation", c.saturation)
+        self.quantum = vec("quantum", c.quantum)
+        require_nonnegative("noise_std", self.noise_std)
+        require_nonnegative("bias_walk_std", self.walk_std)
+        require_positive("saturation", np.where(np.isposinf(self.range), 1.0, self.range))
+        require_nonnegative("quantum", self.quantum)
+        if not np.all(np.isfinite(self.bias0)):
+            raise ConfigError(f"bias must be finite, got {self.bias0.tolist()}")
+        if c.quantization not in QUANTIZATION_MODES:
+            raise ConfigError(f"quantization must be one of {QUANTIZATION_MODES}, "
+                              f"got {c.quantization!r}")
+        require_nonnegative("low_pass_hz", c.low_pass_hz)
+
+        self.m = m
+        self.num_inputs = c.num_inputs
+        self.period = 1.0 / c.rate_hz
+        self.noisy = bool(np.any(self.noise_std > 0))
+        self.walk = bool(np.any(self.walk_std > 0))
+        self.clip = bool(np.any(np.isfinite(self.range)))
+        self.quantize = bool(np.any(self.quantum > 0))
+        self.floor = c.quantization == "floor"
+        # A bias state to add: a non-zero initial bias or a random walk.
+        self.biased = bool(np.any(self.bias0 != 0) or self.walk)
+        if c.low_pass_hz > 0.0:
+            A, B, C, D = butterworth_state_space(c.low_pass_order, c.low_pass_hz, c.rate_hz)
+            self.order = A.shape[0]
+            I_m = np.eye(m)
+            # One matrix for all axes: [x_f(n+1); z_n] = F [x_f(n); raw_n], with the filter
+            # state stored row-major as (order, m), hence kron(., I_m).
+            self.F = np.block([[np.kron(A, I_m), np.kron(B[:, None], I_m)],
+                               [np.kron(C[None, :], I_m), D * I_m]])
+            # Steady state for a constant input u: x_ss = (I - A)^-1 B u.
+            self.x_ss = np.linalg.solve(np.eye(self.order) - A, B)
+        else:
+            self.order = 0
+        width = (m if self.noisy else 0) + (m if self.walk else 0)
+        self.stream = (GaussianStream(seed=c.seed, stream=stream_id(c.stream), width=width)
+                       if width else None)

@@ -38,8 +38,7 @@ def _load(name: str):
 
 
 def machine() -> dict:
-    import numpy
-    import pydrake
+    from importlib.metadata import PackageNotFoundError, version
 
     cpu = platform.processor() or platform.machine()
     try:
@@ -49,12 +48,11 @@ def machine() -> dict:
                 break
     except OSError:
         pass
-    versions = {"python": platform.python_version(), "numpy": numpy.__version__,
-                "drake": getattr(pydrake, "__version__", "unknown")}
-    for lib in ("numba", "scipy", "pykalman", "filterpy"):
+    versions = {"python": platform.python_version()}
+    for lib in ("drake", "numpy", "numba", "scipy", "pykalman", "filterpy"):
         try:
-            versions[lib] = __import__(lib).__version__
-        except Exception:  # noqa: BLE001 - a missing optional library is reported, not fatal
+            versions[lib] = version(lib)
+        except PackageNotFoundError:  # an optional library that is not installed
             versions[lib] = None
     return {"cpu": cpu, "cores": os.cpu_count(), "platform": platform.platform(),
             "versions": versions}

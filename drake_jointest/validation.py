@@ -27,7 +27,7 @@ def require_positive(field: str, value: float | Sequence[float]) -> None:
     for i, v in enumerate(values):
         if not (math.isfinite(v) and v > 0.0):
             where = field if values.size == 1 else f"{field}[{i}]"
-            raise ConfigError(f"{where} must be positive and finite, got {v!r}")
+            raise ConfigError(f"{where} must be positive and finite, got {float(v)!r}")
 
 
 def require_nonnegative(field: str, value: float | Sequence[float]) -> None:
@@ -36,7 +36,7 @@ def require_nonnegative(field: str, value: float | Sequence[float]) -> None:
     for i, v in enumerate(values):
         if not (math.isfinite(v) and v >= 0.0):
             where = field if values.size == 1 else f"{field}[{i}]"
-            raise ConfigError(f"{where} must be non-negative and finite, got {v!r}")
+            raise ConfigError(f"{where} must be non-negative and finite, got {float(v)!r}")
 
 
 def require_finite(field: str, value: float | Sequence[float]) -> None:
@@ -46,7 +46,7 @@ def require_finite(field: str, value: float | Sequence[float]) -> None:
     if bad.size:
         i = int(bad[0])
         where = field if values.size == 1 else f"{field}[{i}]"
-        raise ConfigError(f"{where} must be finite, got {values[i]!r}")
+        raise ConfigError(f"{where} must be finite, got {float(values[i])!r}")
 
 
 def require_length(field: str, value: Sequence, n: int) -> None:

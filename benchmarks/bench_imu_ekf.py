@@ -30,9 +30,9 @@ def _inputs(chain: SerialChain, offsets: np.ndarray, steps: int):
 def _system_us_per_step(chain, offsets, config, seconds: float) -> float:
     gyro, accel = _inputs(chain, offsets, 1)
     builder = DiagramBuilder()
-    ekf = AddCascadeImuEkf(builder, chain=chain, sensor_offsets=offsets, config=config,
-                           link_gyro=builder.AddSystem(ConstantVectorSource(gyro[0])).get_output_port(),
-                           link_accel=builder.AddSystem(ConstantVectorSource(accel[0])).get_output_port())
+    AddCascadeImuEkf(builder, chain=chain, sensor_offsets=offsets, config=config,
+                     link_gyro=builder.AddSystem(ConstantVectorSource(gyro[0])).get_output_port(),
+                     link_accel=builder.AddSystem(ConstantVectorSource(accel[0])).get_output_port())
     sim = Simulator(builder.Build())
     sim.AdvanceTo(10.0 / config.rate_hz)   # warm up (numba dispatch, allocations)
     steps = int(round(seconds * config.rate_hz))

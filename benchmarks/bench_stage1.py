@@ -18,15 +18,8 @@ from pydrake.systems.primitives import ConstantVectorSource, ZeroOrderHold
 from drake_jointest.estimators.idk import (AddInverseDifferentialKinematics,
                                            ConnectRoughEstimates, IdkConfig)
 from drake_jointest.estimators.rough import AddMotorSideRoughEstimator, RoughEstimatorConfig
-from drake_jointest.plant.drives import DriveParameters
 
 DT = 1e-3
-DRIVES = DriveParameters(gear_ratio=[120.0, 120.0, 100.0, 80.0, 80.0, 50.0],
-                         motor_inertia=[1e-3] * 6, motor_damping=[2e-3] * 6,
-                         motor_coulomb=[0.05] * 6,
-                         joint_stiffness=[2e5, 2e5, 1e5, 3e4, 2e4, 1e4],
-                         joint_damping=[400.0, 400.0, 200.0, 30.0, 20.0, 8.0],
-                         load_damping=[0.0] * 6, load_coulomb=[0.0] * 6)
 
 
 def _diagram(stages: str):
@@ -36,8 +29,8 @@ def _diagram(stages: str):
         ("q", np.linspace(0.1, 0.6, 6)), ("v", np.linspace(0.1, 0.3, 6)),
         ("ee_accel", np.array([0.3, -0.2, 9.81])))}
     rough = idk = None
-    if "rough" in stages:
-        rough = AddMotorSideRoughEstimator(builder, config=RoughEstimatorConfig(drives=DRIVES),
+    if "rough" in stages:  # nominal drives: the FANUC's shipped drives.yaml
+        rough = AddMotorSideRoughEstimator(builder, config=RoughEstimatorConfig(),
                                            time_step=DT)
         for port in ("motor_position", "motor_torque"):
             builder.Connect(sources[port].get_output_port(), rough.GetInputPort(port))

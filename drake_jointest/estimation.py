@@ -199,7 +199,7 @@ def estimate_methods(log: Log, config: EstimatorConfig | None = None, *,
         b = motor_baseline(t=log.t, motor_position=hold_nonfinite(log.channel("motor_position")),
                            gear_ratio=_gear_ratio(config))
         estimates.add("Motor", q=b.q, v=b.v, a=b.a)
-    for suffix, cfg in (("", config), ("-Unc", None)):
+    for suffix in ("", "-Unc"):
         wanted = [m for m in ("InvKine", "KKF-Online", "KKF-Offline") if m + suffix in methods]
         if not wanted:
             continue

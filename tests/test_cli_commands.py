@@ -41,13 +41,17 @@ def test_demo_writes_the_report_figures_and_animation(tmp_path):
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_demo_refuses_a_non_empty_folder_before_simulating(tmp_path, capsys):
+def test_demo_refuses_a_non_empty_folder_before_simulating(tmp_path, capsys, monkeypatch):
+    import drake_jointest.simulation
+
+    def no_simulation(*args, **kwargs):
+        raise AssertionError("the demo simulated before checking its output folder")
+
+    monkeypatch.setattr(drake_jointest.simulation, "simulate", no_simulation)
     out = tmp_path / "taken"
     out.mkdir()
     (out / "keep.txt").write_text("user data")
-    start = time.perf_counter()
     assert main(["demo", "--out", str(out), "--quiet"]) == 2
-    assert time.perf_counter() - start < 20.0  # refused up front, not after a simulation
     assert "not empty" in capsys.readouterr().err
     assert [p.name for p in out.iterdir()] == ["keep.txt"]
 

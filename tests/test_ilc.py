@@ -157,7 +157,6 @@ def test_reference_offset_shifts_the_motor_reference(rigid, drives):
     trajectory = MakeSquarePathTrajectory(
         SquarePathConfig(static_time=0.02, corner_dwell=0.02, final_hold=0.02), robot=rigid,
         time_step=H)
-    T = trajectory.q.shape[0]
     t = trajectory.t
     dq = np.outer(1e-3 * t**2, np.arange(1, 7))       # Δq̇ = 2e-3 t j, Δq̈ = 2e-3 j
     plain = MotorSideController(robot=rigid, drives=drives, config=ControllerConfig(),

@@ -34,6 +34,13 @@ COMMANDS: dict[str, tuple[str, str]] = {
             "iterative learning control on the square path with the load-side estimates"),
     "feedback": ("drake_jointest.commands.feedback",
                  "online feedback (active damping) with KKF-Online in the loop"),
+    "calibrate": ("drake_jointest.commands.calibrate",
+                  "calibrate the accelerometer mount, delay and joint stiffness from a log"),
+    "sweep": ("drake_jointest.commands.sweep",
+              "Monte-Carlo study over randomized robots on Dask (local or a cluster)"),
+    "import": ("drake_jointest.commands.import_log",
+               "import a controller's CSV export or a ROS bag as a sensor log"),
+    "export": ("drake_jointest.commands.export", "write an estimates file as CSV"),
     "bench": ("drake_jointest.commands.bench", "measure speed figures and write them as JSON"),
 }
 

@@ -3,19 +3,31 @@
 Each command lives in ``drake_jointest/commands/<name>.py`` and defines
 ``add_arguments(parser)`` and ``run(args) -> int``. Only the chosen command's module is
 imported (``--help`` lists the commands from :data:`COMMANDS`), so a command module imports
-what it needs at its top without slowing the others down. Refused input (bad config, bad data,
-an existing output) exits with status 2 and a one-line reason on stderr; an interrupt with 130.
+what it needs at its top without slowing the others down.
+
+One path for every failure (:func:`main`): refused input (bad config, bad data, an existing
+output, a bad option, a run too large for the resource limits, a full disk) exits with status 2
+and one line on stderr naming the file, the field, channel or line, and the value; an interrupt
+(Ctrl-C) with 130 and one line, nothing half-written left behind (SIGTERM alike, with 143); what
+an interrupted command keeps on purpose (``sweep``: its finished tasks) it says in its module's
+``ON_INTERRUPT`` (see :data:`NOTHING_KEPT`), which the line quotes; an unexpected exception with
+status 1 and one line that says how to see the traceback (``--traceback`` anywhere on the
+command line, or ``DRAKE_JOINTEST_TRACEBACK=1``).
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
+import os
 import sys
+import traceback
 from typing import Sequence
 
 from drake_jointest import __version__
 from drake_jointest.fileio import OutputExistsError
+from drake_jointest.interrupts import Terminated, terminate_as_interrupt
 from drake_jointest.validation import ConfigError, DataError
 
 #: command name -> (module, one-line help)
@@ -49,6 +61,42 @@ REFUSALS = (ConfigError, DataError, OutputExistsError, FileNotFoundError, Permis
             NotADirectoryError, IsADirectoryError)
 
 
+#: Options that show the traceback of an unexpected exception (accepted anywhere in argv).
+TRACEBACK_OPTIONS = ("--traceback", "--debug")
+#: The environment variable that does the same as ``--traceback``.
+TRACEBACK_ENV = "DRAKE_JOINTEST_TRACEBACK"
+_HINT = f"run with --traceback (or {TRACEBACK_ENV}=1) for details"
+
+#: What a run stopped part way (an interrupt, a full disk) leaves, unless the command's module
+#: defines ``ON_INTERRUPT``: the text to say instead, formatted with the parsed arguments
+#: (``"the finished tasks under {out}/tasks are kept"``).
+NOTHING_KEPT = "no partial output was kept"
+
+
+class _OneLineParser(argparse.ArgumentParser):
+    """An ArgumentParser whose refusal is one line (argparse prints the usage block first;
+    ``--help`` shows it when wanted)."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: {one_line(message)} (see {self.prog} --help)\n")
+
+
+def one_line(text: str) -> str:
+    """``text`` with every run of whitespace (newlines included) as one space."""
+    return " ".join(str(text).split())
+
+
+def describe_os_error(e: OSError, *, kept: str = NOTHING_KEPT) -> str:
+    """One line for an OSError: what failed, on which file; for a full disk or quota, what
+    was left (``kept``; every writer goes through :func:`fileio.atomic_output`)."""
+    what = e.strerror or one_line(str(e)) or type(e).__name__
+    files = " -> ".join(str(f) for f in (e.filename, e.filename2) if f is not None)
+    text = f"{what}: {files}" if files else what
+    if e.errno in (errno.ENOSPC, errno.EDQUOT):
+        text += f" (the disk is full; {kept}: free space and run again)"
+    return text
+
+
 def chosen_command(argv: Sequence[str]) -> str | None:
     """The command that ``argv`` names: its first argument that is not an option (the
     top-level options take no value), or None (then the parser reports what is wrong)."""
@@ -59,10 +107,13 @@ def chosen_command(argv: Sequence[str]) -> str | None:
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The parser of every command name; only ``command`` gets its arguments (its module is
     imported here)."""
-    parser = argparse.ArgumentParser(
+    parser = _OneLineParser(
         prog="drake-jointest",
         description="Load-side joint state estimation for elastic-joint robots (Drake).")
     parser.add_argument("--version", action="version", version=f"drake-jointest {__version__}")
+    parser.add_argument(*TRACEBACK_OPTIONS, action="store_true", dest="traceback",
+                        help=f"show the traceback of an unexpected error (anywhere on the "
+                             f"command line; or set {TRACEBACK_ENV}=1)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name, (module_name, help_text) in COMMANDS.items():
@@ -77,26 +128,64 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
             p.set_defaults(_missing=name)
             continue
         module.add_arguments(p)
-        p.set_defaults(_run=module.run)
+        p.set_defaults(_run=module.run, _on_interrupt=getattr(module, "ON_INTERRUPT", None))
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Runs the command ``argv`` names; returns the exit status (0, 1, 2, 130 or 143)."""
     argv = sys.argv[1:] if argv is None else list(argv)
-    args = build_parser(chosen_command(argv)).parse_args(argv)
-    if getattr(args, "_missing", None):
-        print(f"drake-jointest: command {args._missing!r} is not available in this version",
-              file=sys.stderr)
-        return 2
+    show_traceback = (any(a in TRACEBACK_OPTIONS for a in argv)
+                      or os.environ.get(TRACEBACK_ENV, "") not in ("", "0"))
+    argv = [a for a in argv if a not in TRACEBACK_OPTIONS]
+    command = chosen_command(argv)
+    label = f"drake-jointest {command}" if command else "drake-jointest"
+    args = None
     try:
-        return int(args._run(args) or 0)
+        with terminate_as_interrupt():
+            # Inside the try: importing a command (pydrake) takes a second and may be
+            # interrupted.
+            args = build_parser(command).parse_args(argv)
+            if getattr(args, "_missing", None):
+                print(f"drake-jointest: command {args._missing!r} is not available in this "
+                      f"version", file=sys.stderr)
+                return 2
+            return int(args._run(args) or 0)
+    except KeyboardInterrupt as e:
+        what = "terminated (SIGTERM)" if isinstance(e, Terminated) else "interrupted"
+        print(f"{label}: {what}; {kept_output(args)}", file=sys.stderr)
+        return e.exit_status if isinstance(e, Terminated) else 130
     except REFUSALS as e:
-        print(f"drake-jointest {args.command}: {e}", file=sys.stderr)
+        _maybe_traceback(show_traceback)
+        print(f"{label}: {one_line(e)}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"drake-jointest {args.command}: interrupted; no partial output was kept",
-              file=sys.stderr)
-        return 130
+    except OSError as e:
+        _maybe_traceback(show_traceback)
+        print(f"{label}: {describe_os_error(e, kept=kept_output(args))}", file=sys.stderr)
+        return 2
+    except Exception as e:
+        _maybe_traceback(show_traceback)
+        message = one_line(e)
+        print(f"{label}: internal error ({type(e).__name__}{': ' + message if message else ''}"
+              f"); {_HINT}", file=sys.stderr)
+        return 1
+
+
+def kept_output(args: argparse.Namespace | None) -> str:
+    """What a run stopped part way leaves: the command module's ``ON_INTERRUPT`` formatted
+    with ``args``, else :data:`NOTHING_KEPT` (also before the arguments are parsed)."""
+    template = getattr(args, "_on_interrupt", None)
+    if not template:
+        return NOTHING_KEPT
+    try:
+        return one_line(template.format_map(vars(args)))
+    except (KeyError, IndexError, ValueError, AttributeError):
+        return one_line(template)
+
+
+def _maybe_traceback(show: bool) -> None:
+    if show:
+        traceback.print_exc(file=sys.stderr)
 
 
 if __name__ == "__main__":

@@ -2,6 +2,11 @@
 
 Every writer in the project goes through :func:`atomic_output`, so an interrupted run (SIGINT,
 an exception, a full disk) leaves either the old file or no file, never a half-written one.
+
+One rule for missing folders, for output files and output folders alike: the folders above an
+output that do not exist yet are created when the output is written, and removed again if the
+write does not finish; the closest existing one must be a writable folder (checked before any
+work, by :func:`check_output_file` and :func:`check_output_dir`).
 """
 
 from __future__ import annotations
@@ -38,26 +43,68 @@ def _create_beside(target: Path, *, suffix: str, folder: bool) -> Path:
     raise FileExistsError(f"no free temporary name beside {target}")
 
 
+def _nearest_existing(path: Path) -> Path:
+    """The closest ancestor of ``path`` that exists (``.`` for a bare name)."""
+    parent = path.parent if str(path.parent) else Path(".")
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    return parent
+
+
+def _check_parent(path: Path) -> None:
+    """The closest existing folder above ``path`` must be a writable folder (the missing
+    ones below it are created when the output is written)."""
+    parent = _nearest_existing(path)
+    if not parent.is_dir():
+        raise NotADirectoryError(f"{parent} is a file, so no folder can be made in it (for "
+                                 f"output {path})")
+    if not os.access(parent, os.W_OK):
+        raise PermissionError(f"folder {parent} is not writable (for output {path})")
+
+
+def _make_folders(folder: Path) -> list[Path]:
+    """Creates ``folder`` and its missing ancestors; returns those it created, innermost
+    first (for :func:`_remove_folders`)."""
+    missing = []
+    while not folder.exists() and folder != folder.parent:
+        missing.append(folder)
+        folder = folder.parent
+    for created in reversed(missing):
+        os.mkdir(created, 0o777)
+    return missing
+
+
+def _remove_folders(created: list[Path]) -> None:
+    """Removes the folders :func:`_make_folders` created, innermost first, while empty."""
+    for folder in created:
+        try:
+            folder.rmdir()
+        except OSError:
+            return
+
+
 def check_output_file(path: str | os.PathLike, *, force: bool) -> Path:
-    """Checks that ``path`` may be written: it does not exist (or ``force``) and its folder
-    exists and is writable. Call it before any long computation, so a run fails early."""
+    """Checks that ``path`` may be written: it does not exist (or ``force``) and the closest
+    existing folder above it is writable. Call it before any long computation, so a run
+    fails early."""
     path = Path(path)
     if path.exists() and not force:
         raise OutputExistsError(f"{path} exists; pass --force to overwrite it")
     if path.exists() and path.is_dir():
         raise OutputExistsError(f"{path} is a folder, expected a file path")
-    parent = path.parent if str(path.parent) else Path(".")
-    if not parent.is_dir():
-        raise FileNotFoundError(f"folder {parent} does not exist (for output {path})")
-    if not os.access(parent, os.W_OK):
-        raise PermissionError(f"folder {parent} is not writable (for output {path})")
+    _check_parent(path)
     return path
 
 
 def check_output_dir(path: str | os.PathLike, *, force: bool) -> Path:
-    """Checks that the output folder ``path`` may be used: absent (it is created), empty, or
-    ``force``. Its parent must be writable. Returns the path; creates the folder."""
-    path = Path(path)
+    """Checks that the output folder ``path`` may be used: absent (it is created, with its
+    missing parents), empty, or ``force``. Returns the path; creates the folder."""
+    _create_output_dir(Path(path), force=force)
+    return Path(path)
+
+
+def _create_output_dir(path: Path, *, force: bool) -> list[Path]:
+    """:func:`check_output_dir`; returns the folders it created, innermost first."""
     if path.exists():
         if not path.is_dir():
             raise OutputExistsError(f"{path} exists and is not a folder")
@@ -65,12 +112,9 @@ def check_output_dir(path: str | os.PathLike, *, force: bool) -> Path:
             raise OutputExistsError(f"{path} exists and is not empty; pass --force to reuse it")
         if not os.access(path, os.W_OK):
             raise PermissionError(f"folder {path} is not writable")
-    else:
-        parent = path.parent if str(path.parent) else Path(".")
-        if parent.exists() and not os.access(parent, os.W_OK):
-            raise PermissionError(f"folder {parent} is not writable (for output {path})")
-        path.mkdir(parents=True)
-    return path
+        return []
+    _check_parent(path)
+    return _make_folders(path)
 
 
 @contextlib.contextmanager
@@ -84,12 +128,22 @@ def atomic_output(path: str | os.PathLike, *, force: bool = False,
     file (0644 under umask 022), also when it replaces an existing one.
     """
     path = check_output_file(path, force=force)
-    tmp_path = _create_beside(path, suffix=f".tmp{suffix}", folder=False)
+    created = _make_folders(path.parent if str(path.parent) else Path("."))
+    try:
+        tmp_path = _create_beside(path, suffix=f".tmp{suffix}", folder=False)
+    except BaseException:
+        _remove_folders(created)
+        raise
     try:
         yield tmp_path
         if path.exists() and not force:
             raise OutputExistsError(f"{path} appeared while writing; not overwritten")
         os.replace(tmp_path, path)
+    except BaseException:
+        if tmp_path.exists():
+            tmp_path.unlink()
+        _remove_folders(created)
+        raise
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
@@ -114,14 +168,18 @@ def staged_output_dir(path: str | os.PathLike, *, force: bool = False) -> Iterat
     """Yields a hidden staging folder beside ``path``; on success its files move into
     ``path`` (each by an atomic rename), on any exception or interrupt the staging folder is
     removed — and so is ``path`` if this call created it — so a run that does not finish
-    leaves nothing behind. ``path`` is checked (and created) first, as by
-    :func:`check_output_dir`; an existing file in ``path`` is replaced only with ``force``.
+    leaves nothing behind (nor the folders above ``path`` this call created). ``path`` is
+    checked (and created) first, as by :func:`check_output_dir`; an existing file in
+    ``path`` is replaced only with ``force``.
     Folders and files get the modes the umask gives (0755 and 0644 under umask 022).
     """
     path = Path(path)
-    created = not path.exists()
-    check_output_dir(path, force=force)
-    stage = _create_beside(path, suffix=".partial", folder=True)
+    created = _create_output_dir(path, force=force)
+    try:
+        stage = _create_beside(path, suffix=".partial", folder=True)
+    except BaseException:
+        _remove_folders(created)
+        raise
     try:
         yield stage
         for item in sorted(stage.iterdir()):
@@ -132,8 +190,8 @@ def staged_output_dir(path: str | os.PathLike, *, force: bool = False) -> Iterat
                 raise OutputExistsError(f"{target} is a folder; not replaced by a file")
             os.replace(item, target)
     except BaseException:
-        if created and path.is_dir() and not any(path.iterdir()):
-            path.rmdir()
+        shutil.rmtree(stage, ignore_errors=True)
+        _remove_folders(created)
         raise
     finally:
         shutil.rmtree(stage, ignore_errors=True)

@@ -4,8 +4,10 @@
 
 Runs :func:`drake_jointest.experiments.feedback.design_damping_gains` on the designer's model
 (``ideal``: the nominal model, what the data sheet gives) and prints the per-group limits,
-the common scale limit and the designed gains (the default in ActiveDampingConfig is this
-result rounded down to 0.01). About 75 runs of the whole path, 2-3 minutes on one core.
+the common scale limit and the designed gains. Record the result in DESIGN_DIRECTION and
+DESIGN_SCALE_LIMIT of drake_jointest.control.feedback: ActiveDampingConfig's default gains are
+computed from them (rounded down to 0.01). About 75 runs of the whole path, 2-3 minutes on
+one core.
 """
 
 import argparse

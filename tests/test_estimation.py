@@ -58,14 +58,23 @@ def test_invkine_removes_the_gravity_offset_of_motor(square_path_log, square_pat
         assert invkine[j] < 0.5 * motor[j], j
 
 
-def test_kkf_offline_beats_invkine_and_motor_in_joint_space(square_path_report):
+def test_kkf_offline_beats_invkine_and_motor_in_joint_space(square_path_log, square_path_estimates,
+                                                          square_path_report):
     """Issue 4 / Fig. 5-6: KKF-Offline's position, velocity and acceleration errors are below
-    InvKine's and Motor's on the joints whose deflection matters."""
+    the paper's InvKine's (the stage outputs with §V-B's prefilter on every raw signal, the run
+    of KKF-Online-Paper) and Motor's on the joints whose deflection matters. (The default
+    InvKine no longer lags N⁻¹q_m; on this twin of the estimator its J3 error is below
+    KKF-Offline's: docs/online_filter.md.)"""
     joint = square_path_report["joint_rms"]
+    paper = square_path_estimates.online["-Paper"].outputs
+    invkine = {key: joint_rms(paper[est], square_path_log.channel(truth))
+               for key, est, truth in (("pos_rad", "q_rough", "q_load"),
+                                       ("vel_rad_s", "v_rough", "v_load"),
+                                       ("acc_rad_s2", "a_estimate", "a_load"))}
     for key in ("pos_rad", "vel_rad_s", "acc_rad_s2"):
         for j in LOADED_JOINTS:
             off = joint["KKF-Offline"][key][j]
-            assert off < joint["InvKine"][key][j], (key, j)
+            assert off < invkine[key][j], (key, j)
             assert off < joint["Motor"][key][j], (key, j)
 
 
@@ -132,14 +141,43 @@ def test_every_joint_kkf_offline_beats_motor_on_the_realistic_robot(realistic_re
         assert (offline < motor).all(), (what, offline, motor)
 
 
-@pytest.mark.xfail(strict=True, reason="finding: KKF-Online lags the motor side through the "
-                   "100 Hz causal prefilter of §V-B and loses to Motor on the wrist (J5, J6 "
-                   "position; J4-J6 velocity): the online-estimator issue")
-def test_every_joint_kkf_online_no_worse_than_motor_on_the_realistic_robot(realistic_report):
-    joint = realistic_report[2]["joint_rms"]
-    for what in ("pos_rad", "vel_rad_s"):
-        online, motor = np.array(joint["KKF-Online"][what]), np.array(joint["Motor"][what])
-        assert (online <= motor).all(), (what, online, motor)
+#: Issue #15's targets for KKF-Online against Motor, whole run, every joint.
+POSITION_MARGIN_RAD, VELOCITY_MARGIN_RAD_S = 5e-6, 1e-3
+
+
+def _online_minus_motor(report, what, method="KKF-Online"):
+    joint = report["joint_rms"]
+    online, motor = np.array(joint[method][what]), np.array(joint["Motor"][what])
+    assert online.shape == (6,)
+    return online - motor
+
+
+def test_every_joint_kkf_online_no_worse_than_motor_on_the_ideal_robot(square_path_report):
+    """The online prefilter delays only the deflection estimate (online_prefilter.mode
+    deflection): whole-run position within +5 µrad and velocity within +1 mrad/s of Motor's on
+    every joint, where the paper's literal prefilter trails the motor side by ~2.2 ms."""
+    d_pos = _online_minus_motor(square_path_report, "pos_rad")
+    d_vel = _online_minus_motor(square_path_report, "vel_rad_s")
+    assert (d_pos <= POSITION_MARGIN_RAD).all(), d_pos
+    assert (d_vel <= VELOCITY_MARGIN_RAD_S).all(), d_vel
+    # The lag the default removes: KKF-Online-Paper is far outside the margin on the wrist.
+    paper = _online_minus_motor(square_path_report, "pos_rad", "KKF-Online-Paper")
+    assert (paper[4:] > 20 * POSITION_MARGIN_RAD).all(), paper
+
+
+def test_every_joint_kkf_online_position_within_motor_on_the_realistic_robot(realistic_report):
+    d_pos = _online_minus_motor(realistic_report[2], "pos_rad")
+    assert (d_pos <= POSITION_MARGIN_RAD).all(), d_pos
+
+
+@pytest.mark.xfail(strict=True, reason="finding (docs/online_filter.md): on the realistic "
+                   "robot the torque noise (1-2 % of rated) differentiated in eq. (3) and "
+                   "passed through the IDK's null space makes KKF-Online's wrist velocity "
+                   "1.6-5x Motor's (J4-J6); no prefilter placement or R/Q rule measured met "
+                   "+1 mrad/s on every joint")
+def test_every_joint_kkf_online_velocity_within_motor_on_the_realistic_robot(realistic_report):
+    d_vel = _online_minus_motor(realistic_report[2], "vel_rad_s")
+    assert (d_vel <= VELOCITY_MARGIN_RAD_S).all(), d_vel
 
 
 def test_the_realistic_motor_row_is_the_papers_within_a_factor_of_two(realistic_report):

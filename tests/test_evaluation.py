@@ -153,7 +153,7 @@ def test_method_estimates_container():
     with pytest.raises(DataError, match=r"no estimates for method 'KKF-Online'.*InvKine"):
         estimates["KKF-Online"]
     # Every name is a method something produces: no "Motor-Unc".
-    assert "KKF-Online-Unc" in METHODS and "Motor-Unc" not in METHODS and len(METHODS) == 7
+    assert "KKF-Online-Unc" in METHODS and "Motor-Unc" not in METHODS and len(METHODS) == 8
 
 
 def test_tcp_truth_from_log_takes_translation_columns():
@@ -169,3 +169,52 @@ def test_tcp_truth_from_log_takes_translation_columns():
     assert tcp_truth_from_log(log).a is None
     with pytest.raises(DataError, match="no channel 'tcp_pose'"):
         tcp_truth_from_log(Log(t=log.t, channels={}))
+
+
+# --------------------------------------------------------------------------------------------
+# Reports titled by what ran; the paper's columns only for the paper's scenario; footnotes from
+# the configuration used.
+
+def _report(methods, **extra):
+    row = {"pos_mm": 1.0, "vel_mm_s": 2.0, "acc_mm_s2": 3.0}
+    return {"tcp_rms": {m: dict(row) for m in methods},
+            "joint_rms": {m: {"pos_rad": [1e-3, 2e-3]} for m in methods},
+            "stop_window_s": [1.0, 2.0], **extra}
+
+
+def test_report_footnote_and_columns_follow_what_ran():
+    from drake_jointest.experiments.report import report_markdown
+
+    paper = report_markdown(_report(["Motor", "KKF-Online", "KKF-Online-Unc"],
+                                    scenario="realistic", paper_scenario=True,
+                                    model="fanuc_m16ib20",
+                                    uncertainty_scales={"stiffness": 2.0, "damping": 1.0}),
+                            figures=[])
+    assert paper.splitlines()[0] == ("# drake_jointest: scenario `realistic` on the simulated "
+                                     "fanuc_m16ib20 — Chen & Tomizuka (2014) §V")
+    assert "paper: Pos." in paper and "0.737" in paper
+    assert "2× the nominal joint stiffness and 1× the nominal joint damping" in paper
+    other = report_markdown(_report(["Motor", "KKF-Online"], title="cell_b.npz",
+                                    paper_scenario=False), figures=[])
+    assert other.splitlines()[0] == "# drake_jointest evaluation: cell_b.npz"
+    assert "paper" not in other.split("## Load-side")[0].lower().replace("(2014)", "")
+    assert "-Unc" not in other and "0.737" not in other
+
+
+def test_paper_scenario_is_recognised_from_the_log():
+    import dataclasses as dc
+
+    from drake_jointest.config import dump_config
+    from drake_jointest.experiments.report import is_paper_scenario
+    from drake_jointest.station.scenario import load_scenario
+
+    scenario = load_scenario("realistic")
+    t = np.arange(3) * 1e-3
+
+    def log_of(s):
+        return Log(t=t, channels={}, meta={"model": s.robot.model, "config": dump_config(s)})
+
+    assert is_paper_scenario(log_of(scenario))
+    bigger = dc.replace(scenario, trajectory=dc.replace(scenario.trajectory, side=0.2))
+    assert not is_paper_scenario(log_of(bigger))
+    assert not is_paper_scenario(Log(t=t, channels={}, meta={"model": "fanuc_m16ib20"}))

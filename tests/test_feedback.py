@@ -2,24 +2,29 @@
 analytic decay, the controller hook as a no-op at zero gain, the gain design's search and
 stability check, and short closed loops: on the nominal robot (``ideal``, the designer's
 model) stable, nominal and -Unc, with less residual vibration than the PD alone and less
-the more gain; the default gain at half the nominal stability limit; on the ``realistic``
-robot stable and no worse than the PD alone (the reduction itself mostly goes: -2 % against
--14 % on ideal, see drake_jointest.control.feedback)."""
+the more gain; the default gain at half the measured nominal stability limit; a loop that
+diverges to NaN reported unstable, not raised; on the ``realistic`` robot stable and no worse
+than the PD alone (the reduction itself mostly goes: -5 % against -17 % on ideal, see
+drake_jointest.control.feedback)."""
 
 import dataclasses as dc
+import json
 
 import numpy as np
 import pytest
 from pydrake.systems.framework import DiagramBuilder
 
-from drake_jointest.control.feedback import ActiveDampingConfig, AddActiveDamping
+from drake_jointest.control.feedback import (DESIGN_DIRECTION, DESIGN_SCALE_LIMIT,
+                                             DESIGN_SCALE_STEP, ActiveDampingConfig,
+                                             AddActiveDamping, designed_gain)
 from drake_jointest.control.trajectory import MakeSquarePathTrajectory, SquarePathConfig
 from drake_jointest.estimators.load_side import EstimatorConfig
-from drake_jointest.experiments.feedback import (FeedbackConfig, check_closed_loop,
-                                                 design_damping_gains, largest_stable,
-                                                 peak_velocity_error,
+from drake_jointest.experiments.feedback import (CONTROLLERS, FeedbackConfig, LoopDiverged,
+                                                 check_closed_loop, design_damping_gains,
+                                                 largest_stable, peak_velocity_error,
                                                  run_feedback, simulate_with_active_damping,
                                                  vibration_metrics)
+from drake_jointest.experiments.report import to_json
 from drake_jointest.plant.rigid import MakeRigidRobot
 from drake_jointest.station.estimation_diagram import configure_for_scenario
 from drake_jointest.station.scenario import (SCENARIOS_DIR, Scenario, load_scenario,
@@ -109,6 +114,8 @@ def assert_stable(result, *, config: FeedbackConfig) -> None:
     """The closed-loop stability of check_closed_loop on run_feedback's logs: no joint's peak
     velocity error above twice the PD's, and settled into the band before the final window."""
     reference = peak_velocity_error(result.logs["motor_pd"])
+    assert set(result.logs) == set(CONTROLLERS)
+    assert not any(result.unstable.values()), result.unstable   # the study's own verdict
     for name, log in result.logs.items():
         assert np.all(peak_velocity_error(log) <= 2.0 * reference), name
         m = result.metrics[name]
@@ -159,19 +166,27 @@ def ideal_design_setup():
 
 
 def test_the_default_gain_sits_at_half_the_nominal_stability_limit(ideal_design_setup):
-    """The design rule's gain margin of 2 along the default's own direction, on the model it
-    was designed on: twice the default is still stable, 2.25 times is not."""
-    g = np.asarray(ActiveDampingConfig().gain)
-    at_limit = check_closed_loop(gain=2.0 * g, **ideal_design_setup)
-    beyond = check_closed_loop(gain=2.25 * g, **ideal_design_setup)
+    """The design rule against the loop as it is now (the default estimator in it), on the
+    model it was designed on: the recorded common-scale limit k_max d is stable and the next
+    grid point is not, so the recorded limit is the measured one; the default is half of it,
+    rounded down to 0.01."""
+    d = np.asarray(DESIGN_DIRECTION)
+    at_limit = check_closed_loop(gain=DESIGN_SCALE_LIMIT * d, **ideal_design_setup)
+    beyond = check_closed_loop(gain=(DESIGN_SCALE_LIMIT + DESIGN_SCALE_STEP) * d,
+                               **ideal_design_setup)
     assert at_limit.stable, at_limit.reason
     assert not beyond.stable
+    g = np.asarray(ActiveDampingConfig().gain)
+    assert g.tolist() == designed_gain()
+    half_limit = DESIGN_SCALE_LIMIT * d / 2.0
+    assert np.all(g <= half_limit + 1e-12) and np.all(g > half_limit - 0.01)
 
 
 def test_a_loop_that_diverges_while_moving_is_found_unstable(ideal_design_setup):
-    """J1 alone beyond its limit (0.24): no NaN, the friction catches it at rest, but J4 is
-    driven far past the PD's peak velocity error while J1 moves."""
-    check = check_closed_loop(gain=[0.3, 0, 0, 0, 0, 0], **ideal_design_setup)
+    """J1 alone one grid step beyond its limit (0.24): no NaN, the friction catches it at
+    rest, but J4 is driven far past the PD's peak velocity error while J1 moves."""
+    check = check_closed_loop(gain=[DESIGN_DIRECTION[0] + 0.02, 0, 0, 0, 0, 0],
+                              **ideal_design_setup)
     assert check.metrics is not None                      # the run finished
     assert not check.stable and "peak velocity error" in check.reason
     zero = check_closed_loop(gain=[0.0], **ideal_design_setup)
@@ -207,7 +222,46 @@ def test_largest_stable_is_the_last_grid_point_below_the_threshold(threshold):
     assert sum(not (x < threshold) for x in seen) <= 1
 
 
-def test_an_unstable_gain_is_reported():
+def test_a_loop_that_diverges_to_nan_is_reported_unstable_not_raised():
+    """J2 at 2 (4.5x its limit) diverges to NaN within a few tenths of a second: the study
+    reports it unstable with null metrics in strict JSON; the PD's run is kept."""
     config = FeedbackConfig(damping=ActiveDampingConfig(gain=[0.0, 2.0, 0.0, 0.0, 0.0, 0.0]))
-    with pytest.raises(DataError, match="unstable"):
-        run_feedback(SHORT, config=config, controllers=("estimate_feedback",))
+    result = run_feedback(SHORT, config=config,
+                          controllers=("motor_pd", "estimate_feedback"))
+    assert result.stable("motor_pd") and not result.stable("estimate_feedback")
+    assert "NaN" in result.unstable["estimate_feedback"]
+    assert set(result.metrics) == set(result.logs) == {"motor_pd"}
+    report = json.loads(to_json(result.as_json()))      # strict: no NaN anywhere
+    assert report["stable"] == {"motor_pd": True, "estimate_feedback": False}
+    assert report["residual_vibration_mm"]["estimate_feedback"] is None
+    assert report["residual_vibration_mm"]["motor_pd"] == pytest.approx(
+        result.metrics["motor_pd"].residual_vibration_mm)
+    assert list(report["unstable_reason"]) == ["estimate_feedback"]
+    # The design's check says the same, without a run to measure.
+    rigid = MakeRigidRobot(SHORT.robot.model)
+    check = check_closed_loop(
+        SHORT, gain=config.damping.gain, config=config, rigid=rigid,
+        reference_peak=peak_velocity_error(result.logs["motor_pd"]),
+        estimator=configure_for_scenario(EstimatorConfig(), SHORT),
+        trajectory=MakeSquarePathTrajectory(SHORT.trajectory, robot=rigid, time_step=H))
+    assert not check.stable and "NaN" in check.reason and check.metrics is None
+    assert issubclass(LoopDiverged, DataError)          # the command line's refusal type
+
+
+def test_the_command_writes_a_diverged_loop_as_unstable(tmp_path):
+    """drake-jointest feedback with a gain that diverges to NaN: exit 0, strict JSON with the
+    PD's metrics and null for the diverged loops, the figure of the PD's run."""
+    from drake_jointest.cli import main
+
+    config = tmp_path / "unstable.yaml"
+    config.write_text("damping:\n  gain: [0.0, 2.0, 0.0, 0.0, 0.0, 0.0]\n")
+    out = tmp_path / "out"
+    assert main(["feedback", "--scenario", "ideal", "--config", str(config), "--out",
+                 str(out), "--quiet"]) == 0
+    report = json.loads((out / "feedback.json").read_text())
+    assert report["stable"] == {"motor_pd": True, "estimate_feedback": False,
+                                "estimate_feedback_unc": False}
+    assert report["residual_vibration_mm"]["motor_pd"] > 0
+    assert report["residual_vibration_mm"]["estimate_feedback"] is None
+    assert all("NaN" in why for why in report["unstable_reason"].values())
+    assert (out / "feedback_stop.png").stat().st_size > 0

@@ -227,3 +227,10 @@ def test_sample_grid_with_a_given_period_and_refusals():
         sample_grid(np.arange(10) * 0.5 * H, period=H)
     with pytest.raises(DataError, match="at least 2 samples"):
         sample_grid(np.zeros(1))
+
+
+def test_repeated_time_stamp_is_refused_naming_the_sample():
+    t = np.arange(6) * H
+    t[3] = t[2]
+    with pytest.raises(DataError, match="strictly increasing; sample 3 is not after sample 2"):
+        LogPlayback(log=Log(t=t, channels={"y": np.zeros((6, 1))}), period=H)

@@ -122,6 +122,12 @@ def test_fused_update_equals_the_chain_of_stage_systems(live_run):
     rough = _stage(lambda b: AddMotorSideRoughEstimator(b, config=config.rough, time_step=h),
                    {k: filtered[k] for k in ("motor_position", "motor_torque")}, h,
                    ["q_rough", "v_rough", "sample_valid"])
+    # online_prefilter.mode "deflection" puts the unfiltered encoder angle back (load_side doc).
+    assert f.mode == "deflection"
+    c = (raw["motor_position"] - filtered["motor_position"]) / np.asarray(
+        config.nominal_drives().gear_ratio, float)
+    rough["q_rough"] = rough["q_rough"] + c
+    rough["v_rough"] = rough["v_rough"] + np.diff(c, axis=0, prepend=0.0 * c[:1]) / h
     idk = _stage(lambda b: AddInverseDifferentialKinematics(b, config=config.idk, time_step=h),
                  {"q_rough": rough["q_rough"], "v_rough": rough["v_rough"],
                   "ee_accel": filtered["ee_accel"], "rough_valid": rough["sample_valid"]}, h,
@@ -204,7 +210,9 @@ def test_jittered_time_stamps_replay_on_their_nominal_ticks(live_run):
         diff = np.abs(fitted.outputs[name] - live).max()
         assert diff <= 3.0 * eps * np.abs(live).max(), (name, diff, eps)
         error = np.sqrt(np.mean((live - log.channel(truth)) ** 2))
-        assert diff < 0.01 * error, (name, diff, error)
+        # An order of magnitude below: without the prefilter's lag on N⁻¹q_m (online_prefilter
+        # mode deflection) q_estimate's own error on this twin is ~1e-5 rad.
+        assert diff < 0.1 * error, (name, diff, error)
 
 
 def test_a_skipped_sample_is_held_one_tick_and_later_rows_keep_their_samples(live_run):

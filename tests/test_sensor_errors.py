@@ -621,7 +621,10 @@ def test_draw_statistics_match_the_distribution():
     uniform([x.clock_phase_s for x in a], 0.0, 1.0 / d.accel_sample_rate_hz)
     assert {x.quantum_m_s2 for x in a} == {d.accel_quantum_m_s2}
     assert {x.bandwidth_hz for x in a} == {330.0} and {x.sample_rate_hz for x in a} == {F_D}
-    rated = np.asarray(d.rated_torque_nm)
+    # [] in the distribution: the default model's drives (models/fanuc_m16ib20/drives.yaml).
+    from drake_jointest.plant.drives import load_drive_parameters
+    assert d.rated_torque_nm == []
+    rated = np.asarray(load_drive_parameters("fanuc_m16ib20").rated_torque)
     tq = [x.torque for x in draws]
     uniform(np.array([x.noise_std_nm for x in tq]) / rated, *d.torque_noise_fraction_range)
     gaussian(np.array([x.offset_nm for x in tq]) / rated, d.torque_offset_std_fraction)

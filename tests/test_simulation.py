@@ -220,3 +220,46 @@ def test_collect_log_keeps_the_first_samples_of_the_cell():
     for name, values in reference.channels.items():
         np.testing.assert_array_equal(full.channel(name), values, err_msg=name)
         np.testing.assert_array_equal(first.channel(name), values[:12], err_msg=name)
+
+
+@pytest.mark.parametrize("order", [1, 2])
+@pytest.mark.parametrize("cutoff_hz, rate_hz", [(60.0, 1000.0), (330.0, 819.2), (1.0, 1000.0),
+                                                (45.0, 100.0)])
+def test_butterworth_design_is_scipys_bit_for_bit(order, cutoff_hz, rate_hz):
+    """The numpy design the sensors use (no scipy.signal import in a simulation) against
+    scipy.signal.butter / tf2ss / group_delay themselves."""
+    signal = pytest.importorskip("scipy.signal")
+    from drake_jointest.sensors.device import butterworth_lowpass, butterworth_state_space
+    from drake_jointest.sensors.errors import filter_dc_delay
+
+    b, a = signal.butter(order, cutoff_hz, btype="low", fs=rate_hz)
+    ours = butterworth_lowpass(order, cutoff_hz, rate_hz)
+    np.testing.assert_array_equal(ours[0], b)
+    np.testing.assert_array_equal(ours[1], a)
+    A, B, C, D = signal.tf2ss(b, a)
+    A2, B2, C2, D2 = butterworth_state_space(order, cutoff_hz, rate_hz)
+    np.testing.assert_array_equal(A2, A)
+    np.testing.assert_array_equal(B2, B.ravel())
+    np.testing.assert_array_equal(C2, C.ravel())
+    assert D2 == D.item()
+    _, gd = signal.group_delay((b, a), w=[1e-9 * rate_hz], fs=rate_hz)
+    assert filter_dc_delay(bandwidth_hz=cutoff_hz, order=order, rate_hz=rate_hz) == \
+        float(gd[0]) / rate_hz
+
+
+def test_a_simulation_does_not_import_scipy_signal():
+    """scipy.signal costs about 1 s of a fresh process (it imports scipy.stats and more);
+    building the realistic cell and its log's truth record must not need it."""
+    import subprocess
+    import sys
+
+    code = ("import sys\n"
+            "from drake_jointest.station.scenario import default_scenario\n"
+            "from drake_jointest.station.sim_cell import MakeSimulationDiagram\n"
+            "scenario = default_scenario()\n"
+            "MakeSimulationDiagram(scenario)  # the sensors' filters are designed here\n"
+            "scenario.truth_record()  # the log's filter delays\n"
+            "print(sorted(m for m in sys.modules if m.startswith('scipy.signal')))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip().splitlines()[-1] == "[]"

@@ -4,7 +4,8 @@ Replays the 5.512 s square-path log through LogPlayback → the fused LoadSideEs
 prefilter → rough estimate → IDK → KKF bank in one update, KKF-Online) → one log sink, and
 reports the real-time factor and µs per step (median wall and process CPU time of repeated
 runs), a split of the per-step cost (playback + sink alone, the fused update's compiled
-kernel called directly, the rest = Drake event dispatch, input evaluation and state access),
+kernel called directly, the same diagram with an update that does no work — the floor of a
+Python LeafSystem: event dispatch, one input evaluation, two state views),
 plus the whole offline path (causal stages without prefilter + 30 Hz zero-phase filter + IDK +
 EM with 50 iterations) for comparison.
 Run: ``python -m drake_jointest.benchmarks.bench_estimator [--quick]``.
@@ -17,9 +18,10 @@ import json
 import statistics
 import time
 
+import numpy as np
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import LogVectorOutput
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import LogVectorOutput, Multiplexer
 
 from drake_jointest.estimators.load_side import EstimatorConfig, LoadSideEstimatorCore
 from drake_jointest.experiments.methods import estimate_methods
@@ -48,16 +50,59 @@ def _playback_only(log, h: float) -> None:
     simulator.AdvanceTo(log.t[-1] - log.t[0] + 1e-9)
 
 
-def _kernel_only(log, config) -> None:
-    """The fused update's kernel on the log's rows, without a Simulator."""
-    core = LoadSideEstimatorCore(config=config, time_step=1e-3)
+class _EmptyUpdate(LeafSystem):
+    """The fused estimator's shape without its work: the same stacked input, two state groups
+    (one published) and a periodic Python update that only takes the input and the state views.
+
+    .. pydrake_system::
+
+        name: _EmptyUpdate
+        input_ports:
+        - sensors
+        output_ports:
+        - estimates
+    """
+
+    def __init__(self, core: LoadSideEstimatorCore):
+        super().__init__()
+        self._u = self.DeclareVectorInputPort("sensors", core.get_input_port().size())
+        context = core.CreateDefaultContext()
+        self._iy = self.DeclareDiscreteState(context.get_discrete_state(0).get_value())
+        self._ix = self.DeclareDiscreteState(context.get_discrete_state(1).get_value())
+        self.DeclareStateOutputPort("estimates", self._iy)
+        self.DeclarePeriodicDiscreteUpdateEvent(core.time_step, 0.0, self._update)
+
+    def _update(self, context, discrete_state) -> None:
+        discrete_state.get_mutable_value(self._iy)
+        discrete_state.get_mutable_value(self._ix)
+        self._u.Eval(context)
+
+
+def _empty_update(log, core: LoadSideEstimatorCore, h: float) -> None:
+    """The estimator diagram (playback → Multiplexer → update → sink) with
+    :class:`_EmptyUpdate` in place of the core: what a Python update costs before any work."""
+    builder = DiagramBuilder()
+    playback = AddLogPlayback(builder, log=log, channels=list(core.input_sizes), period=h)
+    stack = builder.AddSystem(Multiplexer(list(core.input_sizes.values())))
+    for i, name in enumerate(core.input_sizes):
+        builder.Connect(playback.GetOutputPort(name), stack.get_input_port(i))
+    empty = builder.AddSystem(_EmptyUpdate(core))
+    builder.Connect(stack.get_output_port(), empty.get_input_port())
+    LogVectorOutput(empty.get_output_port(), builder, publish_period=h)
+    simulator = Simulator(builder.Build())
+    simulator.AdvanceTo(log.t[-1] - log.t[0] + 1e-9)
+
+
+def _kernel_only(log, core: LoadSideEstimatorCore) -> None:
+    """The fused update's kernel on the log's rows, without a Simulator (the core is built
+    outside the timing: its model parsing is no per-step cost)."""
     context = core.CreateDefaultContext()
     Y = context.get_discrete_state(0).get_value().copy()
     X = context.get_discrete_state(1).get_value().copy()
-    q_m, tau, f = (log.channel(c) for c in ("motor_position", "motor_torque", "ee_accel"))
-    none = core._no_qdd
+    # The stacked ``sensors`` rows the diagram's Multiplexer would deliver.
+    U = np.ascontiguousarray(np.hstack([log.channel(c) for c in core.input_sizes]))
     for k in range(log.t.shape[0]):
-        core._step(Y, X, q_m[k], tau[k], f[k], none, True)
+        core._step(Y, X, U[k], True)
 
 
 def run(quick: bool = False, log=None) -> dict:
@@ -74,11 +119,14 @@ def run(quick: bool = False, log=None) -> dict:
     online = _median_seconds(lambda: estimate_from_log(log, config), repeats)
     online_cpu = _median_seconds(lambda: estimate_from_log(log, config), repeats,
                                  time.process_time)
-    _kernel_only(log, config)  # compile
+    core = LoadSideEstimatorCore(config=config, time_step=1e-3)
+    _kernel_only(log, core)  # compile
     playback_cpu = _median_seconds(lambda: _playback_only(log, 1e-3), repeats,
                                    time.process_time)
-    kernel_cpu = _median_seconds(lambda: _kernel_only(log, config), repeats,
+    kernel_cpu = _median_seconds(lambda: _kernel_only(log, core), repeats,
                                  time.process_time)
+    empty_cpu = _median_seconds(lambda: _empty_update(log, core, 1e-3), repeats,
+                                time.process_time)
     offline = _median_seconds(
         lambda: estimate_methods(log, config, methods=("KKF-Offline",)), repeats)
     return {
@@ -88,13 +136,16 @@ def run(quick: bool = False, log=None) -> dict:
         "estimator_cpu_us_per_step": 1e6 * online_cpu / steps,
         "playback_and_sink_cpu_us_per_step": 1e6 * playback_cpu / steps,
         "fused_kernel_cpu_us_per_step": 1e6 * kernel_cpu / steps,
+        "empty_python_update_cpu_us_per_step": 1e6 * empty_cpu / steps,
         "offline_path_seconds": offline,
         "log_duration_s": duration,
         "steps": steps,
         "repeats": repeats,
         "note": "LogPlayback + fused LoadSideEstimator (prefilter, rough, IDK, KKF bank) + "
                 "one log sink, in a Drake Simulator; medians (wall, and process CPU); "
-                "fused_kernel includes its Python call and per-step array passing",
+                "fused_kernel includes its Python call and per-step array passing; "
+                "empty_python_update is the same diagram whose update does no work (the "
+                "floor of a Python LeafSystem: estimator ~ empty update + fused kernel)",
     }
 
 

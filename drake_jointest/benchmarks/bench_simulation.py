@@ -6,7 +6,8 @@ Prints, as the median over ``--runs``: the one-off build time (inverse kinematic
 the controller's reference table, diagram construction), Simulator.AdvanceTo alone (µs per
 step and real-time factor), the log collection (the ground truth's TCP kinematics are
 computed there, once per sample) and the whole ``simulate()`` call. ``--profile`` adds the
-breakdown of AdvanceTo by own time (cProfile, top entries).
+breakdown of AdvanceTo by own time (cProfile, top entries) and the cost per step of each
+system's Python update beside the rest of AdvanceTo (:func:`system_breakdown`).
 """
 
 from __future__ import annotations
@@ -43,6 +44,37 @@ def run_once(scenario, profiler: cProfile.Profile | None = None) -> dict[str, fl
     times["collect"] = time.perf_counter() - start
     times["total"] = times["build"] + times["advance"] + times["collect"]
     return times
+
+
+#: The per-tick Python callbacks of the simulated cell, by system (file, function).
+_CALLBACKS = {
+    "controller (MotorSideController)": ("control/controller.py", "_update"),
+    "sensors (SensorArray)": ("sensors/sensor_array.py", "sample"),
+    "drive forces (DriveForces)": ("plant/elastic_systems.py", "_update"),
+    "ground truth (ElasticRobotTruth)": ("plant/elastic_systems.py", "_update"),
+}
+
+
+def system_breakdown(profiler: cProfile.Profile, steps: int) -> dict[str, float]:
+    """µs per step of each Python callback (cumulative time, with the Drake evaluations it
+    triggers) and of the rest of AdvanceTo (C++: the plant's step, Drake's sensors and
+    event dispatch), from a profile of AdvanceTo. cProfile inflates the Python parts."""
+    stats = pstats.Stats(profiler).stats
+    total = sum(ct for (_, _, name), (_, _, _, ct, _) in stats.items()
+                if "AdvanceTo" in name)
+    out = {}
+    for label, (file, function) in _CALLBACKS.items():
+        # DriveForces and ElasticRobotTruth share the file and the name: tell them apart by
+        # line (DriveForces is declared first).
+        rows = sorted((line, ct) for (path, line, name), (_, _, _, ct, _) in stats.items()
+                      if path.replace("\\", "/").endswith(file) and name == function)
+        if label.startswith("drive"):
+            rows = rows[:1]
+        elif label.startswith("ground"):
+            rows = rows[1:2]
+        out[label] = 1e6 * sum(ct for _, ct in rows) / steps
+    out["rest of AdvanceTo (C++)"] = 1e6 * total / steps - sum(out.values())
+    return out
 
 
 def run(quick: bool = False, runs: int | None = None) -> dict:
@@ -98,6 +130,9 @@ def main() -> None:
         profiler = cProfile.Profile()
         run_once(scenario, profiler)
         pstats.Stats(profiler).sort_stats("tottime").print_stats(14)
+        print("per step by system (cProfile; it inflates the Python parts):")
+        for label, us in system_breakdown(profiler, steps).items():
+            print(f"  {label:34s} {us:6.1f} us")
 
 
 if __name__ == "__main__":

@@ -17,7 +17,10 @@ from drake_jointest.commands.common import (add_scenario_arguments, load_config_
                                             make_say, scenario_from_arguments)
 from drake_jointest.estimators.load_side import EstimatorConfig
 from drake_jointest.experiments.animation import write_animation_html
-from drake_jointest.experiments.methods import METHODS, estimate_methods
+from drake_jointest.experiments.calibration import calibrate_from_log
+from drake_jointest.experiments.calibration_report import (calibration_markdown,
+                                                           write_residual_figure)
+from drake_jointest.experiments.methods import CALIBRATED_METHODS, METHODS, estimate_methods
 from drake_jointest.experiments.report import evaluate_study, write_figures, write_report
 from drake_jointest.fileio import staged_output_dir
 from drake_jointest.logs.estimates import save_estimates
@@ -63,14 +66,19 @@ def _run_study(args, scenario, name: str, config, out: Path, say) -> dict:
     say(f"simulating the square path on the {name} robot (seed {scenario.seed}) ...")
     log = simulate(scenario, progress=None if args.quiet else print_progress)
     save_log(out / "log.npz", log, force=args.force)
-    say(f"estimating: {', '.join(METHODS)}")
-    result = estimate_methods(log, config, methods=METHODS,
+    # Self-calibration on this log (issue #15), from the nominal and from the -Unc config.
+    say("calibrating on the log (from the nominal and the -Unc config) ...")
+    calibrations = {"": calibrate_from_log(log, config),
+                    "-Unc": calibrate_from_log(log, config.uncertain())}
+    say(f"estimating: {', '.join(METHODS + CALIBRATED_METHODS)}")
+    result = estimate_methods(log, config, methods=METHODS + CALIBRATED_METHODS,
+                              calibrated_config={k: c.config for k, c in calibrations.items()},
                               progress=lambda m: say(f"  {m}"))
     save_estimates(out / "estimates.npz", result.estimates, meta={"config": config},
                    force=args.force)
     say("evaluating and drawing Fig. 4-8 ...")
     rigid = MakeRigidRobot(scenario.robot.model)
-    report = evaluate_study(log, result.estimates, rigid=rigid)
+    report = evaluate_study(log, result.estimates, rigid=rigid, config=result.config)
     report["scenario"] = name
     report["seed"] = scenario.seed
     report["em"] = {suffix or "nominal": {"iterations": r.em.iterations, "status": r.em.status,
@@ -86,7 +94,11 @@ def _run_study(args, scenario, name: str, config, out: Path, say) -> dict:
                     "Motor": result.estimates["Motor"].q},
             exaggeration=30.0, force=args.force)
     report["wall_time_s"] = time.perf_counter() - start
-    write_report(out, report, figures=figures, force=args.force)
+    report["calibration"] = {k or "nominal": c.result.as_json() for k, c in calibrations.items()}
+    figures.append(write_residual_figure(out / "calibration_residuals.png",
+                                         calibrations[""].result, force=args.force).name)
+    write_report(out, report, figures=figures, force=args.force,
+                 extra_markdown=calibration_markdown(report))
     return report
 
 

@@ -3,7 +3,9 @@
 The causal stages run through the same Drake diagram as next to the simulated robot (a
 LogPlayback exports the sensor-bus ports), then the offline smoother/EM runs on their outputs.
 The log is validated first (channels, shapes, timestamps, rate); gaps and non-finite samples
-are refused unless allowed, and then recorded in the output's metadata.
+are refused unless allowed, and then recorded in the output's metadata. A CSV export
+(``--columns MAP.yaml``) or a ROS bag (``--topics MAP.yaml``) is read by the ``import`` path;
+the unit sanity checks run at load unless ``--no-sanity-checks``.
 """
 
 from __future__ import annotations
@@ -11,15 +13,24 @@ from __future__ import annotations
 import argparse
 import sys
 
-from drake_jointest.commands.common import check_out_file, load_config_or_default, make_say
+from drake_jointest.commands.common import (add_limit_arguments, check_log_budget, check_out_file,
+                                            load_config_or_default, make_say)
+from drake_jointest.commands.import_log import read_sensor_log
 from drake_jointest.estimators.load_side import EstimatorConfig, estimator_input_ports
 from drake_jointest.experiments.methods import NOMINAL_METHODS, estimate_methods, parse_methods
 from drake_jointest.logs.estimates import save_estimates
-from drake_jointest.logs.format import load_log
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--log", required=True, metavar="LOG.npz", help="sensor log")
+    parser.add_argument("--log", required=True, metavar="LOG.npz|FILE.csv|BAG",
+                        help="sensor log, a CSV export (with --columns) or a ROS bag (with "
+                             "--topics)")
+    parser.add_argument("--columns", default=None, metavar="MAP.yaml",
+                        help="column map of a CSV --log (docs/column_map.md)")
+    parser.add_argument("--topics", default=None, metavar="MAP.yaml",
+                        help="topic map of a ROS bag --log (docs/column_map.md)")
+    parser.add_argument("--no-sanity-checks", action="store_true",
+                        help="skip the unit sanity checks at load")
     parser.add_argument("--config", default=None, metavar="EST.yaml",
                         help="estimator configuration (default: the paper's §V-B settings)")
     parser.add_argument("--methods", default=",".join(NOMINAL_METHODS),
@@ -34,22 +45,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--allow-nonfinite", action="store_true",
                         help="accept isolated non-finite samples (estimators skip them)")
     parser.add_argument("--quiet", action="store_true")
+    add_limit_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
-    check_out_file(args.out, force=args.force, suffix=".npz", inputs=(args.log, args.config))
+    check_out_file(args.out, force=args.force, suffix=".npz",
+                   inputs=(args.log, args.config, args.columns, args.topics))
     methods = parse_methods(args.methods)
     config = load_config_or_default(EstimatorConfig, filename=args.config)
-    log = load_log(args.log, required=estimator_input_ports(config), expected_rate_hz=args.rate,
-                   allow_gaps=args.allow_gaps, allow_nonfinite=args.allow_nonfinite)
     say = make_say("estimate", quiet=args.quiet)
+    log = read_sensor_log(args.log, columns=args.columns, topics=args.topics,
+                          required=estimator_input_ports(config), expected_rate_hz=args.rate,
+                          allow_gaps=args.allow_gaps, allow_nonfinite=args.allow_nonfinite,
+                          sanity_checks=not args.no_sanity_checks, say=say)
+    check_log_budget(args, num_samples=log.num_samples, methods=methods)
     # An explicit config must name the log's model; without one the log's model is used.
     result = estimate_methods(log, config, methods=methods, adopt_model=not args.config,
                               progress=say)
     config = result.config
     report = log.report.summary() if log.report is not None else ""
     save_estimates(args.out, result.estimates, force=args.force,
-                   meta={"config": config, "log": str(args.log), "log_report": report,
+                   diagnostics=kkf_diagnostics(result),
+                   meta={"joints": log.meta.get("joints"), "model": config.model,
+                         "config": config, "log": str(args.log), "log_report": report,
                          "em": {k or "nominal": {"iterations": r.em.iterations,
                                                  "status": r.em.status,
                                                  "masked_samples": r.em.num_masked}
@@ -57,3 +75,17 @@ def run(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(f"wrote {args.out}: {', '.join(result.estimates.names)}", file=sys.stderr)
     return 0
+
+
+def kkf_diagnostics(result) -> dict:
+    """KKF-Online's innovation and covariances per sample (for evaluate's normalized
+    innovations), keyed by method name."""
+    out = {}
+    for suffix, run in result.online.items():
+        name = "KKF-Online" + suffix
+        if name in result.estimates:
+            out[name] = {k: run.outputs[k] for k in ("kkf_innovation", "kkf_covariance",
+                                                     "kkf_noise_covariance",
+                                                     "kkf_measurement_valid")
+                         if k in run.outputs}
+    return out

@@ -1,45 +1,106 @@
-"""``drake-jointest evaluate``: compare estimates with a simulated log's ground truth.
+"""``drake-jointest evaluate``: what the estimates of a log say, with or without ground truth.
 
-Joint-space RMS errors per method and joint, and the TCP errors of the forward kinematics of
-the estimates (Euclidean distance, footnote 4 of the paper) when coming to a stop (Table I)
-and over the whole run, as DIR/report.json, DIR/report.md and Fig. 4-8.
+With ground truth (a simulated log): joint-space RMS errors per method and joint, and the TCP
+errors of the forward kinematics of the estimates (Euclidean distance, footnote 4 of the
+paper) when coming to a stop (Table I) and over the whole run, as DIR/report.json,
+DIR/report.md and Fig. 4-8.
+
+Without (a real robot's log): the figures and consistency checks of
+:mod:`drake_jointest.experiments.log_report` — load-side angles and deflections against the
+motor side, the TCP path by nominal forward kinematics, the accelerometer residual, the KKF's
+normalized innovations — in the same files.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 import numpy as np
 
+from drake_jointest.commands.import_log import read_sensor_log
+from drake_jointest.config import load_config
+from drake_jointest.estimators.load_side import EstimatorConfig
 from drake_jointest.experiments.report import evaluate_study, write_figures, write_report
 from drake_jointest.fileio import staged_output_dir
-from drake_jointest.logs.estimates import load_estimates
-from drake_jointest.logs.format import load_log
+from drake_jointest.logs.estimates import read_estimates_file
 from drake_jointest.plant.rigid import MakeRigidRobot
-from drake_jointest.validation import DataError
+from drake_jointest.validation import ConfigError, DataError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--log", required=True, metavar="LOG.npz",
-                        help="the sensor log with ground truth (from `simulate`)")
+    parser.add_argument("--log", required=True, metavar="LOG.npz|FILE.csv|BAG",
+                        help="the sensor log the estimates were made from (ground truth "
+                             "optional)")
+    parser.add_argument("--columns", default=None, metavar="MAP.yaml",
+                        help="column map of a CSV --log")
+    parser.add_argument("--topics", default=None, metavar="MAP.yaml",
+                        help="topic map of a ROS bag --log")
     parser.add_argument("--estimates", required=True, metavar="EST.npz",
                         help="estimates (from `estimate`)")
     parser.add_argument("--out", required=True, metavar="DIR", help="report folder")
     parser.add_argument("--force", action="store_true", help="reuse a non-empty --out")
 
 
+def estimator_config(meta: dict) -> EstimatorConfig | None:
+    """The estimator configuration an estimates file records, or None."""
+    text = meta.get("config")
+    if not isinstance(text, str):
+        return None
+    try:
+        return load_config(EstimatorConfig, data=text)
+    except ConfigError:
+        return None
+
+
 def run(args: argparse.Namespace) -> int:
-    log = load_log(args.log, required=["q_load", "v_load"], allow_gaps=True,
-                   allow_nonfinite=True)
-    estimates, _ = load_estimates(args.estimates)
+    log = read_sensor_log(args.log, columns=args.columns, topics=args.topics, allow_gaps=True,
+                          allow_nonfinite=True, sanity_checks=False)
+    file = read_estimates_file(args.estimates)
+    estimates = file.estimates
     if estimates.t.shape != log.t.shape or not np.allclose(estimates.t, log.t, atol=1e-9):
         raise DataError(f"{args.estimates} is not on the time grid of {args.log} "
                         f"({estimates.t.shape[0]} vs {log.t.shape[0]} samples)")
-    rigid = MakeRigidRobot(log.meta.get("model", "fanuc_m16ib20"))
+    config = estimator_config(file.meta)
+    model = config.model if config is not None else log.meta.get("model", "fanuc_m16ib20")
+    rigid = MakeRigidRobot(model)
+    title = Path(args.log).name
     with staged_output_dir(args.out, force=args.force) as stage:
-        report = evaluate_study(log, estimates, rigid=rigid)
-        figures = write_figures(stage, log, estimates, report, rigid=rigid, force=args.force)
-        write_report(stage, report, figures=figures, force=args.force)
+        if log.has_ground_truth:
+            report = evaluate_study(log, estimates, rigid=rigid, config=config, title=title)
+            figures = write_figures(stage, log, estimates, report, rigid=rigid,
+                                    force=args.force)
+            write_report(stage, report, figures=figures, force=args.force)
+        else:
+            _write_log_report(stage, log, file, config, rigid, title, force=args.force)
     print(f"wrote {args.out}/report.json", file=sys.stderr)
     return 0
+
+
+def _write_log_report(out: Path, log, file, config, rigid, title: str, *, force: bool) -> None:
+    from drake_jointest.experiments.log_report import (evaluate_without_truth, write_log_figures,
+                                                       write_log_report)
+    from drake_jointest.plant.drives import load_drive_parameters
+    from drake_jointest.station.estimation_diagram import log_accel_mount
+
+    if "motor_position" not in log.channels:
+        raise DataError(f"{title}: no motor_position channel: nothing to compare the "
+                        f"estimates with")
+    if config is not None:
+        gear_ratio = config.nominal_drives().gear_ratio
+        mount = config.idk.accel or log_accel_mount(log)
+    else:
+        gear_ratio = load_drive_parameters(log.meta.get("model", "fanuc_m16ib20")).gear_ratio
+        mount = log_accel_mount(log)
+    report, arrays = evaluate_without_truth(log, file.estimates, rigid=rigid,
+                                            gear_ratio=np.asarray(gear_ratio, float),
+                                            mount=mount, diagnostics=file.diagnostics)
+    report["title"] = title
+    report["model"] = rigid_model_name(config, log)
+    figures = write_log_figures(out, log, file.estimates, arrays, force=force)
+    write_log_report(out, report, figures=figures, force=force)
+
+
+def rigid_model_name(config, log) -> str:
+    return config.model if config is not None else log.meta.get("model", "fanuc_m16ib20")

@@ -6,7 +6,9 @@ diagram (nominal and "-Unc" estimator), and writes DIR/feedback.json
 ({"residual_vibration_mm": {"motor_pd": x, "estimate_feedback": y,
 "estimate_feedback_unc": z}, "settling_time_s": {...}, "tracking_rms_mm": {...}}) and
 DIR/feedback_stop.png (the paper's Fig. 7 with both controllers); the JSON also carries
-"scenario" and "seed".
+"scenario", "seed", "stable" {controller: bool} and "unstable_reason". An unstable loop is a
+result of the study, not an error: it is written there (a diverged one with null metrics) and
+said on stderr, and the command still exits 0.
 """
 
 from __future__ import annotations
@@ -45,9 +47,14 @@ def run(args: argparse.Namespace) -> int:
     result = run_feedback(scenario, config=config, progress=say)
     summary = {"scenario": scenario_label, "seed": scenario.seed, **result.as_json()}
     write_text_atomic(out / "feedback.json", to_json(summary), force=args.force)
-    save_figure(plot_feedback(result, rigid), out / "feedback_stop.png", force=args.force)
-    for name, m in result.metrics.items():
-        say(f"{name:22s} residual {m.residual_vibration_mm:.3f} mm, settling "
-            f"{m.settling_time_s:.3f} s, tracking RMS {m.tracking_rms_mm:.3f} mm")
+    if result.logs:
+        save_figure(plot_feedback(result, rigid), out / "feedback_stop.png", force=args.force)
+    for name, why in result.unstable.items():
+        m = result.metrics.get(name)
+        if m is not None:
+            say(f"{name:22s} residual {m.residual_vibration_mm:.3f} mm, settling "
+                f"{m.settling_time_s:.3f} s, tracking RMS {m.tracking_rms_mm:.3f} mm")
+        if why:
+            say(f"{name:22s} UNSTABLE: {why}; lower feedback.damping.gain")
     say(f"wrote {out / 'feedback.json'}")
     return 0

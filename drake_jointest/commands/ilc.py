@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses as dc
+import functools
 import sys
 from pathlib import Path
 
@@ -23,6 +24,7 @@ from drake_jointest.experiments.ilc import LEARNERS, plot_ilc_convergence, run_i
 from drake_jointest.experiments.plotting import save_figure
 from drake_jointest.experiments.report import to_json
 from drake_jointest.fileio import staged_output_dir, write_text_atomic
+from drake_jointest.station.budget import ilc_budget
 from drake_jointest.validation import ConfigError
 
 DEFAULT_OUT = "jointest_out/ilc"
@@ -45,16 +47,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     say = make_say("ilc", quiet=args.quiet)
 
-    scenario, scenario_label = scenario_from_arguments(args)
     config = load_config_or_default(IlcConfig, filename=args.config)
     if args.trials is not None:
         config = dc.replace(config, trials=args.trials)
-    config.validate("ilc", sample_rate_hz=scenario.controller.rate_hz)
     learners = [x.strip() for x in args.learners.split(",") if x.strip()]
     unknown = [x for x in learners if x not in LEARNERS]
     if unknown or not learners:
         raise ConfigError(f"--learners: unknown {unknown or [args.learners]}; choose from "
                           f"{list(LEARNERS)}")
+    # The budget counts every trial's simulation and estimate, not one simulation.
+    args.budget = functools.partial(ilc_budget, trials=config.trials, learners=learners)
+    scenario, scenario_label = scenario_from_arguments(args)
+    config.validate("ilc", sample_rate_hz=scenario.controller.rate_hz)
     with staged_output_dir(args.out, force=args.force) as stage:
         result = run_ilc(scenario, config=config, learners=learners, progress=say)
         summary = {"scenario": scenario_label, "seed": scenario.seed, **result.as_json()}

@@ -10,11 +10,13 @@ from __future__ import annotations
 import argparse
 import json
 
+from drake_jointest.commands.common import add_limit_arguments
 from drake_jointest.experiments.imu_gimbal import (SCENARIOS, ImuExperimentConfig,
                                                    imu_errors_report, report_markdown,
                                                    run_imu_experiment, write_gimbal_figures)
 from drake_jointest.fileio import staged_output_dir, write_text_atomic
-from drake_jointest.validation import require_positive
+from drake_jointest.station.budget import check_budget, imu_run_budget, resource_limits
+from drake_jointest.validation import ConfigError, require_positive
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -25,10 +27,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", choices=SCENARIOS, default="realistic",
                         help="realistic: drawn IMU errors, filter from the data sheet and the "
                              "static start (default); ideal: the estimator's twin")
+    add_limit_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
     require_positive("--duration", args.duration)
+    # numpy's SeedSequence refuses a negative seed deep in the run; say it here, as demo does.
+    if args.seed < 0:
+        raise ConfigError(f"--seed must be a non-negative integer, got {args.seed!r}")
+    check_budget(imu_run_budget(args.duration),
+                 resource_limits(max_memory_gb=getattr(args, "max_memory_gb", None),
+                                 max_hours=getattr(args, "max_hours", None)),
+                 shorten="--duration")
     with staged_output_dir(args.out, force=args.force) as out:
         results = run_imu_experiment(ImuExperimentConfig(scenario=args.scenario),
                                      seed=args.seed, duration_s=args.duration)

@@ -29,6 +29,7 @@ from pydrake.multibody.tree import MultibodyForces
 from pydrake.systems.framework import Context, DiagramBuilder, LeafSystem
 
 from drake_jointest.control.trajectory import JointTrajectory
+from drake_jointest.jit import kernel
 from drake_jointest.plant.drives import DriveParameters
 from drake_jointest.plant.rigid import RigidRobot
 from drake_jointest.validation import (ConfigError, require_finite, require_nonnegative,
@@ -243,6 +244,14 @@ class MotorSideController(LeafSystem):
             np.concatenate([theta0, zeros, zeros, [0.0]]))
         self.DeclareStateOutputPort("motor_torque", self._tau_index)
         self.DeclareStateOutputPort("motor_reference", self._ref_index)
+        # The loop law's coefficients for the compiled update (_motor_loop).
+        self._loop = np.ascontiguousarray(np.vstack([
+            np.broadcast_to(self._kp, (n,)), np.broadcast_to(self._kd, (n,)),
+            np.broadcast_to(self._ki, (n,)), np.broadcast_to(self._limit, (n,))]),
+            dtype=float)
+        self._loop_flags = np.array([self._inv_h, self._h, float(self._alpha),
+                                     float(self._integral), float(torque_input),
+                                     float(self._saturate)])
         self.DeclarePeriodicDiscreteUpdateEvent(self._h, 0.0, self._update)
 
     @property
@@ -365,32 +374,50 @@ class MotorSideController(LeafSystem):
         if self._table is None:
             theta_d, tau_ff = self.reference(self._q_d.Eval(context), self._v_d.Eval(context),
                                              self._a_d.Eval(context))
-            reference = self._reference_out
+            reference, feedforward = self._reference_out, tau_ff
         else:
             k = min(int(round(context.get_time() * self._inv_h)), self._last_row)
-            reference = self._reference_rows[k]
-            theta_d, tau_ff = reference[:n], self._feedforward_rows[k]
-        # The loop memory is updated in place (the update's discrete state starts as a copy
-        # of the current one): [q_m previous, filtered q̇_m, error integral, started flag].
-        mem = discrete_state.get_mutable_value(self._mem_index)
-        # q̇_m by backward differences (zero on the first tick), optionally low-passed.
-        v_m = (q_m - mem[:n]) * (self._inv_h if mem[3 * n] > 0.0 else 0.0)
-        if self._alpha:
-            v_m = self._alpha * mem[n:2 * n] + (1.0 - self._alpha) * v_m
-        e = theta_d - q_m
-        tau = tau_ff + self._kp * e + self._kd * (reference[n:2 * n] - v_m)  # N q̇_d - q̇_m
-        if self._integral:
-            mem[2 * n:3 * n] += e * self._h
-            tau += self._ki * mem[2 * n:3 * n]
-        if self._torque_input is not None:
-            tau = tau + self._torque_input.Eval(context)
-        if self._saturate:
-            tau = np.clip(tau, -self._limit, self._limit)
-        mem[:n] = q_m
-        mem[n:2 * n] = v_m
-        mem[3 * n] = 1.0
-        discrete_state.set_value(self._tau_index, tau)
+            reference, feedforward = self._reference_rows[k], self._feedforward_rows[k]
+        correction = (self._torque_input.Eval(context) if self._torque_input is not None
+                      else self._zeros)
+        # One compiled call for the loop law (numpy's per-call cost on six-element arrays
+        # was most of this update); it writes the torque and the loop memory in place, into
+        # views of the update's state (which starts as a copy of the current one).
+        _motor_loop(q_m, reference, feedforward, correction,
+                    discrete_state.get_mutable_value(self._mem_index), self._loop,
+                    self._loop_flags, discrete_state.get_mutable_value(self._tau_index))
         discrete_state.set_value(self._ref_index, reference)
+
+
+@kernel
+def _motor_loop(q_m, reference, tau_ff, correction, mem, P, flags, tau):
+    """The control law of MotorSideController at one tick (module docstring): τ_m into
+    ``tau``, the loop memory ``mem`` = [q_m previous, filtered q̇_m, error integral, started
+    flag] advanced in place. P rows: K_p, K_d, K_i, the torque limit; flags: [1/h, h, α,
+    integral?, correction?, saturate?]. Element by element the same operations, in the same
+    order, as the numpy law it replaced (the simulation's signals are unchanged bit for
+    bit)."""
+    n = q_m.size
+    inv_h, h, alpha = flags[0], flags[1], flags[2]
+    started = mem[3 * n] > 0.0
+    for i in range(n):
+        # q̇_m by backward differences (zero on the first tick), optionally low-passed.
+        v_m = (q_m[i] - mem[i]) * (inv_h if started else 0.0)
+        if alpha != 0.0:
+            v_m = alpha * mem[n + i] + (1.0 - alpha) * v_m
+        e = reference[i] - q_m[i]                                 # θ_d − q_m
+        u = tau_ff[i] + P[0, i] * e + P[1, i] * (reference[n + i] - v_m)  # N q̇_d − q̇_m
+        if flags[3] != 0.0:
+            mem[2 * n + i] += e * h
+            u += P[2, i] * mem[2 * n + i]
+        if flags[4] != 0.0:
+            u = u + correction[i]
+        if flags[5] != 0.0:
+            u = min(max(u, -P[3, i]), P[3, i])  # np.clip(u, -limit, limit)
+        mem[i] = q_m[i]
+        mem[n + i] = v_m
+        tau[i] = u
+    mem[3 * n] = 1.0
 
 
 def AddMotorSideController(builder: DiagramBuilder, *, robot: RigidRobot,

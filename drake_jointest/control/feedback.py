@@ -14,29 +14,35 @@ square posture, `python -m drake_jointest.plant.modes fanuc_m16ib20`): the J1 li
 11.5 Hz against a rotor that the PD and its own inertia hold nearly still (N²J_m ≈ 108 kg m²
 against M_11 ≈ 30 kg m², and N²K_p ≈ 3.4 K_J at the 10 Hz loop). Moving part of the
 derivative action onto the link velocity (g > 0) stiffens that mode and takes damping from
-it: on the nominal model (``ideal``) J1's ringing after the stop goes from 12.9 Hz, ζ ≈ 14 %
-to 13.5 Hz, ζ ≈ 10 % (fitted to q̇_l1), so the first excursion after the stop shrinks but the
-ringing lasts longer. With the default gains, on the whole square path: residual vibration
-2.26 → 1.95 mm (−14 %), settling time 0.46 → 0.58 s, tracking RMS 0.69 → 0.63 mm; on the
-``realistic`` robot (nominal + drawn errors, more friction and hysteresis) 2.28 → 2.23 mm
-(−2 %), settling 0.37 → 0.38 s, tracking RMS 0.97 → 0.92 mm. Too much gain loses the
-collocation and, with the loop's latency (KKF-Online one tick plus its 100 Hz pre-filter,
-this block and the controller one tick each), the loop goes unstable.
+it: on the nominal model (``ideal``) J1's ringing after the stop goes from 12.8 Hz, ζ ≈ 10 %
+to 13.5 Hz, ζ ≈ 7.6 % (a damped cosine fitted by least squares to q̇_l1 over 0.6 s after the
+stop), so the first excursion after the stop shrinks but the ringing lasts longer. With the
+default gains, on the whole square path: residual vibration 2.26 → 1.87 mm (−17 %; −14 % with
+the -Unc estimator), settling time 0.46 → 0.58 s, tracking RMS 0.69 → 0.64 mm; on the
+``realistic`` robot (nominal + drawn errors, more friction and hysteresis) 2.28 → 2.17 mm
+(−5 %; −3.5 % -Unc), settling 0.37 → 0.38 s, tracking RMS 0.97 → 0.93 mm. Too much gain loses
+the collocation and, with the loop's latency (KKF-Online one tick, plus the prefilter's
+~2.25 ms group delay on its deflection estimate, docs/online_filter.md; this block and the
+controller one tick each), the loop goes unstable.
 
 The default gains follow a stated rule on the nominal model only (the designer knows the
 data sheet, not the robot's errors), :func:`drake_jointest.experiments.feedback.
-design_damping_gains` on ``ideal`` (``scripts/design_active_damping.py``):
+design_damping_gains` on ``ideal`` with the default estimator in the loop
+(``scripts/design_active_damping.py``; its result is recorded in ``DESIGN_DIRECTION`` and
+``DESIGN_SCALE_LIMIT``, the default gains are computed from them):
 
 1. per joint group, the others at 0, the largest g on a 0.02 grid at which the whole path
    stays stable (no NaN, no joint's peak velocity error above twice the PD's, settled before
    the end): J1 0.24 (at 0.26 J1's torque drives the 55 Hz J4 mode unstable while moving),
-   J2+J3 0.44 (coupled through the off-diagonal inertia), J4-J6 0.38;
-2. the groups couple, so along d = (0.24, 0.44, 0.44, 0.38, 0.38, 0.38) the largest stable
-   common scale on a 0.05 grid: k_max = 0.85;
+   J2+J3 0.44 (coupled through the off-diagonal inertia; NaN at 0.46), J4-J6 0.42;
+2. the groups couple, so along d = (0.24, 0.44, 0.44, 0.42, 0.42, 0.42) the largest stable
+   common scale on a 0.05 grid: k_max = 0.90 (NaN at 0.95);
 3. a gain margin of 2 (6 dB) along d: g = k_max d / 2, rounded down to 0.01.
 
-Default: [0.10, 0.18, 0.18, 0.16, 0.16, 0.16]. The realistic robot stays stable at twice
-that. Redo the design when the drives change.
+Default: [0.10, 0.19, 0.19, 0.18, 0.18, 0.18]. The margin is the nominal model's: on the
+realistic robot twice the default is not stable by the same test (the TCP has not settled
+before the final window; with the -Unc estimator it has). Redo the design when the drives or
+the estimator change (``tests/test_feedback.py`` checks the recorded limit against the loop).
 
 q̇_m is the backward difference of the encoder; its sample is delayed by ``delay_ticks``
 (the estimator's latency for ``v_estimate``), so that both velocities in δ̂̇ belong to the
@@ -45,11 +51,30 @@ the controller's ``torque_correction`` input without an algebraic loop.
 """
 
 import dataclasses as dc
+from collections.abc import Sequence
 
 import numpy as np
 from pydrake.systems.framework import Context, DiagramBuilder, LeafSystem
 
 from drake_jointest.validation import (ConfigError, require_nonnegative, require_positive)
+
+#: The design behind the default gains (module doc; ``scripts/design_active_damping.py`` on
+#: ``ideal`` with the default EstimatorConfig): the per-group limits g_max,G per joint (step
+#: 1, on a 0.02 grid), the largest stable common scale of them (step 2, on a
+#: ``DESIGN_SCALE_STEP`` grid) and the gain margin (step 3).
+DESIGN_DIRECTION = (0.24, 0.44, 0.44, 0.42, 0.42, 0.42)
+DESIGN_SCALE_LIMIT = 0.90
+DESIGN_SCALE_STEP = 0.05
+DESIGN_GAIN_MARGIN = 2.0
+
+
+def designed_gain(*, direction: Sequence[float] = DESIGN_DIRECTION,
+                  scale_limit: float = DESIGN_SCALE_LIMIT,
+                  gain_margin: float = DESIGN_GAIN_MARGIN) -> list[float]:
+    """Step 3 of the design: g = k_max d / margin, rounded down to 0.01 (rounding down keeps
+    at least the margin)."""
+    g = scale_limit * np.asarray(direction, dtype=float) / gain_margin
+    return (np.floor(g * 100.0 + 1e-9) / 100.0).tolist()
 
 
 @dc.dataclass
@@ -58,8 +83,7 @@ class ActiveDampingConfig:
 
     #: g per joint: the fraction of the PD's K_d put on the estimated deflection rate
     #: (the default: the design rule of the module doc on the nominal model).
-    gain: list[float] = dc.field(
-        default_factory=lambda: [0.10, 0.18, 0.18, 0.16, 0.16, 0.16])
+    gain: list[float] = dc.field(default_factory=designed_gain)
     #: Symmetric limit of τ_ad per joint [N m at the motor]; empty = none.
     torque_limit: list[float] = dc.field(default_factory=list)
 

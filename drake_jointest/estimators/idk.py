@@ -154,6 +154,12 @@ class IdkConfig:
     accel_full_scale: float = ADIS16400_ACCEL_FULL_SCALE
     #: Accelerometer resolution [m/s²] (one LSB).
     accel_lsb: float = ADIS16400_ACCEL_LSB
+    #: A calibration of the reading (``drake-jointest calibrate``): f = (f_raw − bias) / scale,
+    #: read ``accel_delay_s`` later (offline only: a causal estimator cannot look ahead).
+    #: Applied to the log before the stages (estimators/calibration/correction.py).
+    accel_bias: list[float] = dc.field(default_factory=lambda: [0.0, 0.0, 0.0])
+    accel_scale: list[float] = dc.field(default_factory=lambda: [1.0, 1.0, 1.0])
+    accel_delay_s: float = 0.0
 
     def validate(self, prefix: str = "idk") -> None:
         if self.accel is not None:
@@ -162,6 +168,11 @@ class IdkConfig:
         self.gate.validate(f"{prefix}.gate")
         require_nonnegative(f"{prefix}.accel_full_scale", self.accel_full_scale)
         require_nonnegative(f"{prefix}.accel_lsb", self.accel_lsb)
+        require_length(f"{prefix}.accel_bias", self.accel_bias, 3)
+        require_finite(f"{prefix}.accel_bias", self.accel_bias)
+        require_length(f"{prefix}.accel_scale", self.accel_scale, 3)
+        require_positive(f"{prefix}.accel_scale", self.accel_scale)
+        require_finite(f"{prefix}.accel_delay_s", self.accel_delay_s)
         if self.accel_full_scale > 0.0 and self.accel_lsb >= self.accel_full_scale:
             raise ConfigError(f"{prefix}.accel_lsb ({self.accel_lsb!r}) must be below "
                               f"{prefix}.accel_full_scale ({self.accel_full_scale!r})")

@@ -13,6 +13,12 @@ initial state. With ``initial: static`` the first ``static_duration_s`` of sampl
 static sample the state is set to x̂ = [mean, 0], P = P_1, Q, R of
 :func:`~drake_jointest.estimators.kkf_batch.initial_conditions_from_static`; filtering starts
 at the next sample (the static period's last sample plays the role of a masked first sample).
+
+Adaptive R (24b) averages the posterior residual (y − q̂_k|k)² + P_k|k,11, which shrinks with R:
+on the realistic square path R settles 5-23x below the static var(y) and the estimate
+follows y = q̂_l°. Measured (docs/online_filter.md): a floor at the static variance or an
+innovation-based R (mean of e² − P⁻₁₁) changes the whole-run errors by < 10 % once q̂_l° no
+longer lags, so the paper's rule stays.
 """
 
 import dataclasses as dc

@@ -5,7 +5,7 @@
 in ONE periodic discrete update at the sensor period,
 
     motor_position, motor_torque, ee_accel ─▶ 100 Hz causal low-pass (§V-B)
-        ─▶ MotorSideRoughEstimator (eq. 3)              q̂_l°, q̂̇_l°
+        ─▶ MotorSideRoughEstimator (eq. 3)              q̂_l° = N⁻¹q_m − δ̂, q̂̇_l°
         ─▶ InverseDifferentialKinematics (eq. 12-16)     q̂̈_l
         ─▶ KinematicKalmanFilterBank (eq. 19, 24-25)     q̂_l, q̂̇_l
 
@@ -31,6 +31,16 @@ rather than logging twelve ports.
 
 §V-B applies the low-pass "to the raw signals"; filtering the raw encoder, torque and
 accelerometer signals (rather than q̂_l°) also means the filter starts from a valid sample.
+Where the filter acts (``online_prefilter.mode``, measured in docs/online_filter.md):
+
+* ``"paper"``: q̂_l° from the filtered encoder. A 2nd-order 100 Hz Butterworth delays by
+  √2/(2π·100 Hz) ≈ 2.25 ms at low frequency, so q̂_l° (and the KKF, which follows it) trails
+  the motor side by peak velocity × 2.2 ms: 36-57x Motor's position error on J5/J6.
+* ``"deflection"`` (default): the rough stage still runs on the filtered signals (r of
+  eq. 3 needs τ_m and q̈_m on one time base), but the unfiltered encoder angle is put back,
+  q̂_l° = N⁻¹q_m − δ̂_f. Only the deflection estimate δ̂ (a few 1e-4 rad) carries the delay,
+  and q̂̇_l° is the Euler difference of this q̂_l°. The IDK reads this q̂_l°, q̂̇_l° and the
+  filtered f_a.
 
 Missing samples: with the prefilter, a non-finite entry holds that filter channel (the
 stages downstream read the held value, as with the separate DiscreteLowPassFilter). Without
@@ -52,13 +62,14 @@ itself from the static period.
 """
 
 import dataclasses as dc
+import math
 from collections.abc import Mapping, Sequence
 from typing import Optional
 
 import numpy as np
 from pydrake.systems.framework import (Context, Diagram, DiagramBuilder, LeafSystem,
                                        OutputPort)
-from pydrake.systems.primitives import Demultiplexer, VectorLog
+from pydrake.systems.primitives import Demultiplexer, Multiplexer, VectorLog
 
 from drake_jointest.jit import kernel
 from drake_jointest.estimators.prefilter import DiscreteLowPassFilter, lowpass_step
@@ -71,7 +82,12 @@ from drake_jointest.estimators.rough import (MotorSideRoughEstimator, RoughEstim
                                              rough_stage_step)
 from drake_jointest.plant.drives import DriveParameters
 from drake_jointest.plant.models import DEFAULT_MODEL, model_path
-from drake_jointest.validation import ConfigError, require_nonnegative, require_positive
+from drake_jointest.validation import (ConfigError, require_choice, require_nonnegative,
+                                       require_positive)
+
+
+#: Where the online low-pass acts (``PrefilterConfig.mode``; module doc, docs/online_filter.md).
+PREFILTER_MODES = ("deflection", "paper")
 
 
 @dc.dataclass
@@ -80,11 +96,17 @@ class PrefilterConfig:
 
     cutoff_hz: float = 100.0
     order: int = 2
+    #: Online only (the offline path filters f_a and q̂_l° zero-phase): "deflection" filters
+    #: every raw signal but lets N⁻¹q_m reach q̂_l° unfiltered, so only the deflection estimate
+    #: δ of eq. (3) carries the filter's delay; "paper" is §V-B literally (q̂_l° from the
+    #: filtered encoder too: ~2.2 ms behind the motor side at 100 Hz).
+    mode: str = "deflection"
 
     def validate(self, prefix: str = "prefilter") -> None:
         require_nonnegative(f"{prefix}.cutoff_hz", self.cutoff_hz)
         if not (isinstance(self.order, int) and 1 <= self.order <= 8):
             raise ConfigError(f"{prefix}.order must be an integer in 1..8, got {self.order!r}")
+        require_choice(f"{prefix}.mode", self.mode, PREFILTER_MODES)
 
 
 @dc.dataclass
@@ -188,14 +210,17 @@ OUTPUTS = (("q_rough", 1), ("v_rough", 1), ("a_estimate", 1), ("q_estimate", 1),
 (_Q, _V, _A, _QE, _VE, _P, _E, _N, _M, _RES, _SING, _IV, _RV, _GATED,
  _SAT) = range(len(OUTPUTS))
 # Hidden state segments: low-pass sections z, low-pass output, low-pass started flag, rough
-# hidden state, IDK q̂̇_l,k (eq. 12), IDK [started, gate rejections], KKF internal accumulators.
-(_XZ, _XY, _XS, _XR, _XVI, _XIDK, _XI) = range(7)
+# hidden state, IDK q̂̇_l,k (eq. 12), IDK [started, gate rejections], the encoder's unfiltered
+# part N⁻¹(q_m − q_m,filtered) of the last tick (deflection mode), KKF internal accumulators
+# (last: install_static_conditions reads X[xo[_XI]:]).
+(_XZ, _XY, _XS, _XR, _XVI, _XIDK, _XC, _XI) = range(8)
 # Float parameters: rough Coulomb scale, time step, IDK ε², λ_max², gate threshold, 1/σ², M,
 # the saturation limit |f| >= full scale − LSB (0 = off).
 _F_GATE, _F_RAIL = 4, 7
 # Integer parameters after the offsets: prefilter width (0 = off), desired acceleration used,
-# the IDK's sensor link and structural directions dropped.
-_I_WIDTH, _I_QDD, _I_LINK, _I_DROP = range(4)
+# the IDK's sensor link and structural directions dropped, prefilter mode deflection (1) or
+# paper (0).
+_I_WIDTH, _I_QDD, _I_LINK, _I_DROP, _I_DEFLECTION = range(5)
 
 
 def _offsets(sizes) -> np.ndarray:
@@ -203,27 +228,24 @@ def _offsets(sizes) -> np.ndarray:
 
 
 @kernel
-def _estimator_step(Y, X, q_m, tau_m, f_S, qdd_d, yo, xo, ints, fl, sos, zi, rough_p, R_JF,
-                    p_JF_J, S, kkf_params, sat_scratch, run_kkf):
+def _estimator_step(Y, X, u, yo, xo, ints, fl, sos, zi, rough_p, R_JF, p_JF_J, S, kkf_params,
+                    sat_scratch, run_kkf):
     """One tick of the whole estimator in place on ``Y`` (the ``estimates`` vector, layout
-    OUTPUTS with offsets ``yo``) and ``X`` (hidden, offsets ``xo``). Returns 1 when the KKF's
-    static period has just ended (the caller installs its initial conditions). Saturation is
-    flagged on the raw reading here; the IDK treats the pinned axes as bounds only when it
-    reads the raw signal (no prefilter), ``sat_scratch`` (1) takes its copy of the flag."""
-    n = q_m.shape[0]
+    OUTPUTS with offsets ``yo``) and ``X`` (hidden, offsets ``xo``) for the stacked sensor
+    sample ``u`` = [q_m, τ_m, f_S, q̈_md (with rough.use_desired_acceleration)]. Returns 1
+    when the KKF's static period has just ended (the caller installs its initial
+    conditions). Saturation is flagged on the raw reading here; the IDK treats the pinned
+    axes as bounds only when it reads the raw signal (no prefilter), ``sat_scratch`` (1)
+    takes its copy of the flag."""
+    n = yo[_Q + 1] - yo[_Q]
+    q_m, tau_m, f_S, qdd_d = u[:n], u[n:2 * n], u[2 * n:2 * n + 3], u[2 * n + 3:]
     width = ints[_I_WIDTH]
     use_qdd = ints[_I_QDD] != 0
     # Saturation at the input boundary (gating module doc): the clipped reading is the best
     # value there is (a bound), so it passes on; the flag says it was pinned.
     saturated = at_rail(f_S, fl[_F_RAIL])
     Y[yo[_SAT]] = 1.0 if saturated else 0.0
-    if width > 0:  # §V-B causal low-pass on the raw signals
-        u = np.empty(width)
-        u[:n] = q_m
-        u[n:2 * n] = tau_m
-        u[2 * n:2 * n + 3] = f_S
-        if use_qdd:
-            u[2 * n + 3:] = qdd_d
+    if width > 0:  # §V-B causal low-pass on the raw signals (u is the filter's input row)
         yf = X[xo[_XY]:xo[_XY + 1]]
         lowpass_step(sos, zi, X[xo[_XZ]:xo[_XZ + 1]], yf, X[xo[_XS]:xo[_XS + 1]], u)
         qf, tf, ff = yf[:n], yf[n:2 * n], yf[2 * n:2 * n + 3]
@@ -234,6 +256,18 @@ def _estimator_step(Y, X, q_m, tau_m, f_S, qdd_d, yo, xo, ints, fl, sos, zi, rou
     rough_stage_step(qf, tf, df, X[xo[_XR]:xo[_XR + 1]], Yq, Yv, Yrv,                # eq. (3)
                      rough_p[0], rough_p[1], rough_p[2], rough_p[3], rough_p[4], rough_p[5],
                      rough_p[6], fl[0], fl[1])
+    if width > 0 and ints[_I_DEFLECTION] != 0 and Yrv[0] > 0.5:
+        # q̂_l° = N⁻¹q_m,f − δ_f + N⁻¹(q_m − q_m,f) = N⁻¹q_m − δ_f: the rough stage ran on the
+        # filtered signals, so that r's torque and q̈_m stay on one time base, and only δ (a
+        # few 1e-4 rad) keeps the filter's delay. A non-finite encoder sample keeps the last
+        # correction (the filter holds that channel too).
+        c = X[xo[_XC]:xo[_XC + 1]]
+        inv_dt = 1.0 / fl[1]
+        for i in range(n):
+            ci = rough_p[0, i] * (q_m[i] - qf[i]) if math.isfinite(q_m[i]) else c[i]
+            Yq[i] += ci
+            Yv[i] += (ci - c[i]) * inv_dt                   # Euler difference of q̂_l°, eq. (3)
+            c[i] = ci
     Ya, Yiv = Y[yo[_A]:yo[_A + 1]], Y[yo[_IV]:yo[_IV + 1]]
     idk_stage_step(Yq, Yv, ff, Yrv[0] > 0.5, Ya, Y[yo[_RES]:yo[_RES + 1]],    # eq. (12)-(16)
                    Y[yo[_SING]:yo[_SING + 1]], Y[yo[_GATED]:yo[_GATED + 1]],
@@ -259,13 +293,15 @@ class LoadSideEstimatorCore(LeafSystem):
 
         name: LoadSideEstimatorCore
         input_ports:
-        - motor_position
-        - motor_torque
-        - ee_accel
-        - motor_acceleration_desired (only with rough.use_desired_acceleration)
+        - sensors
         output_ports:
         - estimates
 
+    ``sensors`` is the stacked sample [motor_position (n), motor_torque (n), ee_accel (3),
+    motor_acceleration_desired (n, only with rough.use_desired_acceleration)]
+    (:attr:`input_sizes`): one port evaluation per tick instead of one per signal (each
+    evaluation from Python costs about a microsecond; :class:`LoadSideEstimator` stacks the
+    named ports with a C++ ``Multiplexer``).
     ``estimates`` (state) concatenates the outputs of :data:`OUTPUTS` (see
     :attr:`output_slices`) for the latest sensor sample. The stage systems ``rough``, ``idk``,
     ``kkf`` and ``prefilter`` are built from the same configs only to provide the kernels'
@@ -300,7 +336,7 @@ class LoadSideEstimatorCore(LeafSystem):
                               for i, (name, _) in enumerate(OUTPUTS)}
         kkf_init = self.kkf.CreateDefaultContext().get_discrete_state()
         hidden_sizes = [2 * sos.shape[0] * width if self.prefilter else 0,
-                        width if self.prefilter else 0, 1, 5 * n + 2, n, 2,
+                        width if self.prefilter else 0, 1, 5 * n + 2, n, 2, n,
                         kkf_init.get_vector(6).size()]
         self._xo = _offsets(hidden_sizes)
         y0 = np.zeros(self._yo[-1])
@@ -316,19 +352,19 @@ class LoadSideEstimatorCore(LeafSystem):
         kkf_params, self._floor = self.kkf.kernel_arguments()
         self._kernel_args = (
             self._yo, self._xo,
-            np.array([width if self.prefilter else 0, int(use_qdd), idk.link, idk.drop],
-                     np.int64),
+            np.array([width if self.prefilter else 0, int(use_qdd), idk.link, idk.drop,
+                      int(config.online_prefilter.mode == "deflection")], np.int64),
             np.array([rough.alpha, self.time_step, idk.eps2, idk.lam2_max, idk.gate_threshold,
                       idk.gate_inv_sigma2, idk.gate_max_rejections, idk.rail]),
             np.ascontiguousarray(sos), np.ascontiguousarray(zi), rough.per_joint(), idk.R_JF,
             idk.p_JF_J, np.ascontiguousarray(np.vstack([idk.g_F0, idk.d_J, idk.R_JS])),
             kkf_params, np.zeros(1))
 
-        sizes = {"motor_position": n, "motor_torque": n, "ee_accel": 3}
-        self._inputs = [self.DeclareVectorInputPort(name, sizes[name]) for name in SENSOR_PORTS]
-        self._qdd = self.DeclareVectorInputPort(DESIRED_ACCELERATION_PORT, n) \
-            if use_qdd else None
-        self._no_qdd = np.zeros(0)
+        #: Sensor-bus port name → its size, in the order of the stacked ``sensors`` input.
+        self.input_sizes = {"motor_position": n, "motor_torque": n, "ee_accel": 3}
+        if use_qdd:
+            self.input_sizes[DESIRED_ACCELERATION_PORT] = n
+        self._sensors = self.DeclareVectorInputPort("sensors", sum(self.input_sizes.values()))
         self._iy = self.DeclareDiscreteState(y0)
         self._ix = self.DeclareDiscreteState(x0)
         self.DeclareStateOutputPort("estimates", self._iy)
@@ -338,30 +374,38 @@ class LoadSideEstimatorCore(LeafSystem):
     def num_joints(self) -> int:
         return self.rough.num_joints
 
+    def stack(self, sample: Mapping[str, np.ndarray]) -> np.ndarray:
+        """The ``sensors`` input vector of a ``sample`` (port name → value)."""
+        return np.concatenate([np.asarray(sample[name], float).reshape(size)
+                               for name, size in self.input_sizes.items()])
+
     def step(self, Y: np.ndarray, X: np.ndarray, sample: Mapping[str, np.ndarray], *,
              run_kkf: bool = True) -> None:
         """One tick on the state arrays ``Y`` (estimates), ``X`` (hidden), in place, for a
         sensor ``sample`` (port name → value); ``run_kkf`` False stops after the IDK."""
-        qdd = sample[DESIRED_ACCELERATION_PORT] if self._qdd is not None else self._no_qdd
-        self._step(Y, X, sample["motor_position"], sample["motor_torque"], sample["ee_accel"],
-                   qdd, run_kkf)
+        self._step(Y, X, self.stack(sample), run_kkf)
 
-    def _step(self, Y, X, q_m, tau_m, f_S, qdd, run_kkf) -> None:
-        as_f = np.asarray
-        if _estimator_step(Y, X, as_f(q_m, float), as_f(tau_m, float), as_f(f_S, float),
-                           as_f(qdd, float), *self._kernel_args, run_kkf):
-            sl = self.output_slices
-            install_static_conditions(
-                Y[sl["q_estimate"]], Y[sl["v_estimate"]], Y[sl["kkf_covariance"]],
-                Y[sl["kkf_innovation"]], Y[sl["kkf_noise_covariance"]],
-                Y[sl["kkf_measurement_valid"]], X[self._xo[_XI]:],
-                dt=self.time_step, floor=self._floor)
+    def _step(self, Y: np.ndarray, X: np.ndarray, u: np.ndarray, run_kkf: bool) -> None:
+        """:meth:`step` on the stacked sample ``u`` (float64, contiguous)."""
+        if _estimator_step(Y, X, u, *self._kernel_args, run_kkf):
+            self._end_static_period(Y, X)
+
+    def _end_static_period(self, Y: np.ndarray, X: np.ndarray) -> None:
+        sl = self.output_slices
+        install_static_conditions(
+            Y[sl["q_estimate"]], Y[sl["v_estimate"]], Y[sl["kkf_covariance"]],
+            Y[sl["kkf_innovation"]], Y[sl["kkf_noise_covariance"]],
+            Y[sl["kkf_measurement_valid"]], X[self._xo[_XI]:],
+            dt=self.time_step, floor=self._floor)
 
     def _update(self, context, discrete_state) -> None:
-        q_m, tau_m, f_S = (port.Eval(context) for port in self._inputs)
-        qdd = self._qdd.Eval(context) if self._qdd is not None else self._no_qdd
-        self._step(discrete_state.get_mutable_value(self._iy),
-                   discrete_state.get_mutable_value(self._ix), q_m, tau_m, f_S, qdd, True)
+        # The per-tick Python work is the diagram's overhead beside the kernel (~1 µs per
+        # call into pydrake): one port evaluation, two state views, one kernel call, inline
+        # rather than through step(); the rare end of the static period is a method call.
+        Y = discrete_state.get_mutable_value(self._iy)
+        X = discrete_state.get_mutable_value(self._ix)
+        if _estimator_step(Y, X, self._sensors.Eval(context), *self._kernel_args, True):
+            self._end_static_period(Y, X)
 
     def warm_start(self, context: Context, sample: Mapping[str, np.ndarray], *,
                    iterations: int = 3) -> None:
@@ -412,7 +456,8 @@ class LoadSideEstimator(Diagram):
     (the innovation gate replaced the reading), accel_saturated (the raw ee_accel was pinned
     at its range): 1.
     ``estimates`` is all of them concatenated (:attr:`output_slices`). Every output holds the
-    estimate for the sensor sample read at the latest tick (:attr:`latency_ticks`).
+    estimate for the sensor sample read at the latest tick (:attr:`latency_ticks`). Inside,
+    a ``Multiplexer`` ("stack") stacks the sensor inputs into the core's one ``sensors`` port.
     """
 
     def __init__(self, *, config: EstimatorConfig, time_step: float, prefilter: bool = True):
@@ -423,9 +468,10 @@ class LoadSideEstimator(Diagram):
         sizes = [s.stop - s.start for s in core.output_slices.values()]
         split = builder.AddNamedSystem("split", Demultiplexer(sizes))
         builder.Connect(core.get_output_port(), split.get_input_port())
-        for i in range(core.num_input_ports()):
-            port = core.get_input_port(i)
-            builder.ExportInput(port, port.get_name())
+        stack = builder.AddNamedSystem("stack", Multiplexer(list(core.input_sizes.values())))
+        builder.Connect(stack.get_output_port(), core.get_input_port())
+        for i, name in enumerate(core.input_sizes):
+            builder.ExportInput(stack.get_input_port(i), name)
         builder.ExportOutput(core.get_output_port(), "estimates")
         for i, name in enumerate(core.output_slices):
             builder.ExportOutput(split.get_output_port(i), name)

@@ -2,7 +2,9 @@
 
 KKF-Offline applies a 30 Hz *zero-phase* low-pass (forward-backward, :func:`zero_phase_lowpass`)
 to the accelerometer signal and the rough estimate; KKF-Online a 100 Hz *causal* one
-(:class:`DiscreteLowPassFilter`, a discrete-state Drake system). Both use the same digital
+(:class:`DiscreteLowPassFilter`, a discrete-state Drake system; where the fused estimator
+applies it, ``online_prefilter.mode``, is in :mod:`drake_jointest.estimators.load_side` and
+docs/online_filter.md). Both use the same digital
 Butterworth design (``scipy.signal.butter``, bilinear transform with pre-warping, so the
 gain is exactly -3 dB at the cut-off).
 """

@@ -43,6 +43,7 @@ from pydrake.multibody.tree import ModelInstanceIndex
 from pydrake.systems.framework import Diagram, DiagramBuilder
 
 from drake_jointest.fileio import check_output_file, write_text_atomic
+from drake_jointest.interrupts import InterruptLatch
 from drake_jointest.plant.models import model_path
 from drake_jointest.plant.rigid import MakeRigidRobot
 from drake_jointest.validation import ConfigError, DataError
@@ -216,7 +217,8 @@ def render_animation_html(*, model: str = "fanuc_m16ib20", t: np.ndarray, q_true
               else Rgba(*DEFAULT_GHOST_COLORS[i % len(DEFAULT_GHOST_COLORS)])
               for i, name in enumerate(ghosts)}
 
-    rigid = MakeRigidRobot(model)  # the joint count and frames, before any server starts
+    with InterruptLatch():  # the parser may log through Python too
+        rigid = MakeRigidRobot(model)  # the joint count and frames, before any server starts
     t, q_true, ghosts = _validated_trajectories(t, q_true, ghosts, rigid.num_joints)
     if trail_frame is not None and not rigid.plant.HasFrameNamed(trail_frame):
         raise ConfigError(f"trail_frame {trail_frame!r} is not a frame of model {model!r}")
@@ -224,26 +226,35 @@ def render_animation_html(*, model: str = "fanuc_m16ib20", t: np.ndarray, q_true
 
     # The server is bound to localhost on an ephemeral port: nothing is exposed and parallel
     # calls never compete for a port. Nobody connects; only the recording is used.
-    meshcat = Meshcat(MeshcatParams(host="localhost", port=0, show_stats_plot=False))
-    try:
-        page = _recorded_page(meshcat, model=model, colors=colors, t=t, q_true=q_true,
-                              ghosts=ghosts, frame_rate_hz=frame_rate_hz,
-                              exaggeration=exaggeration, trail_frame=trail_frame)
-    finally:
-        # The diagram holding the visualizer (and so the Meshcat instance) sits in reference
-        # cycles; collect them so the server thread stops now, not at some later collection.
-        del meshcat
-        gc.collect()
+    # Meshcat's C++ calls back into Python logging, where a KeyboardInterrupt would be
+    # swallowed (drake_jointest.interrupts): Ctrl-C is latched and honoured between frames.
+    with InterruptLatch() as latch:
+        meshcat = Meshcat(MeshcatParams(host="localhost", port=0, show_stats_plot=False))
+        try:
+            page = _recorded_page(meshcat, model=model, colors=colors, t=t, q_true=q_true,
+                                  ghosts=ghosts, frame_rate_hz=frame_rate_hz,
+                                  exaggeration=exaggeration, trail_frame=trail_frame,
+                                  latch=latch)
+        finally:
+            # The diagram holding the visualizer (and so the Meshcat instance) sits in
+            # reference cycles; collect them so the server thread stops now, not later.
+            del meshcat
+            gc.collect()
     return _annotate(page, _page_title(model, list(ghosts), exaggeration), colors)
 
 
 def _recorded_page(meshcat: Meshcat, *, model: str, colors: Mapping[str, Rgba], t: np.ndarray,
                    q_true: np.ndarray, ghosts: Mapping[str, np.ndarray], frame_rate_hz: float,
-                   exaggeration: float, trail_frame: str | None) -> str:
+                   exaggeration: float, trail_frame: str | None,
+                   latch: InterruptLatch | None = None) -> str:
     """Builds the scene on ``meshcat``, records one frame per 1 / frame_rate_hz of the
-    validated trajectories and returns Meshcat's static page."""
+    validated trajectories and returns Meshcat's static page; ``latch.check()`` between
+    the C++ calls."""
+    check = latch.check if latch is not None else (lambda: None)
+    check()
     scene = MakeAnimationScene(model=model, ghost_colors=colors, meshcat=meshcat,
                                frame_rate_hz=frame_rate_hz)
+    check()
     plant = scene.plant
     num_frames = int(math.floor((t[-1] - t[0]) * frame_rate_hz + 1e-9)) + 1
     frame_times = t[0] + np.arange(num_frames) / frame_rate_hz
@@ -260,6 +271,7 @@ def _recorded_page(meshcat: Meshcat, *, model: str, colors: Mapping[str, Rgba], 
     p_WT = {name: np.empty((3, num_frames)) for name in trail_frames}
     scene.visualizer.StartRecording(set_transforms_while_recording=False)
     for k in range(num_frames):
+        check()
         # MeshcatAnimation.frame() floors time·fps (0.58 s · 50 gives frame 28); recording at
         # the mid-frame time keeps every frame index exact.
         context.SetTime((k + 0.5) / frame_rate_hz)
@@ -269,12 +281,17 @@ def _recorded_page(meshcat: Meshcat, *, model: str, colors: Mapping[str, Rgba], 
             p_WT[name][:, k] = frame.CalcPoseInWorld(plant_context).translation()
         scene.visualizer.ForcedPublish(visualizer_context)
     scene.visualizer.StopRecording()
+    check()
     scene.visualizer.PublishRecording()
+    check()
     for name, points in p_WT.items():
         rgba = Rgba(*TRUTH_TRAIL_COLOR) if name == TRUTH_NAME else Rgba(
             colors[name].r(), colors[name].g(), colors[name].b(), 1.0)
         meshcat.SetLine(f"{TRAILS_PATH}/{name}", points, 2.0, rgba)
-    return meshcat.StaticHtml()
+    check()
+    page = meshcat.StaticHtml()
+    check()
+    return page
 
 
 def write_animation_html(path: str | os.PathLike, *, model: str = "fanuc_m16ib20",

@@ -10,6 +10,11 @@ loop stays stable (:func:`check_closed_loop`), then the largest stable common sc
 per-group limits (the groups couple), then a gain margin (2: half of it).
 ``scripts/design_active_damping.py`` runs it on the ``ideal`` scenario.
 
+A loop that diverges to NaN or inf is a result, not an error:
+:func:`simulate_with_active_damping` raises :class:`LoopDiverged`, and both
+:func:`run_feedback` and :func:`check_closed_loop` report it as unstable (no metrics; null in
+the JSON).
+
 No ``from __future__ import annotations`` here: FeedbackConfig is loaded by yaml_load_typed.
 """
 
@@ -39,6 +44,19 @@ from drake_jointest.validation import (ConfigError, DataError, require_nonnegati
 
 #: Controllers compared by :func:`run_feedback` (the -Unc one uses 2x K̂_J, D̂_J, §V-E).
 CONTROLLERS = ("motor_pd", "estimate_feedback", "estimate_feedback_unc")
+#: The channels of a closed-loop run that must stay finite (a diverging loop reaches them
+#: first: the link, the rotor, and the estimate that closes the loop).
+FINITE_CHANNELS = ("q_load", "v_load", "motor_position")
+
+
+class LoopDiverged(DataError):
+    """The closed loop diverged to a non-finite value (the simulation stopped on a NaN, or a
+    logged channel is not finite). ``time_s``: where the simulation stopped (None when it
+    finished with non-finite samples)."""
+
+    def __init__(self, message: str, *, time_s: Optional[float] = None):
+        super().__init__(message)
+        self.time_s = time_s
 
 
 @dc.dataclass
@@ -93,7 +111,8 @@ def simulate_with_active_damping(scenario: Scenario, *, estimator: EstimatorConf
     """Simulates ``scenario`` with KKF-Online running live next to the robot and its
     ``v_estimate`` closing the active-damping loop into the controller's
     ``torque_correction``. Every system in the loop has state outputs, so the diagram has
-    no algebraic loop. Returns the simulation log and the estimate for each sample."""
+    no algebraic loop. Returns the simulation log and the estimate for each sample; raises
+    :class:`LoopDiverged` when the loop diverges to NaN or inf."""
     estimator = configure_for_scenario(estimator, scenario)
     builder = DiagramBuilder()
     cell = AddSimulatedCell(builder, scenario, trajectory=trajectory,
@@ -120,11 +139,25 @@ def simulate_with_active_damping(scenario: Scenario, *, estimator: EstimatorConf
     # The estimator settles on the first sensor sample (the robot rests there, Remark 1).
     est.warm_start(context)
     num_samples = sample_count(scenario.end_time, period=h)
-    simulator.AdvanceTo(est.run_time(num_samples))
+    try:
+        simulator.AdvanceTo(est.run_time(num_samples))
+    except RuntimeError as e:
+        # Drake refuses a NaN force or state ("Detected NaN in ..."); anything else is a bug.
+        if "NaN" not in str(e):
+            raise
+        t = context.get_time()
+        raise LoopDiverged(f"the closed loop diverged: NaN at t = {t:.3f} s ({e})",
+                           time_s=t) from None
     v_estimate = est.outputs_for_samples(sink.FindLog(context), num_samples=num_samples,
                                          names=["v_estimate"])["v_estimate"]
-    return ClosedLoopRun(log=collect_log(cell, context, num_samples=num_samples),
-                         v_estimate=v_estimate)
+    log = collect_log(cell, context, num_samples=num_samples)
+    for name, values in [(c, log.channel(c)) for c in FINITE_CHANNELS] + \
+            [("v_estimate", v_estimate)]:
+        bad = ~np.all(np.isfinite(values), axis=1)
+        if bad.any():
+            raise LoopDiverged(f"the closed loop diverged: non-finite {name} from t = "
+                               f"{log.t[np.argmax(bad)]:.3f} s")
+    return ClosedLoopRun(log=log, v_estimate=v_estimate)
 
 
 @dc.dataclass
@@ -136,33 +169,71 @@ class ClosedLoopRun:
 
 @dc.dataclass
 class FeedbackResult:
+    #: Per controller that finished its run (a diverged one has none).
     metrics: dict[str, VibrationMetrics]
     logs: dict[str, Log]
-    t_stop: float
+    #: None when no controller finished.
+    t_stop: Optional[float]
+    #: Per controller run: why its closed loop is unstable ("" when stable; see
+    #: :func:`instability_reason`).
+    unstable: dict[str, str] = dc.field(default_factory=dict)
+
+    def stable(self, name: str) -> bool:
+        return not self.unstable.get(name, "")
 
     def as_json(self) -> dict:
         """feedback.json: {"residual_vibration_mm": {controller: x}, "settling_time_s": ...,
-        "tracking_rms_mm": ...}."""
+        "tracking_rms_mm": ..., "stable": {controller: bool}, "unstable_reason":
+        {controller: why}}; a controller whose loop diverged has null metrics."""
+        names = list(self.unstable)
         out: dict = {}
         for field in ("residual_vibration_mm", "settling_time_s", "tracking_rms_mm"):
-            out[field] = {name: getattr(m, field) for name, m in self.metrics.items()}
+            out[field] = {name: (getattr(self.metrics[name], field)
+                                 if name in self.metrics else None) for name in names}
         base = self.metrics.get("motor_pd")
         if base is not None and base.residual_vibration_mm > 0:
             out["residual_vibration_reduction"] = {
-                name: 1.0 - m.residual_vibration_mm / base.residual_vibration_mm
-                for name, m in self.metrics.items() if name != "motor_pd"}
+                name: (1.0 - self.metrics[name].residual_vibration_mm
+                       / base.residual_vibration_mm if name in self.metrics else None)
+                for name in names if name != "motor_pd"}
+        out["stable"] = {name: self.stable(name) for name in names}
+        out["unstable_reason"] = {name: why for name, why in self.unstable.items() if why}
         out["stop_time_s"] = self.t_stop
         return out
 
 
+def instability_reason(log: Log, metrics: VibrationMetrics, *, t_stop: float,
+                       reference_peak: Optional[np.ndarray], config: FeedbackConfig,
+                       blowup_ratio: float = 2.0) -> str:
+    """Why a finished closed-loop run counts as unstable ("" when stable): some joint's peak
+    velocity error above ``blowup_ratio`` times ``reference_peak`` (the PD alone's; skipped
+    when None), which catches a loop that diverges while the robot moves and is caught again
+    by the friction at rest; or the TCP not settled into ``config.settling_band_mm`` before
+    the final window (a mode without damping left)."""
+    if reference_peak is not None:
+        peak = peak_velocity_error(log)
+        ratio = peak / np.asarray(reference_peak, dtype=float)
+        if np.any(ratio > blowup_ratio):
+            j = int(np.argmax(ratio))
+            return (f"joint {j + 1} peak velocity error {peak[j]:.3g} rad/s = "
+                    f"{ratio[j]:.3g} x the PD's")
+    if metrics.settling_time_s >= log.t[-1] - t_stop - config.final_window_s:
+        return "not settled before the final window"
+    return ""
+
+
 def run_feedback(scenario: Scenario, *, config: FeedbackConfig,
                  estimator: Optional[EstimatorConfig] = None,
-                 controllers: Sequence[str] = CONTROLLERS,
+                 controllers: Sequence[str] = CONTROLLERS, blowup_ratio: float = 2.0,
                  progress: Optional[Callable[[str], None]] = None) -> FeedbackResult:
     """Runs the square path under each of ``controllers`` (:data:`CONTROLLERS`) and measures
     the true TCP error |FK(q_l) − FK(q_d)|. The estimator uses the controller's nominal
-    drives; ``estimate_feedback_unc`` its "-Unc" variant."""
+    drives; ``estimate_feedback_unc`` its "-Unc" variant. Each closed loop is judged as
+    :func:`check_closed_loop` does (against the PD's peak velocity errors when ``motor_pd``
+    runs first); a loop that diverges to NaN or inf is reported in ``unstable`` with no
+    metrics, not raised."""
     scenario.validate()
+    require_positive("blowup_ratio", blowup_ratio)
     unknown = [x for x in controllers if x not in CONTROLLERS]
     if unknown or not controllers:
         raise ConfigError(f"unknown controllers {unknown or list(controllers)}; choose from "
@@ -176,6 +247,8 @@ def run_feedback(scenario: Scenario, *, config: FeedbackConfig,
         EstimatorConfig() if estimator is None else estimator, scenario)
     logs: dict[str, Log] = {}
     metrics: dict[str, VibrationMetrics] = {}
+    unstable: dict[str, str] = {}
+    reference_peak = None
     t_stop = None
     for name in controllers:
         say(name)
@@ -187,21 +260,22 @@ def run_feedback(scenario: Scenario, *, config: FeedbackConfig,
                 log = simulate_with_active_damping(scenario, estimator=cfg,
                                                    damping=config.damping,
                                                    trajectory=trajectory).log
-            except RuntimeError as e:
-                if "NaN" not in str(e):
-                    raise
-                raise DataError(f"controller {name!r}: the closed loop went unstable "
-                                f"({e}); lower feedback.damping.gain") from None
-        for channel in ("q_load", "motor_position"):
-            if not np.all(np.isfinite(log.channel(channel))):
-                raise DataError(f"controller {name!r}: the closed loop went unstable "
-                                f"(non-finite {channel}); lower feedback.damping.gain")
+            except LoopDiverged as e:
+                unstable[name] = str(e)
+                continue
         t_stop = stop_time(log) if t_stop is None else t_stop
         e_WT = tcp_positions(rigid, log.channel("q_load")) - \
             tcp_positions(rigid, log.channel("q_desired"))
         logs[name] = log
         metrics[name] = vibration_metrics(log.t, e_WT, t_stop=t_stop, config=config)
-    return FeedbackResult(metrics=metrics, logs=logs, t_stop=t_stop)
+        if name == "motor_pd":
+            reference_peak = peak_velocity_error(log)
+            unstable[name] = ""
+        else:
+            unstable[name] = instability_reason(log, metrics[name], t_stop=t_stop,
+                                                reference_peak=reference_peak, config=config,
+                                                blowup_ratio=blowup_ratio)
+    return FeedbackResult(metrics=metrics, logs=logs, t_stop=t_stop, unstable=unstable)
 
 
 #: Joint groups of :func:`design_damping_gains` (six joints): J1, which makes the Y motion and
@@ -234,40 +308,26 @@ def check_closed_loop(scenario: Scenario, *, gain: Sequence[float],
                       estimator: EstimatorConfig, trajectory: JointTrajectory,
                       rigid: RigidRobot, blowup_ratio: float = 2.0) -> StabilityCheck:
     """Runs the whole path with active damping ``gain`` and KKF-Online in the loop and says
-    whether the closed loop is stable. Unstable: the simulation meets a NaN; or some joint's
-    peak velocity error exceeds ``blowup_ratio`` times ``reference_peak`` (the PD alone's),
-    which catches a loop that diverges while the robot moves and is caught again by the
-    friction at rest; or the TCP has not settled into ``config.settling_band_mm`` before the
-    final window (a mode without damping left)."""
+    whether the closed loop is stable. Unstable: the loop diverges to NaN or inf
+    (:class:`LoopDiverged`), or :func:`instability_reason` finds a reason against
+    ``reference_peak`` (the PD alone's peak velocity errors)."""
     require_positive("blowup_ratio", blowup_ratio)
     gain = tuple(float(x) for x in gain)
     try:
         log = simulate_with_active_damping(scenario, estimator=estimator,
                                            damping=ActiveDampingConfig(gain=list(gain)),
                                            trajectory=trajectory).log
-    except RuntimeError as e:
-        if "NaN" not in str(e):
-            raise
-        return StabilityCheck(gain=gain, stable=False, reason="NaN in the simulation",
-                              metrics=None, peak_velocity_error=None)
-    if not np.all(np.isfinite(log.channel("q_load"))):
-        return StabilityCheck(gain=gain, stable=False, reason="non-finite q_load",
-                              metrics=None, peak_velocity_error=None)
-    peak = peak_velocity_error(log)
+    except LoopDiverged as e:
+        return StabilityCheck(gain=gain, stable=False, reason=str(e), metrics=None,
+                              peak_velocity_error=None)
     t_stop = stop_time(log)
     e_WT = tcp_positions(rigid, log.channel("q_load")) - \
         tcp_positions(rigid, log.channel("q_desired"))
     m = vibration_metrics(log.t, e_WT, t_stop=t_stop, config=config)
-    reason = ""
-    ratio = peak / np.asarray(reference_peak, dtype=float)
-    if np.any(ratio > blowup_ratio):
-        j = int(np.argmax(ratio))
-        reason = (f"joint {j + 1} peak velocity error {peak[j]:.3g} rad/s = {ratio[j]:.3g} x "
-                  f"the PD's")
-    elif m.settling_time_s >= log.t[-1] - t_stop - config.final_window_s:
-        reason = "not settled before the final window"
+    reason = instability_reason(log, m, t_stop=t_stop, reference_peak=reference_peak,
+                                config=config, blowup_ratio=blowup_ratio)
     return StabilityCheck(gain=gain, stable=not reason, reason=reason, metrics=m,
-                          peak_velocity_error=tuple(float(x) for x in peak))
+                          peak_velocity_error=tuple(float(x) for x in peak_velocity_error(log)))
 
 
 def largest_stable(is_stable: Callable[[float], bool], *, step: float, limit: float) -> float:
@@ -377,12 +437,16 @@ def design_damping_gains(scenario: Scenario, *, groups: Sequence[Sequence[int]] 
 
 def plot_feedback(result: FeedbackResult, rigid: RigidRobot, *, before_s: float = 0.3,
                   after_s: float = 0.8):
-    """Fig. 7 of paper 1 for both controllers: TCP Y and Z [mm] while coming to a stop."""
+    """Fig. 7 of paper 1 for both controllers: TCP Y and Z [mm] while coming to a stop (the
+    runs that finished; an unstable one labelled so)."""
+    if not result.logs:
+        raise DataError("no controller's run finished: nothing to plot")
     first = next(iter(result.logs.values()))
     window = (first.t >= result.t_stop - before_s) & (first.t <= result.t_stop + after_s)
     positions = {"Reference": tcp_positions(rigid, first.channel("q_desired")[window])}
     for name, log in result.logs.items():
-        positions[name] = tcp_positions(rigid, log.channel("q_load")[window])
+        label = name if result.stable(name) else f"{name} (unstable)"
+        positions[label] = tcp_positions(rigid, log.channel("q_load")[window])
     return plotting.plot_tcp_axes(first.t[window], positions,
                                   title="TCP coming to a stop: motor-side PD vs. active "
                                         "damping with KKF-Online")

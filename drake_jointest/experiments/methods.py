@@ -3,6 +3,8 @@
 ``Motor``       N⁻¹ q_m, differentiated (no model, no accelerometer);
 ``InvKine``     the stage outputs q̂_l°, q̂̇_l°, q̂̈_l of the online (100 Hz pre-filtered) run;
 ``KKF-Online``  the causal diagram: adaptive KKF bank (eq. 19, 24-25) after the same stages;
+``KKF-Online-Paper`` the same with §V-B's prefilter literally on every raw signal
+                (``online_prefilter.mode: paper``; KKF-Online filters only the deflection path);
 ``KKF-Offline`` 30 Hz zero-phase pre-filter on f_a and q̂_l°, the IDK on the filtered signals,
                 then the RTS smoother inside EM (eq. 19-23);
 and the ``-Unc`` variants, whose estimator uses 2x the nominal K_J and D_J (§V-E).
@@ -20,8 +22,10 @@ from typing import Callable, Optional
 import numpy as np
 
 from drake_jointest.estimators.baselines import motor_baseline
+from drake_jointest.estimators.calibration.correction import corrected_accel_log
 from drake_jointest.estimators.load_side import EstimatorConfig, SENSOR_PORTS
 from drake_jointest.estimators.offline import OfflineResult, kkf_offline
+from drake_jointest.experiments.imu_arm import IMU_METHODS, imu_estimates
 from drake_jointest.experiments.metrics import MethodEstimates
 from drake_jointest.logs.format import Log
 from drake_jointest.station.estimation_diagram import (EstimationRun, configure_for_log,
@@ -31,13 +35,35 @@ from drake_jointest.validation import ConfigError, DataError
 #: The suffix of the §V-E variants, whose estimator uses K̂_J, D̂_J scaled (2x in the paper).
 UNCERTAIN_SUFFIX = "-Unc"
 #: Every method of Table I, in the paper's row order: the one list reports, the command line
-#: and the studies read.
-METHODS = ("Motor", "KKF-Offline", "KKF-Online", "InvKine", "KKF-Offline-Unc",
-           "KKF-Online-Unc", "InvKine-Unc")
+#: and the studies read (with the -Cal methods below and the link-IMU methods of Wang et al.
+#: 2013, ``IMU_METHODS`` of :mod:`drake_jointest.experiments.imu_arm`, which need link IMU
+#: channels).
+METHODS = ("Motor", "KKF-Offline", "KKF-Online", "KKF-Online-Paper", "InvKine",
+           "KKF-Offline-Unc", "KKF-Online-Unc", "InvKine-Unc")
+#: KKF-Online with the paper's literal prefilter (``online_prefilter.mode: paper``); its run
+#: is ``EstimationResult.online[PAPER_SUFFIX]``.
+PAPER_SUFFIX = "-Paper"
+PAPER_PREFILTER_METHOD = "KKF-Online" + PAPER_SUFFIX
 #: The methods built from the nominal model only (what ``estimate`` runs by default).
 NOMINAL_METHODS = tuple(m for m in METHODS if not m.endswith(UNCERTAIN_SUFFIX))
+#: The suffix of the methods whose estimator was calibrated on the log itself (issue #15,
+#: ``drake-jointest calibrate``): ``-Cal`` from the nominal config, ``-Unc-Cal`` from the -Unc
+#: one; their configs come in ``estimate_methods(calibrated_config=...)``.
+CALIBRATED_SUFFIX = "-Cal"
+CALIBRATED_METHODS = ("KKF-Offline-Cal", "KKF-Online-Cal", "KKF-Offline-Unc-Cal",
+                      "KKF-Online-Unc-Cal")
+#: Every method a command can ask for, in report order: Table I's, the calibrated ones, the
+#: link-IMU ones.
+ALL_METHODS = METHODS + CALIBRATED_METHODS + IMU_METHODS
 #: The methods that run the load-side estimator (all but Motor), without their suffix.
 _ESTIMATOR_METHODS = ("InvKine", "KKF-Online", "KKF-Offline")
+#: The outputs an online run keeps (``EstimationResult.online``): the stage outputs
+#: (InvKine), the KKF's estimates and the diagnostics ``estimate`` writes. The causal run of
+#: the offline path keeps only what :func:`kkf_offline` reads (7 of the 90 values/sample).
+ONLINE_OUTPUTS = ("q_rough", "v_rough", "a_estimate", "q_estimate", "v_estimate",
+                  "kkf_covariance", "kkf_innovation", "kkf_noise_covariance",
+                  "kkf_measurement_valid", "rough_valid")
+_OFFLINE_INPUTS = ("q_rough", "rough_valid")
 
 
 @dc.dataclass
@@ -47,16 +73,19 @@ class EstimationResult:
     estimates: MethodEstimates
     #: The estimator configuration the methods ran with (after :func:`configure_for_log`).
     config: EstimatorConfig
-    online: dict[str, EstimationRun] = dc.field(default_factory=dict)   # "" or "-Unc"
+    online: dict[str, EstimationRun] = dc.field(default_factory=dict)   # "", "-Unc", "-Paper"
     offline: dict[str, OfflineResult] = dc.field(default_factory=dict)  # "" or "-Unc"
+    #: The link-IMU methods' run (None when none was asked for).
+    imu: Optional[object] = None
 
 
 def check_methods(methods: Sequence[str]) -> list[str]:
-    """``methods`` as a list; ConfigError naming any that is not in :data:`METHODS`."""
+    """``methods`` as a list; ConfigError naming any that is not in :data:`ALL_METHODS`."""
     methods = list(methods)
-    unknown = [m for m in methods if m not in METHODS]
+    unknown = [m for m in methods if m not in ALL_METHODS]
     if unknown or not methods:
-        raise ConfigError(f"unknown methods {unknown or methods}; choose from {list(METHODS)}")
+        raise ConfigError(f"unknown methods {unknown or methods}; "
+                          f"choose from {list(ALL_METHODS)}")
     return methods
 
 
@@ -87,12 +116,16 @@ def hold_nonfinite(x: np.ndarray) -> np.ndarray:
 
 def estimate_methods(log: Log, config: EstimatorConfig | None = None, *,
                      methods: Sequence[str] = NOMINAL_METHODS, adopt_model: bool = True,
+                     calibrated_config: Optional[dict[str, EstimatorConfig]] = None,
                      progress: Optional[Callable[[str], None]] = None) -> EstimationResult:
     """Runs ``methods`` (names of :data:`METHODS`) on ``log``; estimates on ``log.t``.
 
     The configuration is completed from the log first (:func:`configure_for_log`: the
     accelerometer mount the log records, its model when ``adopt_model``); what it says about
-    that goes to ``progress``.
+    that goes to ``progress``. ``calibrated_config``: the calibrated configs of the ``-Cal``
+    methods, keyed "" (calibrated from ``config``) and "-Unc" (from its -Unc variant). A
+    config's accelerometer correction (``idk.accel_bias``, ``accel_scale``; ``accel_delay_s``
+    on the offline path only) is applied to the log first.
     """
     methods = check_methods(methods)
     say = progress or (lambda message: None)
@@ -100,10 +133,24 @@ def estimate_methods(log: Log, config: EstimatorConfig | None = None, *,
                                       adopt_model=adopt_model)
     for note in notes:
         say(note)
-    for name in SENSOR_PORTS:
-        log.channel(name)
+    imu_methods = [m for m in methods if m in IMU_METHODS]
+    if len(imu_methods) < len(methods) or "EKF+Motor" in imu_methods:
+        for name in SENSOR_PORTS:
+            log.channel(name)
     if log.t.shape[0] < 3:
         raise DataError(f"the log has {log.t.shape[0]} samples; the estimators need >= 3")
+    # A per-joint channel must match the model, else the first stage to notice names a drive.
+    n = len(config.nominal_drives().gear_ratio)
+    for name in ("motor_position", "motor_torque"):
+        y = log.channels.get(name)
+        if y is not None and np.ndim(y) == 2 and y.shape[1] != n:
+            raise DataError(f"log channel {name} has {y.shape[1]} columns, but the model "
+                            f"{config.model!r} has {n} joints")
+    # A static start as long as the log would leave the KKF in it to the end (Remark 1).
+    if (any("KKF" in m for m in methods) and config.kkf.initial == "static"
+            and config.kkf.static_duration_s >= log.duration):
+        raise ConfigError(f"kkf.static_duration_s = {config.kkf.static_duration_s!r} s must be "
+                          f"shorter than the log ({log.duration:.6g} s)")
     estimates = MethodEstimates(t=log.t.copy())
     result = EstimationResult(estimates=estimates, config=config)
     if "Motor" in methods:
@@ -111,14 +158,22 @@ def estimate_methods(log: Log, config: EstimatorConfig | None = None, *,
         b = motor_baseline(t=log.t, motor_position=hold_nonfinite(log.channel("motor_position")),
                            gear_ratio=np.asarray(config.nominal_drives().gear_ratio, float))
         estimates.add("Motor", q=b.q, v=b.v, a=b.a)
-    for suffix in ("", UNCERTAIN_SUFFIX):
+    for suffix in ("", UNCERTAIN_SUFFIX, CALIBRATED_SUFFIX, UNCERTAIN_SUFFIX + CALIBRATED_SUFFIX):
         wanted = [m for m in _ESTIMATOR_METHODS if m + suffix in methods]
         if not wanted:
             continue
-        cfg = config.uncertain() if suffix else config
+        if suffix.endswith(CALIBRATED_SUFFIX):
+            start = suffix[:-len(CALIBRATED_SUFFIX)]
+            if calibrated_config is None or start not in calibrated_config:
+                raise ConfigError(f"{[m + suffix for m in wanted]} need the calibrated config "
+                                  f"(calibrated_config[{start!r}])")
+            cfg = calibrated_config[start]
+        else:
+            cfg = config.uncertain() if suffix else config
         if "InvKine" in wanted or "KKF-Online" in wanted:
             say(f"online estimator{suffix}")
-            run = estimate_from_log(log, cfg, prefilter=True)
+            run = estimate_from_log(corrected_accel_log(log, cfg.idk, delay=False), cfg,
+                                    prefilter=True, outputs=ONLINE_OUTPUTS)
             result.online[suffix] = run
             o = run.outputs
             if "InvKine" in wanted:
@@ -129,10 +184,36 @@ def estimate_methods(log: Log, config: EstimatorConfig | None = None, *,
                               a=o["a_estimate"])
         if "KKF-Offline" in wanted:
             say(f"offline smoother + EM{suffix}")
-            raw = estimate_from_log(log, cfg, prefilter=False)
-            offline = kkf_offline(log, cfg, q_rough=raw.outputs["q_rough"],
+            log_offline = corrected_accel_log(log, cfg.idk, delay=True)
+            raw = estimate_from_log(log_offline, cfg, prefilter=False, outputs=_OFFLINE_INPUTS)
+            offline = kkf_offline(log_offline, cfg, q_rough=raw.outputs["q_rough"],
                                   rough_valid=raw.outputs["rough_valid"], grid=raw.grid)
+            del raw, log_offline  # a corrected copy of the log is not needed past this point
             result.offline[suffix] = offline
             xs = offline.em.x_smooth
             estimates.add("KKF-Offline" + suffix, q=xs[:, :, 0], v=xs[:, :, 1], a=offline.u)
+    if PAPER_PREFILTER_METHOD in methods:
+        say("online estimator, §V-B prefilter on every raw signal")
+        cfg = dc.replace(config, online_prefilter=dc.replace(config.online_prefilter,
+                                                             mode="paper"))
+        run = estimate_from_log(corrected_accel_log(log, cfg.idk, delay=False), cfg,
+                                prefilter=True, outputs=ONLINE_OUTPUTS)
+        result.online[PAPER_SUFFIX] = run
+        estimates.add(PAPER_PREFILTER_METHOD, q=run.outputs["q_estimate"],
+                      v=run.outputs["v_estimate"], a=run.outputs["a_estimate"])
+    if imu_methods:
+        q_rough = None
+        if "EKF+Motor" in imu_methods:
+            if "" not in result.online:
+                say("online estimator (eq. 3 for EKF+Motor)")
+                result.online[""] = estimate_from_log(log, config, prefilter=True,
+                                                      outputs=ONLINE_OUTPUTS)
+            q_rough = result.online[""].outputs["q_rough"]
+        say(", ".join(imu_methods))
+        imu = imu_estimates(log, methods=imu_methods, q_rough=q_rough, say=say,
+                            gear_ratio=np.asarray(config.nominal_drives().gear_ratio, float))
+        for name in imu_methods:
+            a = imu.fusion.theta_ddot if name == "EKF+Motor" else None
+            estimates.add(name, q=imu.q[name], v=imu.v[name], a=a)
+        result.imu = imu
     return result

@@ -102,6 +102,7 @@ def tcp_kinematics(rigid_robot: RigidRobot, q: np.ndarray, v: np.ndarray,
     v = _as_samples("v", v, n, q.shape[0])
     if a is not None:
         a = _as_samples("a", a, n, q.shape[0])
+    _require_finite_estimate("tcp_kinematics", JointEstimate(q=q, v=v, a=a))
     if not plant.HasFrameNamed(frame):
         raise DataError(f"tcp_kinematics: the model has no frame {frame!r}")
     frame_F = plant.GetFrameByName(frame)
@@ -258,6 +259,19 @@ class MethodEstimates:
         return list(self.methods)
 
 
+def _require_finite_estimate(name: str, estimate: JointEstimate) -> None:
+    """DataError naming the method, the array and the first non-finite sample: Drake's
+    kinematics asserts on a NaN position (a traceback, not a refusal)."""
+    for field in ("q", "v", "a"):
+        array = getattr(estimate, field)
+        bad = np.argwhere(~np.isfinite(array)) if array is not None else ()
+        if len(bad):
+            k, j = (int(i) for i in bad[0])
+            raise DataError(f"estimates of {name!r}: {field}[{k}, {j}] = "
+                            f"{float(array[k, j])!r} is not finite ({len(bad)} such entries); "
+                            "they cannot be evaluated")
+
+
 def evaluate_methods(estimates: MethodEstimates, truth: JointEstimate, *,
                      rigid_robot: RigidRobot, frame: str = "tcp",
                      window: tuple[float, float] | None = None,
@@ -275,6 +289,7 @@ def evaluate_methods(estimates: MethodEstimates, truth: JointEstimate, *,
     report: dict = {"tcp_rms": {}, "joint_rms": {}}
     for name in estimates:
         estimate = estimates[name]
+        _require_finite_estimate(name, estimate)
         joint = {"pos_rad": joint_rms(estimate.q, _as_samples("truth.q", truth.q, None,
                                                                num_samples), mask),
                  "vel_rad_s": joint_rms(estimate.v, truth.v, mask),

@@ -2,7 +2,11 @@
 
 :func:`evaluate_study` compares every method's estimates with a simulated log's ground truth;
 :func:`write_report` writes ``report.json`` (keys of docs/ARCHITECTURE: ``tcp_rms`` and
-``joint_rms`` per method), ``report.md`` (Table I beside the paper's numbers) and the figures.
+``joint_rms`` per method), ``report.md`` and the figures. The report is titled by the scenario
+or log actually run; the paper's Table I columns appear only for the paper's scenario (the
+10 cm square at 1 m/s on the FANUC M-16iB/20, :func:`is_paper_scenario`), and the ``-Unc``
+footnote only when an ``-Unc`` method ran, with the scales of the configuration used.
+A log without ground truth gets the figures of :mod:`drake_jointest.experiments.log_report`.
 """
 
 from __future__ import annotations
@@ -15,7 +19,7 @@ from typing import Optional
 import numpy as np
 
 from drake_jointest.experiments import plotting
-from drake_jointest.experiments.methods import METHODS
+from drake_jointest.experiments.methods import ALL_METHODS
 from drake_jointest.experiments.metrics import (JointEstimate, MethodEstimates, TcpKinematics,
                                                 evaluate_methods, euclidean_errors, stop_window,
                                                 tcp_kinematics, tcp_truth_from_log)
@@ -23,7 +27,7 @@ from drake_jointest.fileio import write_text_atomic
 from drake_jointest.logs.format import Log
 from drake_jointest.plant.models import DEFAULT_MODEL
 from drake_jointest.plant.rigid import MakeRigidRobot, RigidRobot
-from drake_jointest.validation import DataError
+from drake_jointest.validation import ConfigError, DataError
 
 #: Table I of the paper (experiment, TCP errors when coming to a stop): pos mm, vel mm/s,
 #: acc mm/s².
@@ -37,6 +41,13 @@ PAPER_TABLE_I = {
     "InvKine-Unc": (0.498, 76.860, 2239.619),
 }
 QUANTITIES = ("pos_mm", "vel_mm_s", "acc_mm_s2")
+#: Our methods whose paper column is another row of PAPER_TABLE_I, or none (None): the
+#: paper's KKF-Online setting (§V-B's 100 Hz prefilter on every raw signal) is our
+#: KKF-Online-Paper; our KKF-Online filters only the deflection (docs/online_filter.md), a
+#: setting the paper did not run.
+#: The InvKine and -Unc online rows run the same deflection routing, so they have none either.
+PAPER_ROW_OF = {"KKF-Online-Paper": "KKF-Online", "KKF-Online": None, "InvKine": None,
+                "KKF-Online-Unc": None, "InvKine-Unc": None}
 
 
 def truth_of(log: Log) -> JointEstimate:
@@ -61,10 +72,46 @@ def measured_tcp(log: Log, rigid: RigidRobot) -> TcpKinematics:
     return TcpKinematics(p=tcp.p + (p_registered - tcp.p[0]), v=tcp.v, a=tcp.a)
 
 
+def is_paper_scenario(log: Log) -> bool:
+    """True when ``log`` is a simulation of the paper's experiment: the FANUC M-16iB/20 on the
+    default square path (10 cm at 1 m/s, §V-A), whatever the drawn errors."""
+    from drake_jointest.config import load_config
+    from drake_jointest.control.trajectory import SquarePathConfig
+    from drake_jointest.station.scenario import Scenario
+
+    text = log.meta.get("config")
+    if log.meta.get("model") != "fanuc_m16ib20" or not isinstance(text, str):
+        return False
+    try:
+        scenario = load_config(Scenario, data=text)
+    except (ConfigError, ValueError, RuntimeError):
+        return False
+    return scenario.robot.model == "fanuc_m16ib20" and scenario.trajectory == SquarePathConfig()
+
+
+def uncertainty_scales(config) -> dict | None:
+    """The -Unc scales of an estimator config (or its YAML text), None if unknown."""
+    if isinstance(config, str):
+        from drake_jointest.config import load_config
+        from drake_jointest.estimators.load_side import EstimatorConfig
+
+        try:
+            config = load_config(EstimatorConfig, data=config)
+        except (ConfigError, ValueError, RuntimeError):
+            return None
+    if config is None:
+        return None
+    return {"stiffness": float(config.uncertainty_stiffness_scale),
+            "damping": float(config.uncertainty_damping_scale)}
+
+
 def evaluate_study(log: Log, estimates: MethodEstimates, *,
-                   rigid: RigidRobot | None = None) -> dict:
+                   rigid: RigidRobot | None = None, config=None,
+                   title: str | None = None) -> dict:
     """report.json content: Table I (TCP RMS over the stop window), joint RMS over the whole
-    run, the same TCP RMS over the whole run, and the ratios to Motor."""
+    run, the same TCP RMS over the whole run, and the ratios to Motor. ``config`` (the
+    estimator configuration, or its YAML text) gives the -Unc footnote its scales; ``title``
+    names the log (the title of a report without ``scenario``, which the demo sets)."""
     if not log.has_ground_truth:
         raise DataError("the log has no ground truth (q_load, v_load, a_load): only a "
                         "simulated log can be evaluated")
@@ -82,8 +129,16 @@ def evaluate_study(log: Log, estimates: MethodEstimates, *,
         report["tcp_rms_ratio_to_motor"] = {
             name: {q: _ratio(v[q], motor[q]) for q in QUANTITIES}
             for name, v in report["tcp_rms"].items()}
-    report["paper_table_I"] = {name: dict(zip(QUANTITIES, values))
-                               for name, values in PAPER_TABLE_I.items()}
+    report["model"] = log.meta.get("model", DEFAULT_MODEL)
+    report["paper_scenario"] = is_paper_scenario(log)
+    if report["paper_scenario"]:
+        report["paper_table_I"] = {name: dict(zip(QUANTITIES, values))
+                                   for name, values in PAPER_TABLE_I.items()}
+    scales = uncertainty_scales(config)
+    if scales is not None:
+        report["uncertainty_scales"] = scales
+    if title:
+        report["title"] = title
     return report
 
 
@@ -94,23 +149,26 @@ def _ratio(a: Optional[float], b: Optional[float]) -> Optional[float]:
 
 
 def table_markdown(report: dict) -> str:
-    """Table I laid out as in the paper, ours beside the paper's."""
+    """Table I laid out as in the paper; the paper's numbers beside ours only for the paper's
+    scenario."""
+    paper_columns = bool(report.get("paper_scenario", "paper_table_I" in report))
     lines = ["| RMS errors | Pos. (mm) | Vel. (mm/s) | Acc. (mm/s²) | ratio to Motor "
-             "(pos / vel / acc) | paper: Pos. | Vel. | Acc. |",
-             "|---|---:|---:|---:|---|---:|---:|---:|"]
+             "(pos / vel / acc) |" + (" paper: Pos. | Vel. | Acc. |" if paper_columns else ""),
+             "|---|---:|---:|---:|---|" + ("---:|---:|---:|" if paper_columns else "")]
     ratios = report.get("tcp_rms_ratio_to_motor", {})
-    for name in METHODS:
-        if name not in report["tcp_rms"]:
-            continue
+    ran = report["tcp_rms"]
+    for name in [m for m in ALL_METHODS if m in ran] + [m for m in ran if m not in ALL_METHODS]:
         ours = report["tcp_rms"][name]
         r = ratios.get(name, {})
-        paper = PAPER_TABLE_I.get(name, (None,) * 3)
+        row = PAPER_ROW_OF.get(name, name)
+        paper = PAPER_TABLE_I.get(row, (None,) * 3) if row else (None,) * 3
         fmt = lambda x, d: "—" if x is None else f"{x:.{d}f}"  # noqa: E731
         lines.append(
             f"| *{name}* | {fmt(ours['pos_mm'], 3)} | {fmt(ours['vel_mm_s'], 2)} | "
             f"{fmt(ours['acc_mm_s2'], 1)} | "
-            f"{' / '.join(fmt(r.get(q), 2) for q in QUANTITIES)} | "
-            f"{fmt(paper[0], 3)} | {fmt(paper[1], 3)} | {fmt(paper[2], 3)} |")
+            f"{' / '.join(fmt(r.get(q), 2) for q in QUANTITIES)} |"
+            + (f" {fmt(paper[0], 3)} | {fmt(paper[1], 3)} | {fmt(paper[2], 3)} |"
+               if paper_columns else ""))
     return "\n".join(lines)
 
 
@@ -189,26 +247,58 @@ def write_figures(out: Path, log: Log, estimates: MethodEstimates, report: dict,
     return files
 
 
+def report_title(report: dict) -> str:
+    """The report's first line: the scenario or log actually run."""
+    scenario, model = report.get("scenario"), report.get("model", DEFAULT_MODEL)
+    if scenario:
+        title = f"# drake_jointest: scenario `{scenario}` on the simulated {model}"
+    else:
+        title = f"# drake_jointest evaluation: {report.get('title', 'a simulated log')}"
+    if report.get("paper_scenario"):
+        title += " — Chen & Tomizuka (2014) §V"
+    return title
+
+
+def uncertainty_footnote(report: dict) -> str:
+    """The -Unc note, from the scales of the configuration used; '' when no -Unc method ran."""
+    if not any(name.endswith("-Unc") for name in report.get("tcp_rms", {})):
+        return ""
+    scales = report.get("uncertainty_scales")
+    if scales is None:
+        return ("`-Unc`: the estimator uses scaled nominal joint stiffness and damping (§V-E); "
+                "the scales were not recorded.")
+    return (f"`-Unc`: the estimator uses {scales['stiffness']:g}× the nominal joint stiffness "
+            f"and {scales['damping']:g}× the nominal joint damping (§V-E).")
+
+
 def report_markdown(report: dict, *, figures: list[str], extra: str = "") -> str:
-    """report.md: Table I (ours and the paper's), joint errors, figure links."""
+    """report.md: Table I (the paper's beside ours for the paper's scenario), joint errors,
+    figure links."""
     t0, t1 = report["stop_window_s"]
     scenario = report.get("scenario")
     robot = (" (the estimator's twin: no errors)" if scenario == "ideal" else
              f" (scenario `{scenario}`: the nominal model plus drawn errors)" if scenario else "")
+    source = ("The paper's numbers come from its experiment on the real robot (CompuGauge "
+              "ground truth); ours from the simulated robot's true TCP, registered to the "
+              "nominal forward kinematics at the static start as a tracker would be."
+              if report.get("paper_scenario") else
+              "Ground truth: the simulated robot's true TCP, registered to the nominal forward "
+              "kinematics at the static start as a tracker would be.")
     parts = [
-        "# drake_jointest demo: Chen & Tomizuka (2014) §V on the simulated FANUC M-16iB/20",
+        report_title(report),
         "",
         f"Simulated robot{robot}; every estimator knows the nominal model only.",
         "",
         f"TCP estimation errors when coming to a stop (t = {t0:.3f} … {t1:.3f} s), RMS of the "
-        "Euclidean error (footnote 4). The paper's numbers come from its experiment on the real "
-        "robot (CompuGauge ground truth); ours from the simulated robot's true TCP, registered "
-        "to the nominal forward kinematics at the static start as a tracker would be.",
+        f"Euclidean error (footnote 4). {source}",
         "",
         table_markdown(report),
         "",
-        "`-Unc`: the estimator uses twice the nominal joint stiffness and damping (§V-E).",
-        "",
+    ]
+    footnote = uncertainty_footnote(report)
+    if footnote:
+        parts += [footnote, ""]
+    parts += [
         "## Load-side joint position RMS error over the whole run [mrad]",
         "",
         joint_table_markdown(report),

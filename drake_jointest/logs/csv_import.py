@@ -1,10 +1,14 @@
 """Importing a CSV recording into a :class:`~drake_jointest.logs.format.Log` with a column map.
 
-A :class:`CsvColumnMap` (a YAML file loaded with :func:`load_column_map`) names the time
-column and its unit, and for every channel the CSV columns (in component order) and how to
-convert them to SI: motor encoders in counts (with ``counts_per_revolution``), degrees or
-radians; torque in N m (or another unit) times an optional ``scale``; accelerations in g or
-m/s^2; or a dimensionless column times an explicit ``scale``. docs/log_format.md has an example.
+A :class:`CsvColumnMap` (a YAML file loaded with :func:`load_column_map`; docs/column_map.md
+describes every key, docs/examples/controller_export.yaml is a complete map) names the time
+column and its unit (s, ms, us, ns, or a clock counter with its rate and wrap), and for every
+channel the CSV columns in component order and how they become SI
+(:mod:`~drake_jointest.logs.units`): per-axis sign, scale and offset, a unit by name (counts,
+rad, mrad, deg; m/s², g, mg; A with torque constants, N·m, mN·m; ...) and, for positions and
+torques, whether they are logged at the joint or at the motor (gear ratios of the model's
+nominal drives). The delimiter and a
+decimal comma are detected unless declared.
 
 The whole file is parsed and checked before a Log is returned, so a bad file never yields a
 partial log. Every problem is a :class:`~drake_jointest.validation.DataError` naming the file,
@@ -18,100 +22,153 @@ import dataclasses as dc
 import io
 import math
 import os
+import re
 from pathlib import Path
-from typing import Sequence
+from typing import Optional, Sequence
 
 import numpy as np
 
 from drake_jointest.config import dump_config, load_config
 from drake_jointest.logs.format import DEFAULT_UNITS, Log, make_meta, validate_log
+from drake_jointest.logs.units import (INPUT_UNITS, SIDES, TIME_UNITS, AxisConversion,
+                                       canonical_unit, time_in_seconds, to_motor_side)
 from drake_jointest.validation import ConfigError, DataError, require_choice
-
-#: Seconds per unit of the time column.
-TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6}
-
-_DEG = math.pi / 180.0
-#: Input unit -> (SI unit it converts to, factor). "counts" needs counts_per_revolution
-#: (factor 2 pi / counts_per_revolution); "1" is dimensionless (only ``scale`` applies, the
-#: result takes the channel's SI unit); "si" means the column already holds the channel's SI unit.
-INPUT_UNITS: dict[str, tuple[str, float]] = {
-    "rad": ("rad", 1.0),
-    "deg": ("rad", _DEG),
-    "counts": ("rad", math.nan),
-    "rad/s": ("rad/s", 1.0),
-    "deg/s": ("rad/s", _DEG),
-    "rad/s^2": ("rad/s^2", 1.0),
-    "deg/s^2": ("rad/s^2", _DEG),
-    "N*m": ("N*m", 1.0),
-    "mN*m": ("N*m", 1e-3),
-    "m/s^2": ("m/s^2", 1.0),
-    "g": ("m/s^2", 9.80665),  # standard gravity
-    "m": ("m", 1.0),
-    "mm": ("m", 1e-3),
-    "m/s": ("m/s", 1.0),
-    "mm/s": ("m/s", 1e-3),
-    "1": ("", 1.0),
-    "si": ("", 1.0),
-}
 
 #: Files above this size are refused before reading (1 GiB).
 MAX_CSV_BYTES = 1 << 30
+#: Field separators the detection chooses from (the header line decides).
+DELIMITERS = (",", ";", "\t", "|")
+_DECIMAL_COMMA = re.compile(r"^\s*[+-]?\d+,\d*([eE][+-]?\d+)?\s*$")
 
 
 @dc.dataclass
 class CsvChannel:
-    """How one log channel is read from CSV columns: SI value = raw x unit factor x scale."""
+    """How one log channel is read from CSV columns:
+    SI value_j = sign_j · scale · axis_scale_j · unit factor_j · (raw_j − offset_j), then
+    joint side -> motor side with the model's gear ratios (``side: joint``)."""
 
     #: The CSV header names of the channel's components, in component order.
     columns: list[str] = dc.field(default_factory=list)
-    #: One of INPUT_UNITS ("counts", "deg", "rad", "N*m", "g", "m/s^2", "1", "si", ...).
+    #: One of INPUT_UNITS ("counts", "deg", "rad", "N*m", "A", "g", "mg", "m/s^2", "1", "si").
     unit: str = "si"
-    #: Extra factor (e.g. a torque constant for a current column, or -1 for a flipped axis).
+    #: Extra factor on every column (e.g. -1 for a flipped channel).
     scale: float = 1.0
+    #: Per-column factors (one entry = every column).
+    axis_scale: list[float] = dc.field(default_factory=list)
+    #: Per-column offsets in the raw unit, subtracted first (encoder zero, homing offset).
+    offset: list[float] = dc.field(default_factory=list)
+    #: Per-column signs (+1 / -1).
+    sign: list[float] = dc.field(default_factory=list)
     #: Encoder counts per motor revolution (required for unit "counts").
     counts_per_revolution: float = 0.0
+    #: Per-column counts per revolution, when the encoders differ (overrides the one above).
+    axis_counts_per_revolution: list[float] = dc.field(default_factory=list)
+    #: Motor torque constants K_t [N m/A] for unit "A"/"mA" (one, or one per column).
+    torque_constant_nm_per_a: list[float] = dc.field(default_factory=list)
+    #: "motor" or "joint": where motor_position / motor_torque were measured (joint-side
+    #: angles, what most controllers log, are multiplied by the gear ratio N).
+    side: str = "motor"
+
+    def conversion(self) -> AxisConversion:
+        cpr = self.axis_counts_per_revolution or ([self.counts_per_revolution]
+                                                  if self.counts_per_revolution else [])
+        return AxisConversion(unit=self.unit, scale=self.scale, axis_scale=self.axis_scale,
+                              offset=self.offset, sign=self.sign, counts_per_revolution=cpr,
+                              torque_constant_nm_per_a=self.torque_constant_nm_per_a)
 
     def validate(self, prefix: str) -> None:
         if not self.columns:
             raise ConfigError(f"{prefix}.columns must list at least one CSV column, got []")
         if len(set(self.columns)) != len(self.columns):
             raise ConfigError(f"{prefix}.columns has duplicates: {self.columns}")
-        require_choice(f"{prefix}.unit", self.unit, INPUT_UNITS)
-        if not (math.isfinite(self.scale) and self.scale != 0.0):
-            raise ConfigError(f"{prefix}.scale must be finite and non-zero, got {self.scale!r}")
-        if self.unit == "counts" and not (math.isfinite(self.counts_per_revolution)
-                                          and self.counts_per_revolution > 0.0):
+        require_choice(f"{prefix}.unit", canonical_unit(self.unit), INPUT_UNITS)
+        require_choice(f"{prefix}.side", self.side, SIDES)
+        if canonical_unit(self.unit) == "counts" and not self.axis_counts_per_revolution \
+                and not (math.isfinite(self.counts_per_revolution)
+                         and self.counts_per_revolution > 0.0):
             raise ConfigError(f"{prefix}.counts_per_revolution must be positive for unit "
                               f"'counts', got {self.counts_per_revolution!r}")
+        conversion = self.conversion()
+        conversion.validate(prefix)
+        conversion.factors(len(self.columns), prefix)  # per-column lists of the right length
 
     def factor(self) -> float:
-        """The SI factor applied to the raw column values."""
-        if self.unit == "counts":
-            return 2.0 * math.pi / self.counts_per_revolution * self.scale
-        return INPUT_UNITS[self.unit][1] * self.scale
+        """The SI factor of the first column (the whole channel when nothing is per column)."""
+        return float(self.conversion().factors(len(self.columns))[0][0])
+
+
+@dc.dataclass
+class AccelMountDeclaration:
+    """Where the integrator says the end-effector accelerometer is: the pose X_BS of its frame
+    S in body (or frame) B of the model, stored as the log's ``meta["accel_mount"]``."""
+
+    body: str = ""
+    xyz_m: list[float] = dc.field(default_factory=lambda: [0.0, 0.0, 0.0])
+    rpy_rad: list[float] = dc.field(default_factory=lambda: [0.0, 0.0, 0.0])
+
+    def validate(self, prefix: str) -> None:
+        if not self.body:
+            raise ConfigError(f"{prefix}.body must name a body or frame of the model, got ''")
+        for name in ("xyz_m", "rpy_rad"):
+            value = getattr(self, name)
+            if len(value) != 3 or not all(math.isfinite(v) for v in value):
+                raise ConfigError(f"{prefix}.{name} must be 3 finite numbers, got {value!r}")
+
+    def as_meta(self) -> dict:
+        return {"body": self.body, "xyz_m": list(self.xyz_m), "rpy_rad": list(self.rpy_rad)}
 
 
 @dc.dataclass
 class CsvColumnMap:
-    """Maps the columns of a CSV file to log channels (see docs/log_format.md)."""
+    """Maps the columns of a CSV file to log channels (see docs/column_map.md)."""
 
-    #: The header name of the time column and its unit ("s", "ms" or "us").
+    #: The header name of the time column and its unit (s, ms, us, ns or counter).
     time_column: str = "time"
     time_unit: str = "s"
+    #: For time_unit "counter": ticks per second, and the modulus it wraps at (0 = never).
+    clock_rate_hz: float = 0.0
+    clock_wrap: float = 0.0
     #: Log channel name -> how to read it.
     channels: dict[str, CsvChannel] = dc.field(default_factory=dict)
-    #: Field separator.
-    delimiter: str = ","
-    #: The robot model the recording belongs to (stored in the log's meta), optional.
+    #: Field separator, or "auto" (the one of DELIMITERS the header line holds most of).
+    delimiter: str = "auto"
+    #: Decimal mark "." or ",", or "auto" (a comma when cells look like "1,25" and the
+    #: delimiter is not a comma).
+    decimal: str = "auto"
+    #: The robot model the recording belongs to (meta["model"]; needed for side: joint).
     model: str = ""
+    #: The sampling rate the controller was set to [Hz] (0 = not declared): checked at load.
+    sample_rate_hz: float = 0.0
+    #: Rated (continuous) motor torques [N m] (one, or one per joint; [] = unknown).
+    rated_torque_nm: list[float] = dc.field(default_factory=list)
+    #: The end-effector accelerometer's mount (meta["accel_mount"]), if known.
+    accel_mount: Optional[AccelMountDeclaration] = None
 
     def validate(self, prefix: str = "") -> None:
         p = f"{prefix}." if prefix else ""
-        require_choice(f"{p}time_unit", self.time_unit, TIME_UNITS)
+        require_choice(f"{p}time_unit", canonical_unit(self.time_unit), TIME_UNITS)
+        if canonical_unit(self.time_unit) == "counter" and not (
+                math.isfinite(self.clock_rate_hz) and self.clock_rate_hz > 0.0):
+            raise ConfigError(f"{p}clock_rate_hz must be positive for time_unit 'counter', got "
+                              f"{self.clock_rate_hz!r}")
+        if not (math.isfinite(self.clock_wrap) and self.clock_wrap >= 0.0):
+            raise ConfigError(f"{p}clock_wrap must be >= 0, got {self.clock_wrap!r}")
         if not self.time_column:
             raise ConfigError(f"{p}time_column must name a column, got {self.time_column!r}")
-        if len(self.delimiter) != 1 or self.delimiter in "\"\r\n":
-            raise ConfigError(f"{p}delimiter must be one character, got {self.delimiter!r}")
+        if self.delimiter != "auto" and (len(self.delimiter) != 1
+                                         or self.delimiter in "\"\r\n"):
+            raise ConfigError(f"{p}delimiter must be one character or 'auto', got "
+                              f"{self.delimiter!r}")
+        require_choice(f"{p}decimal", self.decimal, (".", ",", "auto"))
+        if self.decimal == "," and self.delimiter == ",":
+            raise ConfigError(f"{p}decimal ',' needs another delimiter than ','")
+        if not (math.isfinite(self.sample_rate_hz) and self.sample_rate_hz >= 0.0):
+            raise ConfigError(f"{p}sample_rate_hz must be >= 0, got {self.sample_rate_hz!r}")
+        if not all(math.isfinite(r) and r > 0.0 for r in self.rated_torque_nm):
+            raise ConfigError(f"{p}rated_torque_nm must be positive, got "
+                              f"{self.rated_torque_nm!r}")
+        if self.accel_mount is not None:
+            self.accel_mount.validate(f"{p}accel_mount")
         if not self.channels:
             raise ConfigError(f"{p}channels must map at least one channel, got {{}}")
         for name, channel in self.channels.items():
@@ -119,14 +176,22 @@ class CsvColumnMap:
             if not name.isidentifier() or name in ("t", "meta"):
                 raise ConfigError(f"{where}: invalid channel name {name!r}")
             channel.validate(where)
-            si_unit = INPUT_UNITS[channel.unit][0]
+            si_unit = INPUT_UNITS[canonical_unit(channel.unit)][0]
             if si_unit and name in DEFAULT_UNITS and si_unit != DEFAULT_UNITS[name]:
                 raise ConfigError(f"{where}.unit {channel.unit!r} converts to {si_unit}, but "
                                   f"{name} is in {DEFAULT_UNITS[name]}")
+            if channel.side == "joint":
+                if name not in ("motor_position", "motor_torque"):
+                    raise ConfigError(f"{where}.side 'joint' applies to motor_position and "
+                                      f"motor_torque only")
+                if not self.model:
+                    raise ConfigError(f"{where}.side 'joint' needs the map's model (its gear "
+                                      f"ratios), got model ''")
 
     def si_unit(self, name: str) -> str:
         """The unit of channel ``name`` after conversion."""
-        return INPUT_UNITS[self.channels[name].unit][0] or DEFAULT_UNITS.get(name, "")
+        return (INPUT_UNITS[canonical_unit(self.channels[name].unit)][0]
+                or DEFAULT_UNITS.get(name, ""))
 
 
 def load_column_map(filename: str | os.PathLike) -> CsvColumnMap:
@@ -134,9 +199,7 @@ def load_column_map(filename: str | os.PathLike) -> CsvColumnMap:
     return load_config(CsvColumnMap, filename=filename)
 
 
-def _read_rows(path: Path, delimiter: str) -> tuple[list[str], list[list[str]], np.ndarray]:
-    """(header, data rows, their line numbers); DataError for an empty, ragged or undecodable
-    file."""
+def _read_text(path: Path) -> str:
     if not path.is_file():
         raise DataError(f"CSV file {path} does not exist")
     size = path.stat().st_size
@@ -148,20 +211,60 @@ def _read_rows(path: Path, delimiter: str) -> tuple[list[str], list[list[str]], 
         raise DataError(f"{path}: not UTF-8 text (byte {e.start}: {e.reason})") from None
     if not text.strip():
         raise DataError(f"{path}: empty file")
+    return text
+
+
+def detect_delimiter(text: str) -> str:
+    """The field separator of DELIMITERS that the header line holds most of (',' if none):
+    header names rarely contain ';', tab or '|', and never a decimal comma."""
+    header = next((line for line in text.splitlines() if line.strip()), "")
+    counts = {d: header.count(d) for d in DELIMITERS}
+    best = max(counts, key=lambda d: counts[d])
+    return best if counts[best] > 0 else ","
+
+
+def detect_decimal(rows: list[list[str]], delimiter: str) -> str:
+    """"," when the first data rows hold cells like "1,25" (only possible when the fields are
+    not separated by commas), else "."."""
+    if delimiter == ",":
+        return "."
+    for row in rows[:20]:
+        if any(_DECIMAL_COMMA.match(cell) for cell in row):
+            return ","
+    return "."
+
+
+def _read_rows(path: Path, delimiter: str, text: str | None = None
+               ) -> tuple[list[str], list[list[str]], np.ndarray]:
+    """(header, data rows, their line numbers); DataError for an empty, ragged or undecodable
+    file."""
+    text = _read_text(path) if text is None else text
     reader = csv.reader(io.StringIO(text, newline=""), delimiter=delimiter, strict=True)
     rows: list[list[str]] = []
     lines: list[int] = []
+    # The line a record starts on: the reader's line_num is where it ended, which for an
+    # unterminated quote is the end of the file, far from the mistake.
+    start = 1
     try:
         header = [name.strip() for name in next(reader)]
+        start = reader.line_num + 1
         for row in reader:
             if not row or (len(row) == 1 and not row[0].strip()):
+                start = reader.line_num + 1
                 continue  # blank line
             if len(row) != len(header):
                 raise DataError(f"{path}: line {reader.line_num} has {len(row)} fields, the "
-                                f"header has {len(header)} (ragged rows)")
+                                f"header has {len(header)} (ragged rows; "
+                                f"{_delimiter_hint(text, delimiter, len(header))})")
             rows.append(row)
             lines.append(reader.line_num)
+            start = reader.line_num + 1
     except csv.Error as e:
+        if "unexpected end of data" in str(e):
+            end = f", line {reader.line_num}" if reader.line_num > start else ""
+            raise DataError(f"{path}: line {start}: a quoted field opened on this line is "
+                            f"never closed (the file ends inside it{end}): a missing or stray "
+                            f"'\"'") from None
         raise DataError(f"{path}: line {reader.line_num}: malformed CSV ({e})") from None
     if len(set(header)) != len(header):
         duplicates = sorted({name for name in header if header.count(name) > 1})
@@ -171,9 +274,32 @@ def _read_rows(path: Path, delimiter: str) -> tuple[list[str], list[list[str]], 
     return header, rows, np.array(lines)
 
 
+def _delimiter_hint(text: str, delimiter: str, header_fields: int) -> str:
+    """What a ragged file read with ``delimiter`` most likely needs: another delimiter that
+    the header line holds (a ';'-separated export with decimal commas is the common case), or
+    a decimal comma that splits every number when the delimiter is ','."""
+    header = next((line for line in text.splitlines() if line.strip()), "")
+    others = {d: header.count(d) for d in DELIMITERS if d != delimiter and header.count(d)}
+    read = f"read with delimiter {delimiter!r}"
+    if others:
+        best = max(others, key=lambda d: others[d])
+        decimal = " and decimal: ','" if best != "," else ""
+        return (f"{read}, but the header line holds {best!r} {others[best]} times: set "
+                f"delimiter: {best!r} in the column map (and decimal: ',' if the numbers use "
+                f"decimal commas)" if decimal else
+                f"{read}, but the header line holds {best!r} {others[best]} times: set "
+                f"delimiter: {best!r} in the column map")
+    if delimiter == ",":
+        return (f"{read}: decimal commas need another delimiter (';' or a tab), declared "
+                f"with delimiter and decimal: ',' in the column map")
+    return f"{read}; set the column map's delimiter and decimal for this file"
+
+
 def _parse_column(path: Path, rows: list[list[str]], line_numbers: np.ndarray, index: int,
-                  name: str) -> np.ndarray:
+                  name: str, decimal: str = ".") -> np.ndarray:
     cells = [row[index] for row in rows]
+    if decimal == ",":
+        cells = [cell.replace(",", ".") for cell in cells]
     try:
         return np.array(cells, dtype=np.float64)
     except ValueError:
@@ -181,37 +307,80 @@ def _parse_column(path: Path, rows: list[list[str]], line_numbers: np.ndarray, i
             try:
                 float(cell)
             except ValueError:
+                hint = ("; it looks like a decimal comma: set decimal: ',' in the column map"
+                        if decimal == "." and _DECIMAL_COMMA.match(rows[k][index]) else "")
                 raise DataError(f"{path}: line {line_numbers[k]}, column {name!r}: cannot parse "
-                                f"{cell[:40]!r} as a number") from None
+                                f"{rows[k][index][:40]!r} as a number (decimal mark "
+                                f"{decimal!r}){hint}") from None
         raise  # unreachable: numpy and float() accept the same strings
+
+
+def gear_ratios(model: str) -> np.ndarray:
+    """N of the model's nominal drives (drives.yaml), for joint-side channels."""
+    from drake_jointest.plant.drives import load_drive_parameters
+
+    return np.asarray(load_drive_parameters(model).gear_ratio, dtype=float)
+
+
+def import_meta(column_map: CsvColumnMap, **extra) -> dict:
+    """What a column map declares about the robot, as log meta (shared with the bag import)."""
+    declared = {}
+    if column_map.sample_rate_hz:
+        declared["sample_rate_hz"] = column_map.sample_rate_hz
+    if column_map.rated_torque_nm:
+        declared["rated_torque_nm"] = list(column_map.rated_torque_nm)
+    if column_map.accel_mount is not None:
+        declared["accel_mount"] = column_map.accel_mount.as_meta()
+    return {**declared, **extra}
 
 
 def import_csv(path: str | os.PathLike, column_map: CsvColumnMap, *,
                required: Sequence[str] = (), expected_rate_hz: float | None = None,
-               allow_gaps: bool = False, allow_nonfinite: bool = False) -> Log:
+               allow_gaps: bool = False, allow_nonfinite: bool = False,
+               sanity_checks: bool = False) -> Log:
     """Reads the CSV file ``path`` into a validated Log with SI channels (see the module doc).
 
     The validation options are those of :func:`~drake_jointest.logs.format.load_log`; sample
-    i of the log is data row i (line i + 2 when the file has no blank lines).
+    i of the log is data row i (line i + 2 when the file has no blank lines). With
+    ``sanity_checks`` the unit checks of :mod:`drake_jointest.logs.sanity` run too (a
+    DataError with the likely mistake).
     """
     path = Path(path)
     column_map.validate()
-    header, rows, line_numbers = _read_rows(path, column_map.delimiter)
+    text = _read_text(path)
+    delimiter = (detect_delimiter(text) if column_map.delimiter == "auto"
+                 else column_map.delimiter)
+    header, rows, line_numbers = _read_rows(path, delimiter, text)
+    decimal = (detect_decimal(rows, delimiter) if column_map.decimal == "auto"
+               else column_map.decimal)
     wanted = [column_map.time_column] + [c for ch in column_map.channels.values()
                                          for c in ch.columns]
     missing = [name for name in dict.fromkeys(wanted) if name not in header]
     if missing:
         raise DataError(f"{path}: missing columns {missing}; the header has {header}")
-    column = {name: _parse_column(path, rows, line_numbers, header.index(name), name)
+    column = {name: _parse_column(path, rows, line_numbers, header.index(name), name, decimal)
               for name in dict.fromkeys(wanted)}
-    t = column[column_map.time_column] * TIME_UNITS[column_map.time_unit]
-    channels = {name: np.column_stack([column[c] for c in ch.columns]) * ch.factor()
-                for name, ch in column_map.channels.items()}
+    t = time_in_seconds(column[column_map.time_column], unit=column_map.time_unit,
+                        rate_hz=column_map.clock_rate_hz, wrap=column_map.clock_wrap,
+                        where=f"{path}: column {column_map.time_column!r}")
+    channels = {}
+    for name, ch in column_map.channels.items():
+        raw = np.column_stack([column[c] for c in ch.columns])
+        y = ch.conversion().convert(raw, f"channels.{name}")
+        if ch.side == "joint":
+            y = to_motor_side(name, y, side=ch.side, gear_ratio=gear_ratios(column_map.model))
+        channels[name] = y
     meta = make_meta(units={name: column_map.si_unit(name) for name in channels},
                      model=column_map.model or None, source=str(path),
-                     column_map=dump_config(column_map))
+                     column_map=dump_config(column_map),
+                     csv={"delimiter": delimiter, "decimal": decimal},
+                     **import_meta(column_map))
     log = Log(t=t, channels=channels, meta=meta)
     validate_log(log, required=required, expected_rate_hz=expected_rate_hz,
                  allow_gaps=allow_gaps, allow_nonfinite=allow_nonfinite,
                  source=f"{path} (sample i is data row i)")
+    if sanity_checks:
+        from drake_jointest.logs.sanity import check_log
+
+        check_log(log, source=str(path))
     return log

@@ -157,10 +157,45 @@ class Log:
         return self.meta.get("units", {}).get(name, DEFAULT_UNITS.get(name, ""))
 
     def select(self, mask: np.ndarray) -> "Log":
-        """A new log with the samples where the boolean ``mask`` (T,) is true."""
+        """A new log with the samples where the boolean ``mask`` (T,) is true (recorded
+        ``meta["sample_rows"]`` are renumbered, rows dropped with the samples)."""
         mask = np.asarray(mask, dtype=bool)
+        meta = dict(self.meta)
+        if isinstance(meta.get("sample_rows"), dict):
+            new_index = np.cumsum(mask) - 1
+            meta["sample_rows"] = {k: [int(new_index[r]) for r in rows if mask[r]]
+                                   for k, rows in meta["sample_rows"].items()}
         return Log(t=self.t[mask], channels={k: v[mask] for k, v in self.channels.items()},
-                   meta=dict(self.meta))
+                   meta=meta)
+
+    def sample_rows(self, name: str) -> np.ndarray:
+        """The rows of channel ``name`` that hold a new sample of a sensor slower than the
+        rows (e.g. link IMUs at 75 Hz on a 1 kHz log, held in between): the log's
+        ``meta["sample_rows"][name]`` when recorded (validated), else the rule of a
+        sensor clocked from t = 0 at ``meta["rates"][name]``: sample j, taken at j / rate,
+        is first seen on the first row strictly after that time (the row at the same
+        instant may still hold the previous one), else every row."""
+        self.channel(name)
+        T = self.num_samples
+        recorded = (self.meta.get("sample_rows") or {}).get(name)
+        if recorded is not None:
+            rows = np.asarray(recorded)
+            if rows.ndim != 1 or (rows.size and (not np.issubdtype(rows.dtype, np.integer)
+                                                 or rows.min() < 0 or rows.max() >= T
+                                                 or np.any(np.diff(rows) <= 0))):
+                raise DataError(f"meta['sample_rows'][{name!r}] must be strictly increasing "
+                                f"row indices in [0, {T})")
+            return rows.astype(np.int64)
+        rate = (self.meta.get("rates") or {}).get(name)
+        if T < 2 or not isinstance(rate, (int, float)) or not rate > 0 \
+                or rate * self.sample_period > 1.0 - 1e-6:
+            return np.arange(T, dtype=np.int64)
+        t = np.asarray(self.t, dtype=float)
+        j = np.arange(math.floor((t[-1] - t[0]) * rate + 1e-9) + 1)
+        times = t[0] + j / rate
+        rows = np.searchsorted(t, times + 1e-6 * self.sample_period, side="right")
+        rows[0] = 0  # sample 0 is on the first row (the sensor is initialised with it)
+        return np.unique(rows[rows < T]).astype(np.int64)
 
     def window(self, t_start: float = -math.inf, t_end: float = math.inf) -> "Log":
         """The samples with t_start <= t <= t_end."""
@@ -370,12 +405,15 @@ def _read_arrays(path: Path) -> dict[str, np.ndarray]:
 
 def load_log(path: str | os.PathLike, *, required: Sequence[str] = (),
              expected_rate_hz: float | None = None, rate_tolerance: float = 0.01,
-             allow_gaps: bool = False, allow_nonfinite: bool = False) -> Log:
+             allow_gaps: bool = False, allow_nonfinite: bool = False,
+             sanity_checks: bool = False) -> Log:
     """Reads and validates a version-1 log; raises DataError naming the file and what is wrong.
 
     ``required`` channels must be present; ``expected_rate_hz`` (if given) must match the median
     rate within ``rate_tolerance`` (relative). Gaps (dt > 1.5 x median) and NaN/inf samples are
     refused unless allowed; what was tolerated is in ``log.report``. Unknown channels are kept.
+    ``sanity_checks`` runs :func:`drake_jointest.logs.sanity.check_log` (units against
+    physics and the nominal model) after the validation.
     """
     path = Path(path)
     if not path.exists():
@@ -403,4 +441,8 @@ def load_log(path: str | os.PathLike, *, required: Sequence[str] = (),
     validate_log(log, required=required, expected_rate_hz=expected_rate_hz,
                  rate_tolerance=rate_tolerance, allow_gaps=allow_gaps,
                  allow_nonfinite=allow_nonfinite, source=str(path))
+    if sanity_checks:  # the unit checks of logs/sanity.py (the commands' default)
+        from drake_jointest.logs.sanity import check_log
+
+        check_log(log, source=str(path))
     return log

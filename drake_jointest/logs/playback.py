@@ -7,15 +7,21 @@ t_k reads (the hold's state before its own update at t_k). So a log sample stamp
 value available to an update at t_k*, held until the next sample.
 
 LogPlayback honours that contract with Drake's own compiled blocks: a ``TrajectorySource`` of
-``PiecewisePolynomial.ZeroOrderHold`` over the stacked channels whose breaks are the time
-stamps shifted back by ``timestamp_tolerance`` (default h/2), and a ``Demultiplexer`` into one
-port per channel. An update at tick τ therefore reads the latest sample stamped at or before
+an order-1 ``BsplineTrajectory`` (piecewise constant, right-continuous: the value on
+[knot_k, knot_(k+1)) is sample k) over the stacked channels whose knots are the time stamps
+shifted back by ``timestamp_tolerance`` (default h/2), and a ``Demultiplexer`` into one port
+per channel. An update at tick τ therefore reads the latest sample stamped at or before
 τ + tolerance: a downstream system updating at the ticks sees exactly the samples the live
 estimator saw (sample for sample, difference 0.0), a log sink on a playback port records the
-log back unchanged, jittered time stamps land on their nominal tick (the mid-sample breaks
+log back unchanged, jittered time stamps land on their nominal tick (the mid-sample knots
 are far from every tick, so no round-off decides) and a skipped sample keeps the previous one
 held. Nothing runs in Python per tick (a Python LeafSystem would cost ~14 µs a tick for
-three channels).
+three channels). Memory: the spline stores each sample as one dense column (8 bytes per
+value plus ~40 bytes of bookkeeping per sample, :func:`playback_bytes_per_sample`); a
+``PiecewisePolynomial.ZeroOrderHold`` of the same samples kept one ``Polynomial`` object per
+value, ~2.8 KB per sample of a 15-value log. pydrake 1.51 never frees a Python subclass of a
+system (drake issue #22515), so every playback built in a process keeps its samples until the
+process ends (~0.2 KB per sample of the estimator's 15 inputs).
 
 :func:`sample_grid` finds the tick grid of a log whose stamps are jittered or have gaps: the
 period (given, or a least-squares fit of the stamps to integer tick indices), the log time of
@@ -29,9 +35,10 @@ import dataclasses as dc
 from typing import Sequence
 
 import numpy as np
+from pydrake.math import BsplineBasis
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import Demultiplexer, TrajectorySource
-from pydrake.trajectories import PiecewisePolynomial
+from pydrake.trajectories import BsplineTrajectory
 
 from drake_jointest.logs.format import Log
 from drake_jointest.validation import ConfigError, DataError, require_nonnegative, \
@@ -208,14 +215,12 @@ class LogPlayback(Diagram):
         values = [np.asarray(log.channel(name), dtype=float) for name in names]
         self._names = names
         self._end_time = float(t[-1] - t0)
-        # Breaks on the simulator clock, shifted by the tolerance; one more break after the
-        # last sample, because a ZOH trajectory's last sample only ends its last segment.
-        breaks = np.append(t - t0 - tolerance, t[-1] - t0 - tolerance + self._period)
-        samples = np.hstack(values)
-        samples = np.vstack([samples, samples[-1:]]).T
+        # Knots on the simulator clock, shifted by the tolerance; one more knot after the
+        # last sample closes its interval (the spline holds its last value beyond it).
+        knots = np.append(t - t0 - tolerance, t[-1] - t0 - tolerance + self._period)
+        source = _zero_order_hold_source(knots, values)
         builder = DiagramBuilder()
-        source = builder.AddNamedSystem("samples", TrajectorySource(
-            PiecewisePolynomial.ZeroOrderHold(breaks, samples)))
+        builder.AddNamedSystem("samples", source)
         split = builder.AddNamedSystem("split", Demultiplexer([y.shape[1] for y in values]))
         builder.Connect(source.get_output_port(), split.get_input_port())
         for i, name in enumerate(names):
@@ -234,6 +239,30 @@ class LogPlayback(Diagram):
     @property
     def channel_names(self) -> list[str]:
         return list(self._names)
+
+
+def _zero_order_hold_source(knots: np.ndarray, values: list[np.ndarray]) -> TrajectorySource:
+    """A TrajectorySource holding row k of the stacked ``values`` (each (T, w)) on
+    [knots[k], knots[k + 1]) and the first/last row before/after the knots."""
+    if np.any(np.diff(knots) <= 0.0):
+        # A repeated knot would silently drop a sample (an empty interval).
+        k = int(np.flatnonzero(np.diff(knots) <= 0.0)[0])
+        raise DataError(f"LogPlayback: the sample times must be strictly increasing; sample "
+                        f"{k + 1} is not after sample {k}")
+    # One column per control point: the (T, w_total) stack, then a column view per sample
+    # (the spline copies each into its own dense vector).
+    samples = np.hstack(values) if len(values) > 1 else values[0]
+    points = list(np.ascontiguousarray(samples)[:, :, None])
+    spline = BsplineTrajectory(BsplineBasis(1, knots), points)
+    del points, samples
+    # TrajectorySource keeps its own clone; the local spline is freed on return.
+    return TrajectorySource(spline)
+
+
+def playback_bytes_per_sample(width: int) -> int:
+    """Bytes the playback's spline holds per sample of ``width`` stacked values: the values,
+    the vector's header (pointer and two sizes) and the allocator's block header."""
+    return 8 * width + 24 + 16
 
 
 def AddLogPlayback(builder: DiagramBuilder, *, log: Log, channels: Sequence[str] | None = None,

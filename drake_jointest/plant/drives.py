@@ -35,6 +35,9 @@ class DriveParameters:
     load_damping: list[float] = dc.field(default_factory=list)
     #: F_lc, load-side Coulomb friction [N m], >= 0.
     load_coulomb: list[float] = dc.field(default_factory=list)
+    #: Rated (continuous) motor torque at the motor [N m], > 0; [] = not known. Not a
+    #: dynamics parameter: the scale of the torque sensor's errors and of the logs' checks.
+    rated_torque: list[float] = dc.field(default_factory=list)
 
     @property
     def num_joints(self) -> int:
@@ -45,8 +48,10 @@ class DriveParameters:
         if n == 0:
             raise ConfigError(f"{prefix}.gear_ratio must list one value per joint, got none")
         for f in dc.fields(self):
+            if f.name == "rated_torque" and not self.rated_torque:
+                continue  # optional
             require_length(f"{prefix}.{f.name}", getattr(self, f.name), n)
-        for name in ("gear_ratio", "motor_inertia", "joint_stiffness"):
+        for name in ("gear_ratio", "motor_inertia", "joint_stiffness", "rated_torque"):
             require_positive(f"{prefix}.{name}", getattr(self, name))
         for name in ("motor_damping", "motor_coulomb", "joint_damping", "load_damping",
                      "load_coulomb"):

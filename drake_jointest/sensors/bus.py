@@ -22,7 +22,8 @@ from drake_jointest.sensors.config import (AccelerometerConfig, EncoderConfig, L
 from drake_jointest.sensors.device import SensorChannel
 from drake_jointest.sensors.discrete_sensor import AddDiscreteSensor, DiscreteSensor
 from drake_jointest.sensors.errors import (AccelerometerErrors, EncoderErrors, SensorErrors,
-                                           TorqueSignalErrors, true_accel_pose)
+                                           TorqueSignalErrors, true_accel_pose,
+                                           true_link_imus)
 from drake_jointest.sensors.mounting import (AddTrueAccelerometer, AddTrueGyroscope,
                                              ResolveMounting)
 from drake_jointest.sensors.noise import random_walk_step_std, white_noise_std
@@ -275,7 +276,8 @@ def AddSensors(builder: DiagramBuilder, *, plant: MultibodyPlant, config: Sensor
     All sampled channels are one :class:`SensorArray` ``{name_prefix}sensors`` (one Python
     update per rate instead of one per sensor); with zero errors each channel's signal equals
     that of the matching ``Add...`` helper (same device model, same noise stream name) bit for
-    bit. Its inputs are named ``{bus name}_true``.
+    bit. Its inputs, ``{bus name}_true``, are stacked into its ``true_signals`` port by the
+    Multiplexer ``{name_prefix}sensors_inputs``.
     """
     config.validate("sensors")
     errors: SensorErrors = config.errors
@@ -314,20 +316,21 @@ def AddSensors(builder: DiagramBuilder, *, plant: MultibodyPlant, config: Sensor
             true.get_measurement_output_port()))
     if config.link_imus.imus:
         config.link_imus.validate("sensors.link_imus")
-        gyro_in, accel_in = _add_link_imu_truth(builder, plant=plant, config=config.link_imus,
+        imus = true_link_imus(config.link_imus, errors.link_imus)   # mount and bias errors
+        gyro_in, accel_in = _add_link_imu_truth(builder, plant=plant, config=imus,
                                                 name_prefix=p, field="sensors.link_imus")
-        gyro_kw, accel_kw = _link_imu_channels(config.link_imus, seed=config.seed,
-                                               name_prefix=p)
+        gyro_kw, accel_kw = _link_imu_channels(imus, seed=config.seed, name_prefix=p)
         channels += [("link_gyro", gyro_kw, gyro_in), ("link_accel", accel_kw, accel_in)]
     if not channels:
         return bus
+    # The true signals reach the array stacked by one Multiplexer (the array evaluates one
+    # input port per tick, not one per channel).
+    sources = {f"{key}_true": source for key, _, source in channels}
+    sources.update(extra)
     array = AddSensorArray(builder, name=f"{p}sensors", channels=[
         SensorChannel(name=key, input_name=f"{key}_true", **device)
-        for key, device, _ in channels])
-    for key, _, source in channels:
-        builder.Connect(source, array.GetInputPort(f"{key}_true"))
+        for key, device, _ in channels], sources=sources)
+    for key, _, _ in channels:
         bus.systems[key] = array
-    for input_name, source in extra:
-        builder.Connect(source, array.GetInputPort(input_name))
     bus.ports = {key: array.GetOutputPort(key) for key in BUS_PORTS if key in bus.systems}
     return bus

@@ -36,7 +36,6 @@ import math
 from typing import Optional, Sequence
 
 import numpy as np
-import scipy.signal
 
 from drake_jointest.sensors.noise import GaussianStream, stream_id
 from drake_jointest.validation import (ConfigError, require_finite, require_nonnegative,
@@ -45,18 +44,45 @@ from drake_jointest.validation import (ConfigError, require_finite, require_nonn
 QUANTIZATION_MODES = ("floor", "round")
 
 
+def butterworth_lowpass(order: int, cutoff_hz: float, rate_hz: float
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """(b, a) of the discrete Butterworth low-pass of ``order`` (bilinear transform,
+    pre-warped): the steps of ``scipy.signal.butter(order, cutoff_hz, fs=rate_hz)`` (analog
+    prototype poles, low-pass scaling, bilinear map, polynomial expansion) in numpy, so
+    that building a simulation does not import scipy.signal (~1 s of a fresh process);
+    tests/test_simulation.py compares the two."""
+    Wn = cutoff_hz / (rate_hz / 2)
+    m = np.arange(-order + 1, order, 2)
+    p = -np.exp(1j * np.pi * m / (2 * order))      # analog prototype (unit cut-off)
+    fs = 2.0
+    warped = 2 * fs * np.tan(np.pi * Wn / fs)      # pre-warped cut-off
+    p = warped * p                                 # low-pass at the warped cut-off
+    k = warped ** order
+    fs2 = 2.0 * fs
+    p_z = (fs2 + p) / (fs2 - p)                    # bilinear map of the poles
+    z_z = -np.ones(order)                          # the zeros at infinity go to z = -1
+    k_z = k * np.real(1.0 / np.prod(fs2 - p))
+    b = k_z * np.poly(z_z)
+    a = np.real(np.poly(p_z))                      # conjugate pairs: real coefficients
+    return np.asarray(b, dtype=float), np.asarray(a, dtype=float)
+
+
 def butterworth_state_space(order: int, cutoff_hz: float, rate_hz: float
                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """(A, B, C, D) of the discrete Butterworth low-pass (bilinear transform, pre-warped), so
-    that ``|H(exp(j 2 pi cutoff_hz / rate_hz))| = 1/sqrt(2)`` exactly (-3 dB at the cut-off)."""
+    that ``|H(exp(j 2 pi cutoff_hz / rate_hz))| = 1/sqrt(2)`` exactly (-3 dB at the cut-off);
+    the controllable canonical form of ``scipy.signal.tf2ss``."""
     if order not in (1, 2):
         raise ConfigError(f"low-pass order must be 1 or 2, got {order!r}")
     if not 0.0 < cutoff_hz < 0.5 * rate_hz:
         raise ConfigError(f"low-pass cut-off must lie in (0, rate/2 = {0.5 * rate_hz}) Hz, "
                           f"got {cutoff_hz!r}")
-    b, a = scipy.signal.butter(order, cutoff_hz, btype="low", fs=rate_hz)
-    A, B, C, D = scipy.signal.tf2ss(b, a)
-    return A, B.ravel(), C.ravel(), float(D.item())
+    b, a = butterworth_lowpass(order, cutoff_hz, rate_hz)
+    b, a = b / a[0], a / a[0]  # a[0] is 1: tf2ss's normalization, a no-op
+    A = np.vstack([-a[1:][None, :], np.eye(order - 1, order)])
+    B = np.eye(order, 1)
+    C = b[1:] - b[0] * a[1:]
+    return A, B.ravel(), C, float(b[0])
 
 
 def series_state_space(first: tuple, second: tuple

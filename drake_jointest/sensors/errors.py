@@ -19,9 +19,9 @@ import math
 from typing import Optional
 
 import numpy as np
-import scipy.signal
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
+from drake_jointest.sensors.device import butterworth_lowpass
 from drake_jointest.sensors.noise import stream_id
 from drake_jointest.validation import (ConfigError, require_finite, require_nonnegative,
                                        require_positive)
@@ -228,18 +228,72 @@ class EncoderErrors:
 
 
 @dc.dataclass
+class LinkImuErrors:
+    """How the installed link IMUs differ from their nominal ``LinkImusConfig.imus``: entry i
+    of each list applies to IMU i (a shorter list leaves the rest nominal). The mount error
+    composes as the accelerometer's (:func:`true_accel_pose`: ``xyz_m`` in the mounting body,
+    ``rpy_rad`` about the nominal sensor axes); ``gyro_bias`` is added to the nominal
+    ``gyro_initial_bias`` [rad/s]."""
+
+    rpy_rad: list[list[float]] = dc.field(default_factory=list)
+    xyz_m: list[list[float]] = dc.field(default_factory=list)
+    gyro_bias: list[float] = dc.field(default_factory=list)
+
+    def validate(self, prefix: str = "errors.link_imus") -> None:
+        p = _dot(prefix)
+        for name in ("rpy_rad", "xyz_m"):
+            for i, v in enumerate(getattr(self, name)):
+                _require_len(f"{p}{name}[{i}]", v, 3)
+        require_finite(f"{p}gyro_bias", self.gyro_bias)
+
+
+def true_link_imus(config, errors: LinkImuErrors):
+    """The true IMUs of ``config`` (a ``LinkImusConfig``) with ``errors``; ``config`` itself
+    when there are none (bit for bit)."""
+    if not (errors.rpy_rad or errors.xyz_m or errors.gyro_bias):
+        return config
+    imus = []
+    for i, m in enumerate(config.imus):
+        e = AccelerometerErrors(
+            rpy_rad=list(errors.rpy_rad[i]) if i < len(errors.rpy_rad) else [0.0] * 3,
+            xyz_m=list(errors.xyz_m[i]) if i < len(errors.xyz_m) else [0.0] * 3)
+        xyz, rpy = true_accel_mount(m.xyz, m.rpy, e)
+        bias = m.gyro_initial_bias + (errors.gyro_bias[i] if i < len(errors.gyro_bias) else 0.0)
+        imus.append(dc.replace(m, xyz=xyz, rpy=rpy, gyro_initial_bias=float(bias)))
+    return dc.replace(config, imus=imus)
+
+
+def draw_link_imu_errors(*, num_imus: int, seed: int,
+                         misalignment_std_rad: float = math.radians(1.0),
+                         lever_arm_std_m: float = 2e-3,
+                         gyro_bias_std: float = math.radians(40.0 / 3.0)) -> LinkImuErrors:
+    """Seeded errors of ``num_imus`` link IMUs (Sparkfun-stick class, mounted by hand; sources
+    as for the gimbal's IMUs, experiments/imu_gimbal.py): mount angles N(0, 1 deg) each,
+    lever arm N(0, 2 mm) per axis, gyro zero-rate offset N(0, (40/3 deg/s)^2) (ITG-3200's
+    +-40 deg/s as 3 sigma; the filters take it from the static start)."""
+    rng = np.random.Generator(np.random.PCG64(
+        np.random.SeedSequence([int(seed), stream_id("link_imu_errors")])))
+    return LinkImuErrors(
+        rpy_rad=(misalignment_std_rad * rng.standard_normal((num_imus, 3))).tolist(),
+        xyz_m=(lever_arm_std_m * rng.standard_normal((num_imus, 3))).tolist(),
+        gyro_bias=(gyro_bias_std * rng.standard_normal(num_imus)).tolist())
+
+
+@dc.dataclass
 class SensorErrors:
     """The errors of every sensor (all zero by default: the sensors are the nominal ones)."""
 
     ee_accel: AccelerometerErrors = dc.field(default_factory=AccelerometerErrors)
     torque: TorqueSignalErrors = dc.field(default_factory=TorqueSignalErrors)
     encoder: EncoderErrors = dc.field(default_factory=EncoderErrors)
+    link_imus: LinkImuErrors = dc.field(default_factory=LinkImuErrors)
 
     def validate(self, prefix: str = "errors") -> None:
         p = _dot(prefix)
         self.ee_accel.validate(f"{p}ee_accel")
         self.torque.validate(f"{p}torque")
         self.encoder.validate(f"{p}encoder")
+        self.link_imus.validate(f"{p}link_imus")
 
     def validate_joints(self, prefix: str = "errors", *, num_joints: int) -> None:
         """Checks that the per-joint lists have ``num_joints`` entries."""
@@ -288,9 +342,8 @@ class SensorErrorDistribution:
 
     # Motor torque from the servo amplifier's current measurement.
     #: Rated torque per motor [N m] (one entry, or one per joint): the scale of the fractions
-    #: below. Default: the FANUC M-16iB/20 model's motors (see the doc).
-    rated_torque_nm: list[float] = dc.field(
-        default_factory=lambda: [10.0, 10.0, 4.8, 2.0, 2.0, 1.6])
+    #: below. [] (default): the robot model's own, ``rated_torque`` of its drives.yaml.
+    rated_torque_nm: list[float] = dc.field(default_factory=list)
     #: Range of the white-noise std per sample, as a fraction of the rated torque.
     torque_noise_fraction_range: list[float] = dc.field(default_factory=lambda: [0.01, 0.02])
     #: std of the offset, as a fraction of the rated torque.
@@ -323,14 +376,15 @@ class SensorErrorDistribution:
             if not 0.0 <= lo_hi[0] <= lo_hi[1]:
                 raise ConfigError(f"{p}{name} must be [low, high] with 0 <= low <= high, got "
                                   f"{lo_hi!r}")
-        if not self.rated_torque_nm:
-            raise ConfigError(f"{p}rated_torque_nm must list one torque (or one per joint)")
-        require_positive(f"{p}rated_torque_nm", self.rated_torque_nm)
+        require_positive(f"{p}rated_torque_nm", self.rated_torque_nm)  # [] = the model's
         require_positive(f"{p}torque_ripple_orders", self.torque_ripple_orders)
 
     def rated_torque(self, num_joints: int, prefix: str = "distribution") -> np.ndarray:
         """The rated torque of each of ``num_joints`` motors."""
         r = np.asarray(self.rated_torque_nm, dtype=float)
+        if r.size == 0:
+            raise ConfigError(f"{_dot(prefix)}rated_torque_nm is []: give one torque or one "
+                              f"per joint ({num_joints})")
         if r.size == 1:
             return np.full(num_joints, r[0])
         if r.size != num_joints:
@@ -344,10 +398,16 @@ def draw_sensor_errors(distribution: SensorErrorDistribution, *, num_joints: int
                        ) -> SensorErrors:
     """One draw of every sensor error (the same ``seed`` gives the same errors).
 
-    ``rated_torque_nm`` (one per joint) replaces ``distribution.rated_torque_nm``, e.g. for a
-    robot other than the FANUC M-16iB/20. Independent of the sensors' noise streams (its own
-    stream of ``seed``); the draws are taken in a fixed order.
+    ``rated_torque_nm`` (one per joint, e.g. ``DriveParameters.rated_torque`` of the robot's
+    model) replaces ``distribution.rated_torque_nm``; when neither gives any, the rated
+    torques of the default model's drives (the FANUC M-16iB/20) are used. Independent of the
+    sensors' noise streams (its own stream of ``seed``); the draws are taken in a fixed order.
     """
+    if rated_torque_nm is None and not distribution.rated_torque_nm:
+        from drake_jointest.plant.drives import load_drive_parameters
+        from drake_jointest.plant.models import DEFAULT_MODEL
+
+        rated_torque_nm = load_drive_parameters(DEFAULT_MODEL).rated_torque
     if rated_torque_nm is not None:
         distribution = dc.replace(distribution, rated_torque_nm=list(rated_torque_nm))
     distribution.validate("distribution")
@@ -433,12 +493,16 @@ def filter_dc_delay(*, bandwidth_hz: float, order: int, rate_hz: float) -> float
     """The group delay at 0 Hz of the bandwidth low-pass [s] (0 without one)."""
     if bandwidth_hz <= 0.0:
         return 0.0
-    b, a = scipy.signal.butter(order, bandwidth_hz, btype="low", fs=rate_hz)
-    _, gd = scipy.signal.group_delay((b, a), w=[1e-9 * rate_hz], fs=rate_hz)
-    return float(gd[0]) / rate_hz
+    # scipy.signal.butter and group_delay(w=[1e-9 rate]) in numpy (their formulas), so a
+    # simulation does not import scipy.signal.
+    b, a = butterworth_lowpass(order, bandwidth_hz, rate_hz)
+    c = np.convolve(b, np.conjugate(a[::-1]))
+    z = np.exp(-1j * np.array([2.0 * math.pi * 1e-9]))
+    gd = np.real(np.polyval((c * np.arange(c.size))[::-1], z) / np.polyval(c[::-1], z))
+    return float(gd[0] - a.size + 1) / rate_hz
 
 
-def truth_record(config, errors: SensorErrors) -> dict:
+def truth_record(config, errors: SensorErrors, *, acceleration_lag_s: float = 0.0) -> dict:
     """The true sensor values of ``config`` (a :class:`~drake_jointest.sensors.config.
     SensorsConfig`, the nominal sensors) with ``errors``, JSON-able, for ``meta["truth"]``.
 
@@ -449,7 +513,12 @@ def truth_record(config, errors: SensorErrors) -> dict:
     low-frequency delay of the reading relative to the encoders, ``accel_latency_s`` +
     ``accel_resampling_delay_s`` (mean age of the sample read at a grid tick beyond the
     latency) + ``accel_filter_delay_s`` (0 Hz group delay of the
-    bandwidth filter). Torque and encoder keys are the drawn errors (per joint; empty: none).
+    bandwidth filter) + ``accel_plant_lag_s`` (``acceleration_lag_s``: the age of the
+    acceleration the simulated sensor reads; a discrete MultibodyPlant's sampled acceleration
+    output holds the acceleration of the step that produced the positions the encoders read,
+    one plant step old, measured: logged a_load[k+1] equals the second difference of q_load
+    centred at k to 1e-10). Torque and encoder keys are the drawn errors (per joint; empty:
+    none).
     """
     cfg, e = config.ee_accel, errors.ee_accel
     xyz, rpy = true_accel_mount(cfg.xyz, cfg.rpy, e)
@@ -467,8 +536,9 @@ def truth_record(config, errors: SensorErrors) -> dict:
         "accel_mount": {"xyz_m": xyz, "rpy_rad": rpy},
         "accel_mount_error": {"xyz_m": [float(v) for v in e.xyz_m],
                               "rpy_rad": [float(v) for v in e.rpy_rad]},
-        "accel_delay_s": float(e.latency_s) + resampling + filt,
+        "accel_delay_s": float(e.latency_s) + resampling + filt + float(acceleration_lag_s),
         "accel_latency_s": float(e.latency_s),
+        "accel_plant_lag_s": float(acceleration_lag_s),
         "accel_resampling_delay_s": resampling,
         "accel_filter_delay_s": filt,
         "accel_bias_m_s2": (np.asarray(cfg.bias, dtype=float)
@@ -489,4 +559,7 @@ def truth_record(config, errors: SensorErrors) -> dict:
         "torque_quantum_nm": [float(v) for v in t.quantum_nm],
         "encoder_eccentricity_rad": [float(v) for v in enc.eccentricity_rad],
         "encoder_eccentricity_phase_rad": [float(v) for v in enc.eccentricity_phase_rad],
+        "link_imu_mounts": [{"xyz_m": list(m.xyz), "rpy_rad": list(m.rpy),
+                             "gyro_bias_rad_s": float(m.gyro_initial_bias)}
+                            for m in true_link_imus(config.link_imus, errors.link_imus).imus],
     }

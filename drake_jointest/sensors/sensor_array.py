@@ -30,6 +30,7 @@ from typing import Sequence
 
 import numpy as np
 from pydrake.systems.framework import BasicVector, Context, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import Multiplexer
 
 from drake_jointest.sensors import kernels
 from drake_jointest.sensors.device import DeviceModel, SensorChannel
@@ -50,6 +51,30 @@ def _selection(indices: Sequence[int]):
     return idx
 
 
+class _StackedInput:
+    """One channel's part ``index`` of the array's stacked input port (``stacked_input``):
+    it stands in for the channel's own port; a rate whose ports are all parts reads the
+    stacked port once per tick and gathers (:func:`_stacked_reader`)."""
+
+    def __init__(self, port, start: int, size: int):
+        self.port = port
+        self.index = np.arange(start, start + size)
+        self._slice = slice(start, start + size)
+
+    def Eval(self, context: Context) -> np.ndarray:
+        return self.port.Eval(context)[self._slice]
+
+
+def _stacked_reader(ports: list):
+    """(stacked port, gather index) when every one of ``ports`` is a :class:`_StackedInput`
+    of one port, else None: their concatenated values are ``port.Eval(context)[index]``."""
+    if not ports or not all(isinstance(p, _StackedInput) for p in ports):
+        return None
+    if any(p.port is not ports[0].port for p in ports):
+        return None
+    return ports[0].port, np.concatenate([p.index for p in ports])
+
+
 class _RateGroup:
     """The channels of one rate, concatenated (element e of channel c sits at offset_c + e).
 
@@ -63,6 +88,8 @@ class _RateGroup:
         self.inputs: list = []
         self.outputs: list = []
         self.state = -1
+        #: (stacked port, gather index) of the inputs (see _stacked_reader), or None.
+        self.stacked = None
         sizes = [m.m for m in models]
         offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
         M = int(offsets[-1])
@@ -257,7 +284,10 @@ class _RateGroup:
 
     def sample(self, context: Context, discrete_state, initializing: bool) -> None:
         """One tick of the synchronous channels: read, process, write the outputs."""
-        raw = np.concatenate([port.Eval(context) for port in self.inputs])
+        if self.stacked is not None:
+            raw = self.stacked[0].Eval(context)[self.stacked[1]]
+        else:
+            raw = np.concatenate([port.Eval(context) for port in self.inputs])
         if self.gather is not None:
             raw = raw[self.gather]
         theta = self.angles(raw, context)
@@ -458,13 +488,18 @@ class _CompiledRate:
         self.internal0 = np.concatenate(
             ([] if self.group is None else [self.group.internal0])
             + [c.internal0 for c in self.clocked] + [[]])
-        # Set by the owning SensorArray: ports in ext order, (output, elements of y), state.
+        # Set by the owning SensorArray: ports in ext order, (output, elements of y), state,
+        # and (stacked port, gather index) when the ports are parts of one stacked input.
         self.ports: list = []
         self.outputs: list = []
         self.state = -1
+        self.stacked = None
 
     def sample(self, context: Context, discrete_state, initializing: bool) -> None:
-        ext = np.concatenate([port.Eval(context) for port in self.ports])
+        if self.stacked is not None:  # one port evaluation instead of one per input
+            ext = self.stacked[0].Eval(context)[self.stacked[1]]
+        else:
+            ext = np.concatenate([port.Eval(context) for port in self.ports])
         x = discrete_state.get_mutable_value(self.state)
         g = self.group
         w = g.noise_row(int(x[0])) if g is not None and g.streams else _NO_ROW
@@ -492,7 +527,8 @@ class SensorArray(LeafSystem):
 
         name: SensorArray
         input_ports:
-        - <channel.input_name> (one per channel, the true signal)
+        - <channel.input_name> (one per channel, the true signal; or, with
+          stacked_input, the one port true_signals)
         output_ports:
         - <channel.name> (one per channel, the measurement)
 
@@ -510,9 +546,16 @@ class SensorArray(LeafSystem):
     ``compiled``: None runs the groups with error stages (and the clocked channels) through
     :mod:`~drake_jointest.sensors.kernels` and the others through numpy; True or False forces
     one path for all (the tests compare them).
+
+    ``stacked_input``: instead of one input port per channel (and angle input), one port
+    ``true_signals`` with all of them stacked in channel order, then the angle inputs in
+    channel order (:meth:`stacked_layout`); a rate then evaluates one port per tick instead
+    of one per channel (:func:`AddSensorArray` with ``sources`` wires it with a C++
+    ``Multiplexer``). The signals are the same.
     """
 
-    def __init__(self, *, channels: Sequence[SensorChannel], compiled: bool | None = None):
+    def __init__(self, *, channels: Sequence[SensorChannel], compiled: bool | None = None,
+                 stacked_input: bool = False):
         super().__init__()
         if not channels:
             raise ConfigError("a SensorArray needs at least one channel")
@@ -522,11 +565,26 @@ class SensorArray(LeafSystem):
             raise ConfigError(f"channel and input names must be unique, got {names}")
         models = [DeviceModel(c) for c in channels]
         self._models = models
-        self._inputs = [self.DeclareVectorInputPort(c.input_name, c.num_inputs)
-                        for c in channels]
-        self._angle_inputs = [None if c.angle_input_name is None else
-                              self.DeclareVectorInputPort(c.angle_input_name, m.m)
-                              for c, m in zip(channels, models)]
+        # (input name, size) of each part of the stacked input, in order.
+        self._layout = ([(c.input_name, c.num_inputs) for c in channels]
+                        + [(c.angle_input_name, m.m) for c, m in zip(channels, models)
+                           if c.angle_input_name is not None])
+        if stacked_input:
+            port = self.DeclareVectorInputPort("true_signals",
+                                               sum(size for _, size in self._layout))
+            parts, start = {}, 0
+            for name, size in self._layout:
+                parts[name] = _StackedInput(port, start, size)
+                start += size
+            self._inputs = [parts[c.input_name] for c in channels]
+            self._angle_inputs = [None if c.angle_input_name is None else
+                                  parts[c.angle_input_name] for c in channels]
+        else:
+            self._inputs = [self.DeclareVectorInputPort(c.input_name, c.num_inputs)
+                            for c in channels]
+            self._angle_inputs = [None if c.angle_input_name is None else
+                                  self.DeclareVectorInputPort(c.angle_input_name, m.m)
+                                  for c, m in zip(channels, models)]
         self._y = [self.DeclareDiscreteState(m.m) for m in models]
         for c, y in zip(channels, self._y):
             self.DeclareStateOutputPort(c.name, y)
@@ -564,6 +622,7 @@ class SensorArray(LeafSystem):
             group.angle_ports = [self._angle_inputs[i] for i in synchronous
                                  if models[i].harmonic]
             group.state = self.DeclareDiscreteState(BasicVector(group.internal0))
+            group.stacked = _stacked_reader(group.inputs)
             tasks.append(group)
             for i, s in zip(synchronous, group.slices):
                 self._where[i] = (group.state, 0, group, s)
@@ -593,6 +652,7 @@ class SensorArray(LeafSystem):
             if c.cip[kernels.C_ANGLE]:
                 rate.ports.append(self._angle_inputs[i])
         rate.state = self.DeclareDiscreteState(BasicVector(rate.internal0))
+        rate.stacked = _stacked_reader(rate.ports)
         start = 0
         if rate.group is not None:
             for i, s in zip(synchronous, rate.group.slices):
@@ -614,6 +674,11 @@ class SensorArray(LeafSystem):
     def _initialize(self, context: Context, discrete_state) -> None:
         for task in self._tasks:
             task.sample(context, discrete_state, True)
+
+    def stacked_layout(self) -> list[tuple[str, int]]:
+        """(input name, size) of each part of the ``true_signals`` port, in order (the
+        per-channel input ports' names and sizes without ``stacked_input``)."""
+        return list(self._layout)
 
     def channel_period(self, channel: int = 0) -> float:
         """The sampling period of channel ``channel`` (in construction order)."""
@@ -647,7 +712,23 @@ class SensorArray(LeafSystem):
 
 
 def AddSensorArray(builder: DiagramBuilder, *, name: str,
-                   channels: Sequence[SensorChannel], compiled: bool | None = None
-                   ) -> SensorArray:
-    """Adds a :class:`SensorArray` named ``name`` and returns it."""
-    return builder.AddNamedSystem(name, SensorArray(channels=channels, compiled=compiled))
+                   channels: Sequence[SensorChannel], compiled: bool | None = None,
+                   sources: dict | None = None) -> SensorArray:
+    """Adds a :class:`SensorArray` named ``name`` and returns it.
+
+    ``sources`` (input name -> output port, for every input of the channels): the array is
+    built with ``stacked_input`` and the sources are stacked into it by a ``Multiplexer``
+    named ``{name}_inputs`` (compiled, no Python per tick)."""
+    if sources is None:
+        return builder.AddNamedSystem(name, SensorArray(channels=channels, compiled=compiled))
+    array = builder.AddNamedSystem(name, SensorArray(channels=channels, compiled=compiled,
+                                                     stacked_input=True))
+    layout = array.stacked_layout()
+    missing = [key for key, _ in layout if key not in sources]
+    if missing:
+        raise ConfigError(f"AddSensorArray.sources has no source for the inputs {missing}")
+    mux = builder.AddNamedSystem(f"{name}_inputs", Multiplexer([size for _, size in layout]))
+    for i, (key, _) in enumerate(layout):
+        builder.Connect(sources[key], mux.get_input_port(i))
+    builder.Connect(mux.get_output_port(), array.GetInputPort("true_signals"))
+    return array

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import dataclasses as dc
 import math
+from collections.abc import Sequence
 from typing import Callable, Optional
 
 import numpy as np
@@ -53,12 +54,17 @@ from drake_jointest.station.sim_cell import (AddSimulatedCell, SetInitialState, 
                                              sample_count)
 from drake_jointest.validation import ConfigError, DataError
 
-#: Estimator outputs returned by :func:`run_estimation` (all of them are logged: one sink on
-#: the estimator's ``estimates`` vector).
+#: Estimator outputs returned by :func:`run_estimation` by default (one sink on the
+#: estimator's ``estimates`` vector; a caller may ask for fewer with ``outputs``).
 LOGGED_OUTPUTS = ("q_rough", "v_rough", "a_estimate", "q_estimate", "v_estimate",
                   "kkf_covariance", "kkf_innovation", "kkf_noise_covariance",
                   "kkf_measurement_valid", "idk_residual", "idk_singular", "idk_valid",
                   "rough_valid", "idk_gated", "accel_saturated")
+#: Sink samples held at once when the diagram has no continuous state: the run advances in
+#: chunks of this many ticks and moves each chunk into the preallocated outputs, so the sink
+#: costs O(chunk) memory instead of a second copy of every output of the whole log (720 B per
+#: sample for the 6-joint estimator's 90 values).
+SINK_CHUNK_SAMPLES = 4096
 
 
 @dc.dataclass
@@ -264,12 +270,32 @@ class EstimationRun:
     grid: Optional[SampleGrid] = None
 
 
+def _advance_points(t_end: float, *, time_step: float, chunked: bool,
+                    progress: bool) -> list[float]:
+    """The times :func:`run_estimation` advances to. With continuous state the stops are those
+    of the plain run (20 with a progress report, else one): an integrator's steps end at
+    each stop, so other stops would change the simulated robot. A discrete-only diagram takes
+    the same ticks whatever the stops, so it stops every :data:`SINK_CHUNK_SAMPLES` ticks."""
+    if not chunked:
+        count = 20 if progress else 1
+        return [t_end * i / count for i in range(1, count + 1)]
+    ticks = int(math.floor(t_end / time_step + 1e-9))
+    return [min(k * time_step, t_end) for k in range(SINK_CHUNK_SAMPLES, ticks,
+                                                       SINK_CHUNK_SAMPLES)] + [t_end]
+
+
 def run_estimation(diagram: Diagram, handles: EstimationHandles, *, num_samples: int,
-                   progress: Optional[Callable[[float, float], None]] = None
-                   ) -> EstimationRun:
+                   progress: Optional[Callable[[float, float], None]] = None,
+                   outputs: Optional[Sequence[str]] = None) -> EstimationRun:
     """Runs ``diagram`` over ``num_samples`` sensor samples (plus the pipeline latency) and
-    returns the outputs aligned to the samples."""
+    returns the ``outputs`` (names of the estimator's outputs; default
+    :data:`LOGGED_OUTPUTS`) aligned to the samples, each a float64 array allocated once."""
     estimator = handles.estimator
+    names = LOGGED_OUTPUTS if outputs is None else tuple(outputs)
+    unknown = [name for name in names if name not in estimator.output_slices]
+    if unknown:
+        raise ConfigError(f"unknown estimator outputs {unknown}; choose from "
+                          f"{list(estimator.output_slices)}")
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()
     if handles.source == "sim":
@@ -277,32 +303,67 @@ def run_estimation(diagram: Diagram, handles: EstimationHandles, *, num_samples:
     simulator.Initialize()
     estimator.warm_start(context, handles.first_sample)
     t_end = estimator.run_time(num_samples)
-    chunks = 20 if progress is not None else 1
-    for i in range(1, chunks + 1):
-        simulator.AdvanceTo(t_end * i / chunks)
+    chunked = context.num_continuous_states() == 0
+    stops = _advance_points(t_end, time_step=handles.time_step, chunked=chunked,
+                            progress=progress is not None)
+    # The sink's storage at its final (chunk) size up front: a growing VectorLog doubles its
+    # capacity (up to 2x the samples, and a copy of all of them at each doubling).
+    ticks = int(math.floor(t_end / handles.time_step + 1e-9))
+    capacity = (min(SINK_CHUNK_SAMPLES, ticks) if chunked else ticks) + 2
+    sink = handles.logger.FindMutableLog(context)
+    sink.Reserve(capacity)
+    lag = {name: estimator.latency_ticks[name] for name in names}
+    slices = {name: estimator.output_slices[name] for name in names}
+    values = {name: np.empty((num_samples, slices[name].stop - slices[name].start))
+              for name in names}
+    t = np.empty(num_samples)
+    consumed = 0  # sink samples (published ticks, from t = 0) moved into ``values`` so far
+    reported = -1
+    for stop in stops:
+        simulator.AdvanceTo(stop)
+        data, times = sink.data(), sink.sample_times()
+        m = times.shape[0]
+        end = min(consumed + m, num_samples)
+        if end > consumed:
+            t[consumed:end] = times[:end - consumed]
+        for name in names:
+            # Sink sample j is the tick of row j - lag (each output shifted back by its latency).
+            first, last = max(consumed - lag[name], 0), min(consumed + m - lag[name], num_samples)
+            if last > first:
+                j0 = first + lag[name] - consumed
+                values[name][first:last] = data[slices[name], j0:j0 + last - first].T
+        consumed += m
+        sink.Clear()
+        sink.Reserve(capacity)
         if progress is not None:
-            progress(min(context.get_time(), t_end), t_end)
-    data = handles.logger.FindLog(context)
-    outputs = estimator.outputs_for_samples(data, num_samples=num_samples,
-                                            names=LOGGED_OUTPUTS)
-    t = data.sample_times()[:num_samples].copy()
+            percent = int(100 * min(stop, t_end) / t_end)
+            if not chunked or percent // 5 > reported:
+                reported = percent // 5
+                progress(min(context.get_time(), t_end), t_end)
+    for name in names:
+        if consumed < num_samples + lag[name]:
+            raise RuntimeError(f"estimator output {name!r} has {consumed} samples, expected "
+                               f"{num_samples + lag[name]}: advance to run_time()")
     sim_log = (collect_log(handles.simulation, context, num_samples=num_samples)
                if handles.source == "sim" else None)
-    return EstimationRun(t=t, outputs=outputs, latency_ticks=dict(estimator.latency_ticks),
+    return EstimationRun(t=t, outputs=values, latency_ticks=dict(estimator.latency_ticks),
                          log=sim_log)
 
 
 def estimate_from_log(log: Log, config: EstimatorConfig, *, prefilter: bool = True,
                       rate_hz: Optional[float] = None,
-                      progress: Optional[Callable[[float, float], None]] = None
-                      ) -> EstimationRun:
+                      progress: Optional[Callable[[float, float], None]] = None,
+                      outputs: Optional[Sequence[str]] = None) -> EstimationRun:
     """Replays ``log`` through the causal estimator at its nominal rate (module docstring;
-    ``rate_hz`` overrides it); row k of each output is the estimate for sample k, from the
-    tick that first saw it. ``run.grid`` says which tick that was."""
+    ``rate_hz`` overrides it); row k of each of ``outputs`` (default
+    :data:`LOGGED_OUTPUTS`) is the estimate for sample k, from the tick that first saw it.
+    ``run.grid`` says which tick that was."""
     diagram, handles = MakeEstimationDiagram(config=config, source="log", log=log,
                                              prefilter=prefilter, rate_hz=rate_hz)
     grid = handles.grid
-    run = run_estimation(diagram, handles, num_samples=grid.num_ticks, progress=progress)
+    run = run_estimation(diagram, handles, num_samples=grid.num_ticks, progress=progress,
+                         outputs=outputs)
+    del diagram, handles  # the playback's copy of the log and the sink, before any reindexing
     if grid.skipped:
         run.outputs = {name: value[grid.ticks] for name, value in run.outputs.items()}
     run.t = log.t.copy()

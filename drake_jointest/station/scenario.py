@@ -118,7 +118,10 @@ class Scenario:
         ``rpy_rad``}, ``accel_delay_s``, ``accel_bias_m_s2``, ``accel_scale``,
         ``stiffness_nm_rad``, ``damping_nms_rad``, ...)."""
         return {**plant_errors.truth_record(self.nominal_drives, self.robot.errors),
-                **sensor_errors.truth_record(self.sensors, self.sensors.errors)}
+                # The simulated accelerometer reads the discrete plant's acceleration of the
+                # last step: one step behind the encoders (a simulation artefact, in the key).
+                **sensor_errors.truth_record(self.sensors, self.sensors.errors,
+                                             acceleration_lag_s=self.robot.time_step)}
 
     def nominal_accel_mount(self) -> SensorMount:
         """Where the integrator says the end-effector accelerometer is (``sensors.ee_accel``'s
@@ -171,7 +174,17 @@ def randomized(scenario: Scenario, *, robot_seed: int) -> Scenario:
                                for k in (0, 1))
     robot = dc.replace(scenario.robot, errors=draw_plant_errors(
         scenario.distribution.plant, num_joints=n, seed=plant_seed))
+    # The torque errors scale with the motors' ratings: the distribution's own list, else
+    # the model's drives (rated_torque of its drives.yaml).
+    distribution = scenario.distribution.sensors
+    rated = None
+    if not distribution.rated_torque_nm:
+        rated = scenario.nominal_drives.rated_torque
+        if not rated:
+            raise ConfigError(f"distribution.sensors.rated_torque_nm is [] and the drives of "
+                              f"model {scenario.robot.model!r} give no rated_torque: list the "
+                              f"motors' rated torques [N m] in one of them")
     sensors = dc.replace(scenario.sensors, errors=draw_sensor_errors(
-        scenario.distribution.sensors, num_joints=n, seed=sensor_seed))
+        distribution, num_joints=n, seed=sensor_seed, rated_torque_nm=rated))
     return dc.replace(scenario, robot=robot, sensors=sensors)
 

@@ -123,8 +123,11 @@ def AddSimulatedCell(builder: DiagramBuilder, scenario: Scenario, *,
 
     rates: dict[str, float] = {}
     s = scenario.sensors
+    # The accelerometer's own clock (819.2 Hz for the ADIS16400) when it has one: its samples
+    # are held on the 1 kHz bus, so the bus rate would overstate the channel's bandwidth.
+    accel_rate = s.errors.ee_accel.device_rate_hz or s.ee_accel.rate_hz
     sensor_rates = {"motor_position": s.encoder.rate_hz, "motor_torque": s.torque.rate_hz,
-                    "ee_accel": s.ee_accel.rate_hz, "link_gyro": s.link_imus.rate_hz,
+                    "ee_accel": accel_rate, "link_gyro": s.link_imus.rate_hz,
                     "link_accel": s.link_imus.rate_hz}
     for name in sensors.ports:
         rates[name] = sensor_rates[name]
@@ -210,7 +213,8 @@ def simulate(scenario: Scenario, *,
              reference_offset: Optional[np.ndarray] = None) -> Log:
     """Simulates ``scenario`` and returns its log (t strictly increasing, channels (T, w)).
 
-    ``progress(t, t_end)`` is called about every 5 % of simulated time; ``trajectory`` and
+    ``progress(t, t_end)`` is called every 5 % of simulated time, and at least every simulated
+    second (a long run shows progress from its first second); ``trajectory`` and
     ``reference_offset``: see :func:`AddSimulatedCell`.
     """
     diagram, handles = MakeSimulationDiagram(scenario, trajectory=trajectory,
@@ -220,8 +224,11 @@ def simulate(scenario: Scenario, *,
     SetInitialState(diagram, context, handles)
     simulator.Initialize()
     # Finish on the last log tick, so every channel has its sample there.
-    t_end = (sample_count(scenario.end_time, period=handles.log_period) - 1) * handles.log_period
-    chunks = 20 if progress is not None else 1
+    num_samples = sample_count(scenario.end_time, period=handles.log_period)
+    t_end = (num_samples - 1) * handles.log_period
+    # The sink at its final size up front (a growing VectorLog doubles and copies).
+    handles.logger.FindMutableLog(context).Reserve(num_samples + 1)
+    chunks = max(20, math.ceil(t_end)) if progress is not None else 1
     for i in range(1, chunks + 1):
         simulator.AdvanceTo(t_end * i / chunks)
         if progress is not None:

@@ -27,3 +27,6 @@ joint_stiffness: [1.6e5, 1.4e6, 3.6e5, 2.5e4, 2.5e4, 1.0e4]          # K_J [N m/
 joint_damping:   [70.0, 380.0, 80.0, 6.0, 7.5, 1.5]                  # D_J [N m s/rad]
 load_damping:    [5.0, 5.0, 2.0, 0.2, 0.2, 0.05]                     # D_l [N m s/rad]
 load_coulomb:    [5.0, 5.0, 2.0, 0.5, 0.5, 0.2]                      # F_lc [N m]
+# Rated motor torque: the magnitudes of αiS-class servo motors, F_mc / 0.025 (Coulomb
+# friction ≈ 2-3 % of rated, README.md); the scale of the torque sensor's errors.
+rated_torque:    [10.0, 10.0, 4.8, 2.0, 2.0, 1.6]                    # [N m] at the motor

@@ -8,3 +8,4 @@ joint_stiffness: [5.0e3, 2.0e3]       # K_J [N m/rad]
 joint_damping:   [12.0, 1.0]          # D_J [N m s/rad]
 load_damping:    [0.5, 0.2]           # D_l [N m s/rad]
 load_coulomb:    [0.5, 0.2]           # F_lc [N m]
+rated_torque:    [2.0, 0.8]           # [N m] at the motor: F_mc / 0.025, the FANUC model's rule

@@ -188,7 +188,6 @@ distribution:
     accel_bandwidth_order: 2
     accel_sample_rate_hz: 819.2
     accel_latency_range_s: [0.001, 0.002]
-    rated_torque_nm: [10.0, 10.0, 4.8, 2.0, 2.0, 1.6]
     torque_noise_fraction_range: [0.01, 0.02]
     torque_offset_std_fraction: 0.005
     torque_ripple_orders: [4.0, 8.0, 24.0]

@@ -1,0 +1,671 @@
+"""Link IMUs fused with the motor encoders: the cascade of Wang, Chen & Tomizuka (2013) with
+the motor-side angle of Chen & Tomizuka (2014) eq. (3) as an extra measurement per joint.
+
+Per joint i the filter holds x = [theta, theta_dot, theta_ddot, beta, delta_m, psi] (load-side
+angle, velocity, acceleration, gyro bias, error of the motor-side angle, and the IMU's mount
+error about the joint axis) and runs at the encoder rate, so the motor-side measurement is used on every tick and the IMU samples at their
+own rate (75 Hz in the paper) on the tick where each was taken:
+
+- prediction: constant acceleration driven by white jerk of density sigma_gamma (eq. 13's
+  model, here with theta_dot in the state), random-walk gyro bias (eq. 11) and a random-walk
+  motor-side error delta_m (the deflection model's error: stiffness, zero offset, hysteresis
+  change slowly with the load, so they are not white at the encoder rate);
+- motor-side measurement, every tick: z_m = q_l° = N^-1 q_m - delta (eq. 3) = theta + delta_m
+  + encoder quantization;
+- psi: a hand-mounted IMU turned by psi about the joint axis reads gravity as if the joint
+  were turned by psi, which no IMU-only filter can tell from theta; the motor-side angle can
+  (delta_m's prior is far tighter than a mount's), so it is a state: the accelerometer rows
+  are Rz(psi)^T h;
+- IMU sample of joint i (cascade order, eq. 4-6): gyro omega_i - omega_{i-1,z} = theta_dot +
+  beta (eq. 7-8) and the three accelerometer rows h (eq. 10 / 15) rotated into J_i, where
+  (omega, alpha, p) of F_{i-1} come from the *fused* a-posteriori estimates of joints 1..i-1.
+
+Honest covariances: the upstream joints' uncertainty enters joint i's measurement noise. The
+measurement's sensitivity to joint j < i's [theta, theta_dot, theta_ddot] is taken by finite
+differences of the forward recursion, and J_j P_j J_j^T (P_j: joint j's a-posteriori block)
+is added to R for every j (the cross-joint correlation is neglected).
+
+Without the motor-side measurement (``use_motor=False``) the same kernel is an IMU-only
+filter (gyro as a measurement rather than Wang's input); the Wang EKF/UKF themselves are
+:mod:`drake_jointest.estimators.imu_ekf`.
+"""
+
+import dataclasses as dc
+import math
+import numpy as np
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.systems.framework import DiagramBuilder, LeafSystem, OutputPort
+
+from drake_jointest.jit import kernel
+from drake_jointest.kinematics.chain import SerialChain
+from drake_jointest.kinematics.recursion import (measurement_into, measurement_jacobian_into,
+                                                 propagate_link)
+from drake_jointest.sensors.config import ImuConfig
+from drake_jointest.validation import (ConfigError, DataError, require_nonnegative,
+                                       require_positive)
+
+#: State size per joint: theta, theta_dot, theta_ddot, beta, delta_m, psi.
+NX = 6
+#: Largest angle between an IMU's z axis (its uniaxial gyro) and +-joint axis (rad) accepted as
+#: "along the axis"; mount tolerances are far below it.
+GYRO_AXIS_TOL = math.radians(5.0)
+#: A joint axis or a lever arm within this angle of gravity is reported as unobservable.
+GRAVITY_ALIGNED_TOL = math.radians(10.0)
+#: Finite-difference steps for the upstream sensitivities [rad, rad/s, rad/s^2].
+_FD_STEP = np.array([1e-6, 1e-6, 1e-4])
+
+
+# ------------------------------------------------------------------------------ mounts
+@dc.dataclass(frozen=True)
+class JointFrameMounts:
+    """The IMUs expressed in the joint frames J_i: lever arm d_i = p_JS_J (n, 3), rotation
+    R_JS (n, 3, 3) of the sensor frame, and the sign of the gyro axis along z_J (n,)."""
+
+    offsets: np.ndarray
+    R_JS: np.ndarray
+    gyro_sign: np.ndarray
+
+    def accel_in_joint_frames(self, link_accel: np.ndarray) -> np.ndarray:
+        """``link_accel`` (N, 3n) in S_i rotated into J_i."""
+        a = np.asarray(link_accel, dtype=float)
+        n = self.offsets.shape[0]
+        out = np.empty_like(a)
+        for i in range(n):
+            out[:, 3 * i:3 * i + 3] = a[:, 3 * i:3 * i + 3] @ self.R_JS[i].T
+        return out
+
+    def gyro_in_joint_frames(self, link_gyro: np.ndarray) -> np.ndarray:
+        return np.asarray(link_gyro, dtype=float) * self.gyro_sign
+
+
+def joint_frame_mounts(chain: SerialChain, imus: list[ImuConfig]) -> JointFrameMounts:
+    """The mounts of ``imus`` (one per joint, IMU i on link i) in the joint frames. Any
+    rotation of the sensor about the joint axis, and a gyro pointing along -z, is accepted
+    (the accelerometer is rotated into J_i); ConfigError names the joint when the IMU is on
+    another body or its gyro axis is not along the joint axis (a uniaxial gyro then does not
+    measure the joint rate)."""
+    n = chain.num_joints
+    if len(imus) != n:
+        raise ConfigError(f"link_imus.imus must have {n} entries (one per joint, in joint "
+                          f"order), got {len(imus)}")
+    D, R, sign = np.empty((n, 3)), np.empty((n, 3, 3)), np.empty(n)
+    for i, m in enumerate(imus):
+        if chain.body_names and m.body != chain.body_names[i]:
+            raise ConfigError(f"link_imus.imus[{i}].body must be {chain.body_names[i]!r} (the "
+                              f"child of joint {i + 1}), got {m.body!r}")
+        X_BS = RigidTransform(RollPitchYaw(np.asarray(m.rpy, dtype=float)),
+                              np.asarray(m.xyz, dtype=float))
+        X_JS = chain.X_BJ[i].inverse() @ X_BS
+        R_JS = X_JS.rotation().matrix()
+        cos_axis = float(R_JS[2, 2])            # z_S . z_J
+        if abs(cos_axis) < math.cos(GYRO_AXIS_TOL):
+            raise ConfigError(
+                f"link_imus.imus[{i}] (joint {i + 1}): the gyro axis z of the IMU is "
+                f"{math.degrees(math.acos(min(1.0, abs(cos_axis)))):.1f} deg from the joint "
+                f"axis; mount it with z along the axis (any rotation about it is accepted)")
+        D[i] = X_JS.translation()
+        R[i] = R_JS
+        sign[i] = 1.0 if cos_axis > 0 else -1.0
+    return JointFrameMounts(offsets=D, R_JS=R, gyro_sign=sign)
+
+
+def observability_warnings(chain: SerialChain, offsets: np.ndarray, theta) -> list[str]:
+    """One line per joint whose angle the accelerometer cannot see at the pose ``theta``:
+    its axis along gravity (gravity does not turn with the joint: pure gyro integration,
+    the caveat of Wang et al. §2), or its lever arm (the part normal to the axis) along
+    gravity (the tangential acceleration then points where gravity's change with the angle
+    does: angle and angular acceleration cannot be told apart)."""
+    X = chain.link_poses(theta)
+    g = chain.g_F0 / np.linalg.norm(chain.g_F0)
+    out = []
+    for i in range(chain.num_joints):
+        # J_i = F_{i-1} rotated by theta_i about z: same z, lever arm rotated
+        R_0F = X[i].rotation().matrix()
+        z = R_0F[:, 2]
+        c = abs(float(z @ g))
+        if c > math.cos(GRAVITY_ALIGNED_TOL):
+            out.append(f"joint {i + 1}: its axis is within {math.degrees(math.acos(min(c, 1))):.0f}"
+                       f" deg of gravity: the accelerometer cannot see its angle (gyro "
+                       f"integration only, or the motor-side angle)")
+            continue
+        ct, st = math.cos(float(theta[i])), math.sin(float(theta[i]))
+        Rz = np.array([[ct, -st, 0.0], [st, ct, 0.0], [0.0, 0.0, 1.0]])
+        d = R_0F @ Rz @ np.asarray(offsets[i], dtype=float)
+        r = d - (d @ z) * z
+        if np.linalg.norm(r) > 1e-9 and abs(float(r @ g)) / np.linalg.norm(r) \
+                > math.cos(GRAVITY_ALIGNED_TOL):
+            out.append(f"joint {i + 1}: the IMU's lever arm is along gravity: its angle and "
+                       f"angular acceleration are hard to separate; mount it off the vertical")
+    return out
+
+
+# ------------------------------------------------------------------------------ configuration
+@dc.dataclass
+class ImuFusionConfig:
+    """Noise model of :func:`run_imu_fusion` (per joint lists: one entry or one per joint).
+
+    ``sigma_gamma`` None takes the rule of :func:`jerk_noise_from_trajectory`; the IMU values
+    default to the data sheets of Wang et al.'s IMU (``ImuConfig``'s defaults)."""
+
+    #: Gyro angle random walk density [rad/s/sqrt(Hz)] (eq. 11).
+    sigma_w: list[float] = dc.field(default_factory=lambda: [ImuConfig().gyro_noise_density])
+    #: Gyro bias random walk density [rad/s^2/sqrt(Hz)] (eq. 11).
+    sigma_beta: list[float] = dc.field(default_factory=lambda: [ImuConfig().gyro_bias_random_walk])
+    #: Accelerometer noise density per axis [m/s^2/sqrt(Hz)] (eq. 17).
+    sigma_a: list[float] = dc.field(default_factory=lambda: list(ImuConfig().accel_noise_density))
+    #: Jerk density [rad/s^3/sqrt(Hz)] (eq. 13); None: from the trajectory.
+    sigma_gamma: list[float] | None = None
+    #: White noise of the motor-side angle per tick [rad at the link]: the encoder's quantum
+    #: over the gear (uniform, std quantum / sqrt(12)) is far below it; this also covers the
+    #: eq. (3) lag's discretisation.
+    sigma_motor: list[float] = dc.field(default_factory=lambda: [1e-4])
+    #: Initial std of the motor-side error delta_m [rad]: joint zero offset (0.02 deg class)
+    #: plus the stiffness error times the static deflection.
+    motor_offset_std: list[float] = dc.field(default_factory=lambda: [5e-4])
+    #: Random-walk density of delta_m [rad/sqrt(s)]: the deflection model's error changes with
+    #: the load, slowly. Chosen on the realistic arm (docs/imu_arm.md), not derived: 3e-5 and
+    #: more let the IMUs' model errors pull a wrist joint off over a 10-minute run.
+    motor_offset_walk: list[float] = dc.field(default_factory=lambda: [3e-6])
+    #: Extra accelerometer noise [m/s^2] per axis, for what the rigid chain lacks: a mount
+    #: tilt of 1 deg about x or y moves gravity by 0.17 m/s^2, and the base and link modes
+    #: (30-35 Hz) alias at 75 Hz. 0 keeps the data-sheet density only. Chosen on the
+    #: realistic arm (docs/imu_arm.md).
+    accel_model_std: float = 0.5
+    #: Extra gyro noise [rad/s] per sample, the same for the gyro (base and link vibration
+    #: the rigid chain lacks).
+    gyro_model_std: float = 0.005
+    #: Prior std of each IMU's mount angle about its joint axis [rad]: a hand-made mount is
+    #: within a few degrees (1 deg std per angle); 0.1 rad leaves the motor-side angle to
+    #: find it.
+    mount_yaw_std: list[float] = dc.field(default_factory=lambda: [0.1])
+    #: Use the motor-side measurement (False: IMU only).
+    use_motor: bool = True
+    #: Initial std of the bias (None: sigma_w over the static window's length).
+    initial_bias_std: list[float] | None = None
+    #: Initial std of theta (without the motor-side angle), theta_dot, theta_ddot.
+    initial_std: list[float] = dc.field(default_factory=lambda: [0.05, 0.01, 0.1])
+
+    def validate(self, prefix: str = "") -> None:
+        pre = f"{prefix}." if prefix else ""
+        for name in ("sigma_w", "sigma_beta", "sigma_a", "sigma_motor", "motor_offset_std",
+                     "motor_offset_walk", "initial_std", "mount_yaw_std"):
+            value = getattr(self, name)
+            if len(value) == 0:
+                raise ConfigError(f"{pre}{name} must not be empty")
+            require_positive(f"{pre}{name}", value)
+        if len(self.initial_std) != 3:
+            raise ConfigError(f"{pre}initial_std must have 3 entries (theta, theta_dot, "
+                              f"theta_ddot), got {self.initial_std!r}")
+        for name in ("sigma_gamma", "initial_bias_std"):
+            value = getattr(self, name)
+            if value is not None:
+                if len(value) == 0:
+                    raise ConfigError(f"{pre}{name} must not be empty (or null for the rule)")
+                require_positive(f"{pre}{name}", value)
+        require_nonnegative(f"{pre}accel_model_std", self.accel_model_std)
+        require_nonnegative(f"{pre}gyro_model_std", self.gyro_model_std)
+
+
+def _per_joint(field: str, value, n: int, width: int = 1) -> np.ndarray:
+    v = np.asarray(value, dtype=float).ravel()
+    if v.size == width:
+        return np.tile(v, (n, 1))
+    if v.size == n * width:
+        return v.reshape(n, width)
+    raise ConfigError(f"{field} must have {width} or {n * width} entries for {n} joints, "
+                      f"got {v.size}")
+
+
+def jerk_noise_from_trajectory(a_desired: np.ndarray, *, dt: float, rate_hz: float
+                               ) -> np.ndarray:
+    """sigma_gamma per joint by rule: a white jerk of density q moves the acceleration by
+    q sqrt(T) (1 sigma) in T; the trajectory's peak jerk J moves it by J T. Equal over one IMU
+    period T = 1 / rate_hz (the interval the accelerometer must bridge): q = J sqrt(T). The
+    jerk is the difference of the desired acceleration (``a_desired`` (T, n) on a grid of
+    ``dt``), its largest over the joints is used for all."""
+    a = np.asarray(a_desired, dtype=float)
+    jerk = np.abs(np.diff(a, axis=0)) / dt
+    peak = np.nanmax(jerk, axis=0) if jerk.shape[0] else np.zeros(a.shape[1])
+    # every joint gets the largest: the elastic modes move the joints the path barely
+    # commands (the wrist) as fast as the commanded ones
+    q = float(np.max(peak, initial=0.0)) * math.sqrt(1.0 / rate_hz)
+    return np.full(a.shape[1], max(q, 1e-3))
+
+
+# ------------------------------------------------------------------------------ kernels
+@kernel
+def _up_state(R_JF, p_JF_J, g0, theta, theta_dot, theta_ddot, i, w, a, p):
+    """(w, a, p) of F_{i-1} from joints 0..i-1 of the given joint variables."""
+    w[:] = 0.0
+    a[:] = 0.0
+    p[:] = -g0
+    for j in range(i):
+        propagate_link(R_JF[j], p_JF_J[j], w, a, p, theta[j], theta_dot[j], theta_ddot[j],
+                       w, a, p)
+
+
+@kernel
+def _predict(P, x, dt, Qj, sb2, sd2):
+    """x <- F x, P <- F P F^T + Q for one joint (constant acceleration + random walks)."""
+    x[0] += dt * x[1] + 0.5 * dt * dt * x[2]
+    x[1] += dt * x[2]
+    F = np.eye(NX)
+    F[0, 1] = dt
+    F[0, 2] = 0.5 * dt * dt
+    F[1, 2] = dt
+    P[:, :] = F @ P @ F.T
+    for r in range(3):
+        for c in range(3):
+            P[r, c] += Qj[r, c]
+    P[3, 3] += sb2 * dt
+    P[4, 4] += sd2 * dt
+
+
+@kernel
+def _update(P, x, H, innov, R, nis):
+    """Kalman correction with the Joseph form; returns the NIS innov^T S^-1 innov."""
+    S = H @ P @ H.T + R
+    Sinv = np.linalg.inv(S)
+    K = P @ H.T @ Sinv
+    x += K @ innov
+    IKH = np.eye(NX) - K @ H
+    P[:, :] = IKH @ P @ IKH.T + K @ R @ K.T
+    P[:, :] = 0.5 * (P + P.T)
+    nis[0] = innov @ Sinv @ innov
+
+
+@kernel
+def fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, z_k, Rm_k, use_motor, predict, has_imu,
+                gyro_m, accel_m, Rg, Ra, x, P, nis_imu_m, nis_motor_k):
+    """One encoder tick of the fused cascade (module docstring), in place on ``x`` (n, NX) and
+    ``P`` (n, NX, NX): prediction (when ``predict``), the motor-side angles ``z_k`` (n,; NaN:
+    none) with variances ``Rm_k``, and with ``has_imu`` the IMU sample ``gyro_m`` (n),
+    ``accel_m`` (3n) in the joint frames, per-sample noise ``Rg`` (n,), ``Ra`` (n, 3, 3).
+    Writes the NIS of each update into ``nis_imu_m`` (4 dof) and ``nis_motor_k`` (NaN where
+    skipped)."""
+    n = x.shape[0]
+    w = np.zeros(3)
+    a = np.zeros(3)
+    p = np.zeros(3)
+    wp = np.zeros(3)
+    ap = np.zeros(3)
+    pp = np.zeros(3)
+    y = np.empty(3)
+    yp = np.empty(3)
+    Hacc = np.empty((3, 3))
+    H1 = np.zeros((1, NX))
+    H1[0, 0] = 1.0
+    H1[0, 4] = 1.0
+    H4 = np.zeros((4, NX))
+    R1 = np.empty((1, 1))
+    R4 = np.empty((4, 4))
+    innov1 = np.empty(1)
+    innov4 = np.empty(4)
+    nis = np.empty(1)
+    th = np.empty(n)
+    thd = np.empty(n)
+    thdd = np.empty(n)
+    Jup = np.empty((4, 3))
+    for i in range(n):
+        if predict:
+            _predict(P[i], x[i], dt, Qj[i], sb2[i], sd2[i])
+        nis_motor_k[i] = np.nan
+        if use_motor and math.isfinite(z_k[i]):
+            innov1[0] = z_k[i] - x[i, 0] - x[i, 4]
+            R1[0, 0] = Rm_k[i]
+            _update(P[i], x[i], H1, innov1, R1, nis)
+            nis_motor_k[i] = nis[0]
+    if has_imu:
+        w[:] = 0.0
+        a[:] = 0.0
+        p[:] = -g0
+        for i in range(n):
+            th[i] = x[i, 0]
+            thd[i] = x[i, 1]
+            thdd[i] = x[i, 2]
+        for i in range(n):
+            ok = math.isfinite(gyro_m[i])
+            for r in range(3):
+                ok = ok and math.isfinite(accel_m[3 * i + r])
+            nis_imu_m[i] = np.nan
+            if ok:
+                xi = x[i]
+                measurement_into(w, a, p, xi[0], xi[1], xi[2], D[i], y)       # eq. (10)
+                measurement_jacobian_into(w, a, p, xi[0], xi[1], xi[2], D[i], Hacc)
+                cp = math.cos(xi[5])
+                sp = math.sin(xi[5])
+                ys0 = cp * y[0] + sp * y[1]                  # Rz(psi)^T h
+                ys1 = -sp * y[0] + cp * y[1]
+                H4[:, :] = 0.0
+                H4[0, 1] = 1.0                                               # eq. (7-8)
+                H4[0, 3] = 1.0
+                for c in range(3):                                           # eq. (16)
+                    H4[1, c] = cp * Hacc[0, c] + sp * Hacc[1, c]
+                    H4[2, c] = -sp * Hacc[0, c] + cp * Hacc[1, c]
+                    H4[3, c] = Hacc[2, c]
+                H4[1, 5] = ys1
+                H4[2, 5] = -ys0
+                innov4[0] = gyro_m[i] - w[2] - xi[1] - xi[3]
+                innov4[1] = accel_m[3 * i] - ys0
+                innov4[2] = accel_m[3 * i + 1] - ys1
+                innov4[3] = accel_m[3 * i + 2] - y[2]
+                R4[:, :] = 0.0
+                R4[0, 0] = Rg[i]
+                for r in range(3):
+                    for c in range(3):
+                        R4[1 + r, 1 + c] = Ra[i, r, c]
+                # upstream joints' uncertainty into this joint's measurement noise
+                for j in range(i):
+                    for c in range(3):
+                        eps = _FD_STEP[c]
+                        if c == 0:
+                            th[j] += eps
+                        elif c == 1:
+                            thd[j] += eps
+                        else:
+                            thdd[j] += eps
+                        _up_state(R_JF, p_JF_J, g0, th, thd, thdd, i, wp, ap, pp)
+                        measurement_into(wp, ap, pp, xi[0], xi[1], xi[2], D[i], yp)
+                        Jup[0, c] = (wp[2] - w[2]) / eps
+                        d0 = (yp[0] - y[0]) / eps
+                        d1 = (yp[1] - y[1]) / eps
+                        Jup[1, c] = cp * d0 + sp * d1
+                        Jup[2, c] = -sp * d0 + cp * d1
+                        Jup[3, c] = (yp[2] - y[2]) / eps
+                        if c == 0:
+                            th[j] -= eps
+                        elif c == 1:
+                            thd[j] -= eps
+                        else:
+                            thdd[j] -= eps
+                    R4 += Jup @ np.ascontiguousarray(P[j, :3, :3]) @ Jup.T
+                _update(P[i], xi, H4, innov4, R4, nis)
+                nis_imu_m[i] = nis[0]
+            th[i] = x[i, 0]
+            thd[i] = x[i, 1]
+            thdd[i] = x[i, 2]
+            # the fused estimate of joint i feeds joint i+1 (cascade, eq. 4-6)
+            propagate_link(R_JF[i], p_JF_J[i], w, a, p, th[i], thd[i], thdd[i], w, a, p)
+
+
+@kernel
+def fusion_run(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, z_motor, Rm, use_motor, imu_tick,
+               gyro, accel, Rg, Ra, x, P, out_x, out_var, nis_imu, nis_motor):
+    """:func:`fusion_tick` over T encoder ticks: ``z_motor``, ``Rm`` (T, n); ``imu_tick`` (T,)
+    the index of the IMU sample taken at that tick or -1; ``gyro`` (M, n), ``accel`` (M, 3n).
+    Writes out_x (T, n, NX), out_var (T, n, NX) (diagonal of P), nis_imu (M, n), nis_motor
+    (T, n)."""
+    T, n = z_motor.shape
+    scratch = np.full(n, np.nan)
+    for k in range(T):
+        m = imu_tick[k]
+        if m >= 0:
+            fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, z_motor[k], Rm[k], use_motor,
+                        k > 0, True, gyro[m], accel[m], Rg, Ra, x, P, nis_imu[m], nis_motor[k])
+        else:
+            fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, z_motor[k], Rm[k], use_motor,
+                        k > 0, False, gyro[0], accel[0], Rg, Ra, x, P, scratch, nis_motor[k])
+        for i in range(n):
+            for s in range(NX):
+                out_x[k, i, s] = x[i, s]
+                out_var[k, i, s] = P[i, s, s]
+
+
+def jerk_process_noise(dt: float, sigma_gamma: np.ndarray) -> np.ndarray:
+    """Q (n, 3, 3) of [theta, theta_dot, theta_ddot] for white jerk of density sigma_gamma
+    (the Van Loan integral of the triple integrator)."""
+    q = np.asarray(sigma_gamma, dtype=float) ** 2
+    B = np.array([[dt ** 5 / 20, dt ** 4 / 8, dt ** 3 / 6],
+                  [dt ** 4 / 8, dt ** 3 / 3, dt ** 2 / 2],
+                  [dt ** 3 / 6, dt ** 2 / 2, dt]])
+    return q[:, None, None] * B[None]
+
+
+# ------------------------------------------------------------------------------ batch form
+@dc.dataclass
+class ImuFusionResult:
+    """Per encoder tick: ``theta``, ``theta_dot``, ``theta_ddot``, ``gyro_bias``,
+    ``motor_offset``, ``mount_yaw`` (T, n) and their variances ``variance`` (T, n, 6); ``nis_imu`` (M, n)
+    per IMU sample (4 dof) and ``nis_motor`` (T, n) (1 dof); the config used."""
+
+    theta: np.ndarray
+    theta_dot: np.ndarray
+    theta_ddot: np.ndarray
+    gyro_bias: np.ndarray
+    motor_offset: np.ndarray
+    mount_yaw: np.ndarray
+    variance: np.ndarray
+    nis_imu: np.ndarray
+    nis_motor: np.ndarray
+    sigma_gamma: np.ndarray
+
+    def theta_std(self) -> np.ndarray:
+        return np.sqrt(self.variance[:, :, 0])
+
+
+@dc.dataclass(frozen=True)
+class _FusionData:
+    """Everything :func:`fusion_tick` needs besides the state and the samples."""
+
+    args: tuple          # (R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2)
+    Rm: np.ndarray       # (n,) motor-side variance per tick
+    Rg: np.ndarray       # (n,)
+    Ra: np.ndarray       # (n, 3, 3)
+    x0: np.ndarray       # (n, NX)
+    P0: np.ndarray       # (n, NX, NX)
+    sigma_gamma: np.ndarray
+    use_motor: bool
+
+    @staticmethod
+    def Make(*, chain: SerialChain, mounts: JointFrameMounts, config: ImuFusionConfig,
+             dt: float, imu_rate_hz: float, initial_theta, initial_bias,
+             static_window_s: float, sigma_gamma=None) -> "_FusionData":
+        config.validate("config")
+        require_positive("dt", dt)
+        require_positive("imu_rate_hz", imu_rate_hz)
+        n = chain.num_joints
+        sw = _per_joint("config.sigma_w", config.sigma_w, n)[:, 0]
+        sb = _per_joint("config.sigma_beta", config.sigma_beta, n)[:, 0]
+        sa = _per_joint("config.sigma_a", config.sigma_a, n, 3)
+        if sigma_gamma is None:
+            if config.sigma_gamma is None:
+                raise ConfigError("config.sigma_gamma is null (the rule) and no sigma_gamma "
+                                  "was given: pass the trajectory's "
+                                  "(jerk_noise_from_trajectory)")
+            sigma_gamma = _per_joint("config.sigma_gamma", config.sigma_gamma, n)[:, 0]
+        sg = np.broadcast_to(np.asarray(sigma_gamma, dtype=float), (n,)).copy()
+        sm = _per_joint("config.sigma_motor", config.sigma_motor, n)[:, 0]
+        s0 = _per_joint("config.motor_offset_std", config.motor_offset_std, n)[:, 0]
+        sd = _per_joint("config.motor_offset_walk", config.motor_offset_walk, n)[:, 0]
+        # per-sample noise of the IMU: density * sqrt(rate) (sensors.noise's convention)
+        Rg = sw ** 2 * imu_rate_hz + config.gyro_model_std ** 2
+        Ra = np.zeros((n, 3, 3))
+        for i in range(n):
+            Ra[i] = mounts.R_JS[i] @ np.diag(sa[i] ** 2 * imu_rate_hz
+                                             + config.accel_model_std ** 2) @ mounts.R_JS[i].T
+        std0 = np.asarray(config.initial_std, dtype=float)
+        b_std = (np.asarray(config.initial_bias_std, dtype=float) if config.initial_bias_std
+                 is not None else sw / math.sqrt(max(static_window_s, dt)))
+        x = np.zeros((n, NX))
+        x[:, 0] = np.asarray(initial_theta, dtype=float)
+        x[:, 3] = np.asarray(initial_bias, dtype=float)
+        P = np.zeros((n, NX, NX))
+        P[:, 0, 0] = std0[0] ** 2 if not config.use_motor else s0 ** 2 + sm ** 2
+        P[:, 1, 1] = std0[1] ** 2
+        P[:, 2, 2] = std0[2] ** 2
+        P[:, 3, 3] = np.broadcast_to(b_std, (n,)) ** 2
+        P[:, 4, 4] = s0 ** 2
+        P[:, 5, 5] = _per_joint("config.mount_yaw_std", config.mount_yaw_std, n)[:, 0] ** 2
+        if config.use_motor:
+            # theta starts at the motor-side angle, so its error and delta_m's are opposite
+            P[:, 0, 4] = P[:, 4, 0] = -s0 ** 2
+        args = (chain.R_JF, chain.p_JF_J, chain.g_F0, np.ascontiguousarray(mounts.offsets),
+                float(dt), jerk_process_noise(dt, sg), sb ** 2, sd ** 2)
+        return _FusionData(args=args, Rm=sm ** 2, Rg=Rg, Ra=Ra, x0=x, P0=P, sigma_gamma=sg,
+                           use_motor=bool(config.use_motor))
+
+
+def run_imu_fusion(*, chain: SerialChain, mounts: JointFrameMounts, config: ImuFusionConfig,
+                   t: np.ndarray, imu_rows: np.ndarray, imu_rate_hz: float,
+                   link_gyro: np.ndarray, link_accel: np.ndarray,
+                   motor_angle: np.ndarray | None, initial_theta: np.ndarray,
+                   initial_bias: np.ndarray, static_window_s: float,
+                   sigma_gamma: np.ndarray | None = None) -> ImuFusionResult:
+    """The fused cascade over a log's encoder grid ``t`` (T,).
+
+    ``imu_rows`` (M,): the tick at which IMU sample m is used; ``link_gyro`` (M, n),
+    ``link_accel`` (M, 3n) those samples in the sensor frames (rotated here). ``motor_angle``
+    (T, n): q_l° of eq. (3) (None with ``config.use_motor`` False).
+    ``initial_theta``, ``initial_bias`` (n,): the static start; ``sigma_gamma`` overrides the
+    config (the rule's value, see :func:`jerk_noise_from_trajectory`). The same numbers as
+    :class:`ImuEncoderFusion` fed the same samples on the same ticks."""
+    n = chain.num_joints
+    t = np.asarray(t, dtype=float)
+    T = t.shape[0]
+    if T < 2:
+        raise DataError(f"the log has {T} samples; the fusion needs >= 2")
+    dt = float(np.median(np.diff(t)))
+    data = _FusionData.Make(chain=chain, mounts=mounts, config=config, dt=dt,
+                            imu_rate_hz=imu_rate_hz, initial_theta=initial_theta,
+                            initial_bias=initial_bias, static_window_s=static_window_s,
+                            sigma_gamma=sigma_gamma)
+    gyro = np.ascontiguousarray(mounts.gyro_in_joint_frames(link_gyro))
+    accel = np.ascontiguousarray(mounts.accel_in_joint_frames(link_accel))
+    M = gyro.shape[0]
+    if gyro.shape != (M, n) or accel.shape != (M, 3 * n) or np.shape(imu_rows) != (M,):
+        raise DataError(f"link_gyro must be (M, {n}), link_accel (M, {3 * n}) and imu_rows "
+                        f"(M,), got {gyro.shape}, {accel.shape}, {np.shape(imu_rows)}")
+    imu_tick = np.full(T, -1, dtype=np.int64)
+    rows = np.asarray(imu_rows, dtype=np.int64)
+    if rows.size and (rows.min() < 0 or rows.max() >= T or np.any(np.diff(rows) <= 0)):
+        raise DataError("imu_rows must be strictly increasing ticks of the log")
+    imu_tick[rows] = np.arange(M)
+    if config.use_motor:
+        if motor_angle is None:
+            raise ConfigError("config.use_motor needs the motor-side angle (motor_angle)")
+        z = np.ascontiguousarray(motor_angle, dtype=float)
+        if z.shape != (T, n):
+            raise DataError(f"motor_angle must be ({T}, {n}), got {z.shape}")
+    else:
+        z = np.full((T, n), np.nan)
+    Rm = np.ascontiguousarray(np.broadcast_to(data.Rm, (T, n)))
+    x, P = data.x0.copy(), data.P0.copy()
+    sg, Rg, Ra = data.sigma_gamma, data.Rg, data.Ra
+    out_x = np.empty((T, n, NX))
+    out_var = np.empty((T, n, NX))
+    nis_imu = np.full((M, n), np.nan)
+    nis_motor = np.empty((T, n))
+    fusion_run(*data.args, z, Rm, data.use_motor, imu_tick, gyro, accel, Rg, Ra, x, P, out_x,
+               out_var, nis_imu, nis_motor)
+    return ImuFusionResult(theta=out_x[:, :, 0].copy(), theta_dot=out_x[:, :, 1].copy(),
+                           theta_ddot=out_x[:, :, 2].copy(), gyro_bias=out_x[:, :, 3].copy(),
+                           motor_offset=out_x[:, :, 4].copy(),
+                           mount_yaw=out_x[:, :, 5].copy(), variance=out_var,
+                           nis_imu=nis_imu, nis_motor=nis_motor, sigma_gamma=sg)
+
+
+# ------------------------------------------------------------------------------ the system
+class ImuEncoderFusion(LeafSystem):
+    """The fused cascade (module docstring) as a Drake system at the encoder rate.
+
+    .. pydrake_system::
+
+        name: ImuEncoderFusion
+        input_ports:
+        - motor_angle
+        - link_gyro
+        - link_accel
+        output_ports:
+        - theta
+        - theta_dot
+        - theta_ddot
+        - gyro_bias
+        - variance
+
+    - ``motor_angle`` (n): q_l° of eq. (3) (e.g. the rough estimator's ``q_rough``), radians
+      at the link; a non-finite entry skips that joint's update.
+    - ``link_gyro`` (n), ``link_accel`` (3n): the IMUs as on the sensor bus (held between
+      samples). A new IMU sample is taken on the first tick strictly after j / imu_rate_hz
+      (the instant sample j was taken; at the same instant the held value may be the previous
+      one), the rule of :meth:`drake_jointest.logs.format.Log.sample_rows`.
+    - ``theta`` .. ``gyro_bias`` (n): the a-posteriori estimate of the last tick;
+      ``variance`` (6n): per joint the diagonal of P over [theta, theta_dot, theta_ddot, beta,
+      delta_m, psi].
+
+    A periodic discrete update every ``time_step`` (first at t = 0); outputs are state.
+    """
+
+    def __init__(self, *, chain: SerialChain, mounts: JointFrameMounts,
+                 config: ImuFusionConfig, time_step: float, imu_rate_hz: float,
+                 initial_theta, initial_bias, static_window_s: float,
+                 sigma_gamma=None) -> None:
+        LeafSystem.__init__(self)
+        self._data = data = _FusionData.Make(
+            chain=chain, mounts=mounts, config=config, dt=time_step, imu_rate_hz=imu_rate_hz,
+            initial_theta=initial_theta, initial_bias=initial_bias,
+            static_window_s=static_window_s, sigma_gamma=sigma_gamma)
+        self._mounts = mounts
+        self._rate = float(imu_rate_hz)
+        self._dt = float(time_step)
+        n = chain.num_joints
+        self._n = n
+        self._motor = self.DeclareVectorInputPort("motor_angle", n)
+        self._gyro = self.DeclareVectorInputPort("link_gyro", n)
+        self._accel = self.DeclareVectorInputPort("link_accel", 3 * n)
+        self._x = self.DeclareDiscreteState(data.x0.ravel())
+        self._P = self.DeclareDiscreteState(data.P0.ravel())
+        # ticks done and IMU samples taken so far
+        self._count = self.DeclareDiscreteState(np.zeros(2))
+        for name, k in (("theta", 0), ("theta_dot", 1), ("theta_ddot", 2), ("gyro_bias", 3)):
+            self.DeclareVectorOutputPort(
+                name, n, lambda context, out, k=k: out.SetFromVector(
+                    context.get_discrete_state(self._x).get_value().reshape(n, NX)[:, k]),
+                prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort(
+            "variance", NX * n, lambda context, out: out.SetFromVector(np.diagonal(
+                context.get_discrete_state(self._P).get_value().reshape(n, NX, NX),
+                axis1=1, axis2=2).ravel()),
+            prerequisites_of_calc={self.xd_ticket()})
+        self.DeclarePeriodicDiscreteUpdateEvent(period_sec=time_step, offset_sec=0.0,
+                                                update=self._update)
+
+    def _update(self, context, discrete_state) -> None:
+        n = self._n
+        k, taken = discrete_state.get_vector(self._count).get_value()
+        t = k * self._dt
+        # samples visible at this tick: sample 0 at t = 0, sample j >= 1 once t > j / rate
+        visible = 1 + max(0, math.ceil(t * self._rate - 1e-9) - 1) if k > 0 else 1
+        has_imu = visible > taken
+        x = discrete_state.get_mutable_vector(self._x).get_mutable_value().reshape(n, NX)
+        P = discrete_state.get_mutable_vector(self._P).get_mutable_value().reshape(n, NX, NX)
+        d = self._data
+        z = np.asarray(self._motor.Eval(context), dtype=float)
+        if not d.use_motor:
+            z = np.full(n, np.nan)
+        gyro = self._mounts.gyro_in_joint_frames(self._gyro.Eval(context)[None])[0]
+        accel = self._mounts.accel_in_joint_frames(self._accel.Eval(context)[None])[0]
+        nis_imu, nis_motor = np.empty(n), np.empty(n)
+        fusion_tick(*d.args, np.ascontiguousarray(z), d.Rm, d.use_motor, k > 0, has_imu,
+                    np.ascontiguousarray(gyro), np.ascontiguousarray(accel), d.Rg, d.Ra, x, P,
+                    nis_imu, nis_motor)
+        discrete_state.get_mutable_vector(self._count).SetFromVector(
+            [k + 1, visible if has_imu else taken])
+
+
+def AddImuEncoderFusion(builder: DiagramBuilder, *, name: str = "imu_encoder_fusion",
+                        motor_angle: OutputPort | None = None,
+                        link_gyro: OutputPort | None = None,
+                        link_accel: OutputPort | None = None, **kwargs) -> ImuEncoderFusion:
+    """Adds an :class:`ImuEncoderFusion` (``kwargs``: its constructor's) named ``name`` and
+    connects the given ports; ConfigError for a port of the wrong size."""
+    system = builder.AddNamedSystem(name, ImuEncoderFusion(**kwargs))
+    for port, source in ((system.get_input_port(0), motor_angle),
+                         (system.get_input_port(1), link_gyro),
+                         (system.get_input_port(2), link_accel)):
+        if source is None:
+            continue
+        if source.size() != port.size():
+            raise ConfigError(f"{name}: {port.get_name()} needs {port.size()} values, the "
+                              f"connected port {source.get_name()!r} has {source.size()}")
+        builder.Connect(source, port)
+    return system

@@ -1,0 +1,287 @@
+"""Wang, Chen & Tomizuka's IMU cascade on the 6-DOF arm, alone and fused with the encoders.
+
+:func:`imu_estimates` runs the IMU methods on any log with link IMU channels (``EKF``,
+``UKF``: Wang's cascade, :mod:`drake_jointest.estimators.imu_ekf`; ``GYRO``, ``ACC``: the
+baselines of §4; ``EKF+Motor``: the cascade fused with the motor-side angle of eq. (3),
+:mod:`drake_jointest.estimators.imu_fusion`) at the IMU's own rate, on the rows
+:meth:`~drake_jointest.logs.format.Log.sample_rows` names, and returns them on the log's rows:
+between two IMU samples the IMU-only methods are carried forward with their velocity (what the
+filter predicts for that instant), EKF+Motor runs on every encoder tick.
+
+Everything the filters know comes from the log's nominal side: the IMU mounts of its
+``meta["link_imus"]`` or its scenario's ``sensors.link_imus`` (never ``meta["truth"]``), the
+data-sheet noise, the start from the static window (mean gyro = bias; the motor-side angle at
+rest = the initial angle, for the IMU-only filters too: an axis along gravity leaves the
+accelerometer nothing to start from), and the jerk noise from the logged desired acceleration
+(:func:`~drake_jointest.estimators.imu_fusion.jerk_noise_from_trajectory`).
+
+:func:`imu_arm_scenario` switches the link IMUs on for a scenario (one IMU per link, z on the
+joint axis, a lever arm normal to it); :func:`run_study` simulates it and tabulates every
+method per joint (docs/imu_arm.md).
+"""
+
+import dataclasses as dc
+import math
+from typing import Callable, Optional
+
+import numpy as np
+
+from drake_jointest.config import load_config
+from drake_jointest.estimators.imu_baselines import acc_angles, gyro_integration
+from drake_jointest.estimators.imu_ekf import (ImuEkfConfig, imu_configs_for_chain,
+                                               run_cascade_imu_ekf)
+from drake_jointest.estimators.imu_fusion import (ImuFusionConfig, ImuFusionResult,
+                                                  joint_frame_mounts,
+                                                  jerk_noise_from_trajectory,
+                                                  observability_warnings, run_imu_fusion)
+from drake_jointest.kinematics.chain import SerialChain
+from drake_jointest.logs.format import Log
+from drake_jointest.plant.rigid import MakeRigidRobot
+from drake_jointest.sensors.config import ImuConfig, LinkImusConfig
+from drake_jointest.validation import ConfigError, DataError
+
+#: The IMU methods, in report order.
+IMU_METHODS = ("EKF", "UKF", "GYRO", "ACC", "EKF+Motor")
+#: The methods that need the motor-side angle as well.
+MOTOR_FUSED_METHODS = ("EKF+Motor",)
+#: IMU channels of the sensor bus.
+IMU_CHANNELS = ("link_gyro", "link_accel")
+
+
+def has_link_imus(log: Log) -> bool:
+    return all(c in log.channels for c in IMU_CHANNELS)
+
+
+def link_imus_of_log(log: Log) -> LinkImusConfig:
+    """The nominal IMUs a log declares: ``meta["link_imus"]`` (a LinkImusConfig mapping) or
+    the ``sensors.link_imus`` of its scenario (``meta["config"]``); ConfigError otherwise."""
+    record = log.meta.get("link_imus")
+    if isinstance(record, dict):
+        imus = [ImuConfig(**m) for m in record.get("imus", [])]
+        config = LinkImusConfig(imus=imus, rate_hz=float(record.get("rate_hz", 75.0)))
+    else:
+        text = log.meta.get("config")
+        if not isinstance(text, str):
+            raise ConfigError("the log declares no link IMU mounts (meta['link_imus'] or a "
+                              "scenario in meta['config'])")
+        from drake_jointest.station.scenario import Scenario   # station depends on this layer
+        config = load_config(Scenario, data=text).sensors.link_imus
+    if not config.imus:
+        raise ConfigError("the log's link IMU configuration lists no IMUs")
+    config.validate("meta.link_imus")
+    return config
+
+
+def imu_sample_ticks(log: Log, name: str = "link_gyro") -> tuple[np.ndarray, np.ndarray]:
+    """(rows, ticks): the rows holding IMU sample m and the row nearest the instant it was
+    taken (for the rule of :meth:`Log.sample_rows`, the row at j / rate)."""
+    rows = log.sample_rows(name)
+    recorded = (log.meta.get("sample_rows") or {}).get(name) is not None
+    rate = (log.meta.get("rates") or {}).get(name)
+    if recorded or not rate or rows.size == log.num_samples:
+        return rows, rows.copy()
+    t = np.asarray(log.t, dtype=float)
+    times = t[0] + np.arange(rows.size) / rate   # the rule gives one row per sample j
+    ticks = np.clip(np.rint((times - t[0]) / log.sample_period).astype(np.int64), 0,
+                    log.num_samples - 1)
+    return rows, np.maximum.accumulate(ticks)
+
+
+def static_rows(log: Log) -> np.ndarray:
+    """The rows of the static start: before the first commanded motion (``v_desired``), or
+    before the motor encoders first move by more than a few counts."""
+    if "v_desired" in log.channels:
+        moving = np.linalg.norm(log.channels["v_desired"], axis=1) > 1e-9
+    else:
+        q_m = log.channel("motor_position")
+        moving = np.any(np.abs(q_m - q_m[0]) > 1e-4, axis=1)
+    first = int(np.argmax(moving)) if moving.any() else log.num_samples
+    if first < 2:
+        raise DataError("the log does not start at rest: no static window for the gyro bias")
+    return np.arange(first)
+
+
+@dc.dataclass
+class ImuArmEstimates:
+    """Estimates of each IMU method on the log's rows (q, v: (T, n)), the fusion result and
+    what was said while building (one line per unobservable joint)."""
+
+    q: dict[str, np.ndarray]
+    v: dict[str, np.ndarray]
+    fusion: Optional[ImuFusionResult] = None
+    ekf_std: Optional[np.ndarray] = None
+    notes: list[str] = dc.field(default_factory=list)
+
+
+def _carry(t: np.ndarray, ticks: np.ndarray, q_s: np.ndarray, v_s: np.ndarray | None,
+           T: int) -> tuple[np.ndarray, np.ndarray]:
+    """Samples at ``ticks`` onto every row: the last sample carried forward with its velocity
+    (rows before the first sample take the first)."""
+    idx = np.searchsorted(ticks, np.arange(T), side="right") - 1
+    idx = np.maximum(idx, 0)
+    dt = (t - t[ticks[idx]])[:, None]
+    v = np.zeros_like(q_s) if v_s is None else v_s
+    return q_s[idx] + v[idx] * np.maximum(dt, 0.0), v[idx]
+
+
+def imu_estimates(log: Log, *, methods, gear_ratio: np.ndarray, q_rough: np.ndarray | None,
+                  fusion: ImuFusionConfig | None = None,
+                  say: Optional[Callable[[str], None]] = None) -> ImuArmEstimates:
+    """The IMU ``methods`` (of :data:`IMU_METHODS`) on ``log`` (module docstring).
+    ``q_rough`` (T, n): q_l° of eq. (3) (needed for EKF+Motor); ``gear_ratio`` (n,): N."""
+    say = say or (lambda line: None)
+    for c in IMU_CHANNELS:
+        log.channel(c)
+    imus = link_imus_of_log(log)
+    model = log.meta.get("model", "fanuc_m16ib20")
+    chain = SerialChain.FromPlant(MakeRigidRobot(model).plant)
+    mounts = joint_frame_mounts(chain, imus.imus)
+    n = chain.num_joints
+    t = np.asarray(log.t, dtype=float)
+    T = t.size
+    rows, ticks = imu_sample_ticks(log)
+    gyro_s = log.channel("link_gyro")[rows]
+    accel_s = log.channel("link_accel")[rows]
+    if gyro_s.shape[1] != n or accel_s.shape[1] != 3 * n:
+        raise DataError(f"link_gyro / link_accel must have {n} / {3 * n} columns (one IMU per "
+                        f"joint), got {gyro_s.shape[1]} / {accel_s.shape[1]}")
+    rate = float(imus.rate_hz)
+    static = static_rows(log)
+    q_m = log.channel("motor_position")
+    theta0 = (q_m[static] / gear_ratio).mean(axis=0)
+    if q_rough is not None:
+        theta0 = np.asarray(q_rough, dtype=float)[static].mean(axis=0)
+    in_static = ticks <= static[-1]
+    if in_static.sum() < 2:
+        raise DataError("the static window holds fewer than 2 IMU samples")
+    bias0 = mounts.gyro_in_joint_frames(gyro_s[in_static]).mean(axis=0)   # at rest omega = beta
+    window_s = float(in_static.sum()) / rate
+    notes = observability_warnings(chain, mounts.offsets, theta0)
+    for line in notes:
+        say(line)
+    if "a_desired" in log.channels:
+        sigma_gamma = jerk_noise_from_trajectory(log.channels["a_desired"],
+                                                 dt=log.sample_period, rate_hz=rate)
+    else:
+        sigma_gamma = None
+    out = ImuArmEstimates(q={}, v={}, notes=list(notes))
+    g_J = mounts.gyro_in_joint_frames(gyro_s)
+    a_J = mounts.accel_in_joint_frames(accel_s)
+    # Wang's cascade starts from the static window too (ImuEkfConfig's fields)
+    first = int(np.searchsorted(ticks, static[-1], side="right")) - 1
+    base = ImuEkfConfig(rate_hz=rate)
+    sg = sigma_gamma.tolist() if sigma_gamma is not None else base.sigma_gamma
+    std = np.tile(np.asarray(base.initial_std, dtype=float), (n, 1))
+    std[:, 1] = np.asarray(base.sigma_w, dtype=float)[0] / math.sqrt(window_s)
+    ekf_cfg = dc.replace(base, sigma_gamma=list(sg), initial_theta=theta0.tolist(),
+                         initial_bias=bias0.tolist(), initial_theta_ddot=[0.0] * n,
+                         initial_std=std.ravel().tolist())
+    run_ticks = ticks[first:]
+    for name, approx in (("EKF", "fol"), ("UKF", "ut")):
+        if name not in methods:
+            continue
+        r = run_cascade_imu_ekf(chain=chain, sensor_offsets=mounts.offsets,
+                                config=dc.replace(ekf_cfg, approximation=approx),
+                                link_gyro=g_J[first:], link_accel=a_J[first:])
+        q, v = _carry(t, run_ticks, r.theta, r.theta_dot, T)
+        out.q[name], out.v[name] = q, v
+        if name == "EKF":
+            out.ekf_std = _carry(t, run_ticks, r.theta_std(), None, T)[0]
+    if "GYRO" in methods:
+        th, thd = gyro_integration(chain, link_gyro=g_J[first:] - bias0, rate_hz=rate,
+                                   initial_theta=theta0)
+        out.q["GYRO"], out.v["GYRO"] = _carry(t, run_ticks, th, thd, T)
+    if "ACC" in methods:
+        th = acc_angles(chain, link_accel=a_J)
+        out.q["ACC"], out.v["ACC"] = _carry(t, ticks, th, np.zeros_like(th), T)
+    if "EKF+Motor" in methods:
+        if q_rough is None:
+            raise ConfigError("EKF+Motor needs the motor-side angle of eq. (3) (q_rough)")
+        cfg = fusion or ImuFusionConfig()
+        res = run_imu_fusion(chain=chain, mounts=mounts, config=cfg, t=t, imu_rows=ticks,
+                             imu_rate_hz=rate, link_gyro=gyro_s, link_accel=accel_s,
+                             motor_angle=q_rough, initial_theta=theta0, initial_bias=bias0,
+                             static_window_s=window_s,
+                             sigma_gamma=None if cfg.sigma_gamma is not None else sigma_gamma)
+        out.fusion = res
+        out.q["EKF+Motor"], out.v["EKF+Motor"] = res.theta, res.theta_dot
+    return out
+
+
+# ------------------------------------------------------------------------------ the study
+#: The seed of the link IMUs' drawn mount and bias errors in the study (fixed: one arm).
+IMU_ERRORS_SEED = 2026
+
+
+def imu_arm_scenario(scenario, *, lever_arm_m: float = 0.1, rate_hz: float = 75.0,
+                     duration: float | None = None,
+                     errors_seed: int | None = IMU_ERRORS_SEED):
+    """``scenario`` with one IMU per link (z on the joint axis, the lever arm along J_i's x,
+    normal to the axis) at ``rate_hz``, the data-sheet IMU (``ImuConfig``'s defaults) as the
+    nominal one; the installed IMUs carry mount and bias errors drawn with ``errors_seed``
+    (:func:`~drake_jointest.sensors.errors.draw_link_imu_errors`; None: none).
+    ``duration`` None keeps the scenario's."""
+    from drake_jointest.sensors.errors import draw_link_imu_errors
+    rigid = MakeRigidRobot(scenario.robot.model)
+    chain = SerialChain.FromPlant(rigid.plant)
+    imus = imu_configs_for_chain(chain, [[lever_arm_m, 0.0, 0.0]] * chain.num_joints)
+    imus = [dc.replace(m, xyz=[float(v) for v in m.xyz], rpy=[float(v) for v in m.rpy])
+            for m in imus]
+    errors = scenario.sensors.errors
+    if errors_seed is not None:
+        errors = dc.replace(errors, link_imus=draw_link_imu_errors(num_imus=len(imus),
+                                                                   seed=errors_seed))
+    sensors = dc.replace(scenario.sensors, errors=errors,
+                         link_imus=LinkImusConfig(imus=imus, rate_hz=rate_hz))
+    return dc.replace(scenario, sensors=sensors,
+                      duration=scenario.duration if duration is None else duration)
+
+
+def joint_errors_deg(estimate: np.ndarray, truth: np.ndarray, mask: np.ndarray | None = None
+                     ) -> tuple[list[float], list[float]]:
+    """Per joint RMS and peak of the wrapped angle error (deg)."""
+    e = (np.asarray(estimate) - np.asarray(truth) + np.pi) % (2 * np.pi) - np.pi
+    if mask is not None:
+        e = e[mask]
+    e = np.degrees(e)
+    return np.sqrt(np.mean(e ** 2, axis=0)).tolist(), np.max(np.abs(e), axis=0).tolist()
+
+
+#: The methods of the study table (docs/imu_arm.md).
+STUDY_METHODS = ("Motor", "KKF-Online", "KKF-Offline", "EKF", "EKF+Motor")
+
+
+def run_study(scenario, *, duration: float | None, methods=STUDY_METHODS,
+              say: Optional[Callable[[str], None]] = None) -> dict:
+    """Simulates ``scenario`` with link IMUs (:func:`imu_arm_scenario`) for ``duration``
+    (None: the trajectory) and returns per method the RMS and peak angle error per joint
+    (deg, over the whole run), plus the fused filter's NEES coverage (fraction of samples
+    inside chi^2(1)'s 95 % band, per joint)."""
+    from drake_jointest.experiments.methods import estimate_methods   # methods imports this
+    from drake_jointest.station.sim_cell import simulate
+    log = simulate(imu_arm_scenario(scenario, duration=duration))
+    result = estimate_methods(log, methods=list(methods), progress=say)
+    q = log.channel("q_load")
+    table = {}
+    for name in methods:
+        rms, peak = joint_errors_deg(result.estimates[name].q, q)
+        table[name] = {"rms_deg": rms, "peak_deg": peak}
+    out = {"duration_s": float(log.t[-1]), "joints": table}
+    imu = result.imu
+    if imu is not None and imu.fusion is not None:
+        nees = (imu.fusion.theta - q) ** 2 / imu.fusion.variance[:, :, 0]
+        out["ekf_motor_nees_inside_95"] = np.mean(nees < 5.024, axis=0).tolist()
+        out["notes"] = imu.notes
+    return out
+
+
+def study_markdown(study: dict) -> str:
+    """The study table: per joint RMS / peak (deg) per method."""
+    joints = study["joints"]
+    n = len(next(iter(joints.values()))["rms_deg"])
+    lines = ["| method | " + " | ".join(f"J{j + 1} rms / peak" for j in range(n)) + " |",
+             "|---|" + "---:|" * n]
+    for name, row in joints.items():
+        lines.append(f"| {name} | " + " | ".join(
+            f"{r:.4f} / {p:.3f}" for r, p in zip(row["rms_deg"], row["peak_deg"])) + " |")
+    return "\n".join(lines) + "\n"

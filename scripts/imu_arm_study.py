@@ -1,0 +1,49 @@
+"""The IMU-arm study of issue #20: the realistic arm with one IMU per link, per joint RMS and
+peak error of Motor, KKF-Online, KKF-Offline, EKF and EKF+Motor over the square path and a
+longer run (drift). Writes OUT/imu_arm.json and OUT/imu_arm.md.
+
+    python scripts/imu_arm_study.py --out /tmp/imu_arm [--long 60] [--methods ...]
+"""
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from drake_jointest.experiments.imu_arm import STUDY_METHODS, run_study, study_markdown
+from drake_jointest.station.scenario import load_scenario
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", required=True)
+    parser.add_argument("--scenario", default="realistic")
+    parser.add_argument("--long", type=float, default=60.0, help="duration of the long run [s]")
+    parser.add_argument("--methods", default=",".join(STUDY_METHODS))
+    parser.add_argument("--skip-square", action="store_true")
+    args = parser.parse_args()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    say = lambda line: print(line, file=sys.stderr)  # noqa: E731
+    scenario = load_scenario(args.scenario)
+    runs = {}
+    if not args.skip_square:
+        runs["square path"] = run_study(scenario, duration=None, methods=methods, say=say)
+    if args.long > 0:
+        runs[f"{args.long:g} s run"] = run_study(scenario, duration=args.long, methods=methods,
+                                                 say=say)
+    (out / "imu_arm.json").write_text(json.dumps(runs, indent=1))
+    text = []
+    for name, study in runs.items():
+        text += [f"## {name} ({study['duration_s']:g} s)", "", study_markdown(study)]
+        if "ekf_motor_nees_inside_95" in study:
+            text.append("EKF+Motor NEES inside the 95 % band: " + ", ".join(
+                f"{x:.3f}" for x in study["ekf_motor_nees_inside_95"]) + "\n")
+    (out / "imu_arm.md").write_text("\n".join(text))
+    print("\n".join(text))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

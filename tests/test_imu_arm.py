@@ -1,0 +1,277 @@
+"""The IMU cascade on the 6-DOF arm (issue #20): sample rows, mounts, warnings, the fused
+filter against independent references."""
+
+import dataclasses as dc
+import math
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+
+from drake_jointest.estimators.imu_ekf import imu_configs_for_chain
+from drake_jointest.estimators.imu_fusion import (ImuFusionConfig, jerk_process_noise,
+                                                  joint_frame_mounts, observability_warnings,
+                                                  run_imu_fusion)
+from drake_jointest.experiments.methods import check_methods
+from drake_jointest.kinematics.chain import SerialChain
+from drake_jointest.logs.format import Log, make_meta
+from drake_jointest.plant.rigid import MakeRigidRobot
+from drake_jointest.sensors.config import ImuConfig
+from drake_jointest.validation import ConfigError
+
+RATE = 75.0
+
+
+@pytest.fixture(scope="module")
+def chain():
+    return SerialChain.FromPlant(MakeRigidRobot("fanuc_m16ib20").plant)
+
+
+@pytest.fixture(scope="module")
+def sim_log():
+    from drake_jointest.experiments.imu_arm import imu_arm_scenario
+    from drake_jointest.station.scenario import load_scenario
+    from drake_jointest.station.sim_cell import simulate
+    return simulate(imu_arm_scenario(load_scenario("realistic"), duration=1.5))
+
+
+def test_sample_rows_rule_matches_the_simulated_imus(sim_log):
+    # the simulated 75 Hz IMUs held on the 1 kHz log: every row where a new value shows is
+    # one of the rule's rows, and each of the rule's rows holds a new sample
+    rows = sim_log.sample_rows("link_gyro")
+    for name in ("link_gyro", "link_accel"):
+        y = sim_log.channel(name)
+        changes = np.flatnonzero(np.any(np.diff(y, axis=0) != 0, axis=1)) + 1
+        assert set(changes) <= set(rows)
+        assert np.all(np.any(np.diff(y[rows], axis=0) != 0, axis=1))
+    # samples j / rate < t_end (one taken at the last instant shows after the log ends)
+    assert rows.size == int(math.ceil(sim_log.t[-1] * RATE - 1e-9))
+    assert sim_log.sample_rows("motor_position").size == sim_log.num_samples
+    # recorded rows win and are renumbered by select
+    log = Log(t=sim_log.t[:10], channels={"link_gyro": sim_log.channel("link_gyro")[:10]},
+              meta=make_meta(rates={"link_gyro": RATE}, sample_rows={"link_gyro": [0, 5, 9]}))
+    assert log.sample_rows("link_gyro").tolist() == [0, 5, 9]
+    assert log.select(log.t >= 0.004).sample_rows("link_gyro").tolist() == [1, 5]
+
+
+def test_any_rotation_about_the_axis_is_rotated_into_the_joint_frame(chain):
+    nominal = imu_configs_for_chain(chain, [[0.1, 0.0, 0.0]] * 6)
+    # IMU 3 turned 40 deg about its z axis (= the joint axis): accepted, and the rotated
+    # accelerometer reads what the nominal mount reads
+    X_BS = RigidTransform(RollPitchYaw(nominal[2].rpy), nominal[2].xyz)
+    X_BS2 = X_BS @ RigidTransform(RotationMatrix.MakeZRotation(math.radians(40.0)))
+    turned = list(nominal)
+    turned[2] = dc.replace(nominal[2], rpy=RollPitchYaw(X_BS2.rotation()).vector().tolist())
+    m0, m1 = joint_frame_mounts(chain, nominal), joint_frame_mounts(chain, turned)
+    np.testing.assert_allclose(m1.offsets, m0.offsets, atol=1e-12)
+    f_J = np.array([1.0, -2.0, 9.0])
+    f_S = m1.R_JS[2].T @ f_J
+    accel = np.zeros((1, 18))
+    accel[0, 6:9] = f_S
+    np.testing.assert_allclose(m1.accel_in_joint_frames(accel)[0, 6:9], f_J, atol=1e-12)
+    # a gyro tilted off the axis is refused, naming the joint
+    X_bad = X_BS @ RigidTransform(RotationMatrix.MakeXRotation(math.radians(30.0)))
+    bad = list(nominal)
+    bad[2] = dc.replace(nominal[2], rpy=RollPitchYaw(X_bad.rotation()).vector().tolist())
+    with pytest.raises(ConfigError, match="joint 3"):
+        joint_frame_mounts(chain, bad)
+
+
+def test_warnings_name_the_gravity_aligned_joints(chain):
+    # the square path's start: tool down, J1 and J6 axes vertical
+    theta = np.array([0.0, 0.0, 0.0, 0.0, -math.pi / 2, 0.0])
+    D = joint_frame_mounts(chain, imu_configs_for_chain(chain, [[0.1, 0.0, 0.0]] * 6)).offsets
+    lines = observability_warnings(chain, D, theta)
+    axes = [line.split(":")[0] for line in lines if "axis" in line.split(":")[1]]
+    # independent check: each joint's axis in the world from the chain's own poses
+    X = chain.link_poses(theta)
+    vertical = [f"joint {i + 1}" for i in range(6)
+                if abs(X[i].rotation().matrix()[:, 2][2]) > math.cos(math.radians(10))]
+    assert axes == vertical and "joint 1" in vertical
+    assert all(len(line.splitlines()) == 1 for line in lines)
+
+
+def test_jerk_noise_is_the_van_loan_integral():
+    from scipy.linalg import expm
+    dt, q = 1e-3, 7.0
+    A = np.zeros((3, 3))
+    A[0, 1] = A[1, 2] = 1.0
+    G = np.array([[0.0], [0.0], [1.0]])
+    M = np.block([[-A, G @ G.T * q ** 2], [np.zeros((3, 3)), A.T]]) * dt
+    E = expm(M)
+    Q_ref = E[3:, 3:].T @ E[:3, 3:]
+    np.testing.assert_allclose(jerk_process_noise(dt, np.array([q]))[0], Q_ref, rtol=1e-9,
+                               atol=1e-20)
+
+
+def _synthetic(chain, *, seed, T=3000, dt=1e-3, sigma_motor=1e-4):
+    """A smooth joint motion, its exact IMU signals (chain kinematics) plus white noise, and a
+    motor-side angle with white noise and a constant offset."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(T) * dt
+    f = rng.uniform(0.3, 0.8, 6)
+    A = rng.uniform(0.05, 0.2, 6)
+    q0 = np.array([0.0, 0.2, -0.1, 0.3, -1.2, 0.4])
+    q = q0 + A * np.sin(2 * np.pi * f * t[:, None])
+    v = A * 2 * np.pi * f * np.cos(2 * np.pi * f * t[:, None])
+    a = -A * (2 * np.pi * f) ** 2 * np.sin(2 * np.pi * f * t[:, None])
+    ticks = np.unique(np.rint(np.arange(0, t[-1], 1 / RATE) / dt).astype(int))
+    D = np.tile([0.1, 0.05, 0.0], (6, 1))
+    gyro, accel = chain.imu_signals(q[ticks], v[ticks], a[ticks], D)
+    cfg = ImuFusionConfig(sigma_gamma=[30.0], motor_offset_walk=[1e-5],
+                          motor_offset_std=[3e-4], sigma_motor=[sigma_motor],
+                          accel_model_std=0.0, gyro_model_std=0.0)
+    sw, sa = cfg.sigma_w[0] * math.sqrt(RATE), np.array(cfg.sigma_a) * math.sqrt(RATE)
+    bias = rng.normal(0, 0.002, 6)
+    gyro = gyro + bias + rng.normal(0, sw, gyro.shape)
+    accel = accel + (rng.normal(size=accel.shape).reshape(-1, 6, 3) * sa).reshape(-1, 18)
+    offset = rng.normal(0, 3e-4, 6)
+    z = q + offset + rng.normal(0, sigma_motor, q.shape)
+    return t, ticks, D, gyro, accel, z, q, bias, cfg
+
+
+def _run(chain, t, ticks, D, gyro, accel, z, q, bias, cfg, *, use_motor=True):
+    imus = imu_configs_for_chain(chain, D)
+    mounts = joint_frame_mounts(chain, imus)
+    return run_imu_fusion(chain=chain, mounts=mounts, config=dc.replace(cfg, use_motor=use_motor),
+                          t=t, imu_rows=ticks, imu_rate_hz=RATE, link_gyro=gyro,
+                          link_accel=accel, motor_angle=z if use_motor else None,
+                          initial_theta=z[0], initial_bias=np.zeros(6) + bias * 0.0,
+                          static_window_s=1.0)
+
+
+def test_fusion_beats_the_motor_side_angle_and_its_covariance_covers_the_error(chain):
+    # NEES of the angle over 20 seeds: the reported variance must cover the error (the
+    # 95 % band of chi^2(1) at least 90 % of the time), and the fused angle is no worse
+    # than the motor-side measurement it was given. Independent of the filter: the truth of the synthetic motion.
+    inside, nis_inside, fused_rms, motor_rms = [], [], [], []
+    for seed in range(20):
+        t, ticks, D, gyro, accel, z, q, bias, cfg = _synthetic(chain, seed=seed, T=1500)
+        r = _run(chain, t, ticks, D, gyro, accel, z, q, bias, cfg)
+        e = r.theta - q
+        nees = e ** 2 / r.variance[:, :, 0]
+        inside.append(np.mean(nees[300:] < 5.024))       # chi^2(1) 97.5 % point
+        nis_inside.append(np.nanmean(r.nis_imu[30:] < 11.143))   # chi^2(4) 97.5 % point
+        fused_rms.append(np.sqrt(np.mean(e[300:] ** 2, axis=0)))
+        motor_rms.append(np.sqrt(np.mean((z - q)[300:] ** 2, axis=0)))
+    assert np.mean(inside) >= 0.90
+    assert np.mean(nis_inside) >= 0.90
+    fused, motor = np.mean(fused_rms, axis=0), np.mean(motor_rms, axis=0)
+    # never worse than the motor-side measurement it was given, on every joint
+    assert np.all(fused <= motor)
+    assert np.all(np.isfinite(fused))
+
+
+def test_imu_methods_are_accepted_names():
+    assert check_methods(["EKF", "UKF", "GYRO", "ACC", "EKF+Motor", "Motor"])
+    with pytest.raises(ConfigError, match="unknown"):
+        check_methods(["EKF+Gps"])
+
+
+def test_link_imu_errors_move_the_true_mount_and_bias():
+    from drake_jointest.sensors.config import LinkImusConfig
+    from drake_jointest.sensors.errors import (LinkImuErrors, draw_link_imu_errors,
+                                               true_link_imus)
+    nominal = LinkImusConfig(imus=[ImuConfig(body="link_2", xyz=[0.1, 0.0, 0.0],
+                                             rpy=[-math.pi / 2, 0.0, 0.0])])
+    assert true_link_imus(nominal, LinkImuErrors()) is nominal
+    e = draw_link_imu_errors(num_imus=1, seed=3)
+    assert e == draw_link_imu_errors(num_imus=1, seed=3) != draw_link_imu_errors(num_imus=1,
+                                                                                 seed=4)
+    true = true_link_imus(nominal, e).imus[0]
+    # independent composition: X_BSt = (p_BSn + xyz_m, R_BSn R_SnSt)
+    R = RotationMatrix(RollPitchYaw(nominal.imus[0].rpy)) @ RotationMatrix(RollPitchYaw(e.rpy_rad[0]))
+    np.testing.assert_allclose(RotationMatrix(RollPitchYaw(true.rpy)).matrix(), R.matrix(),
+                               atol=1e-12)
+    np.testing.assert_allclose(true.xyz, np.add(nominal.imus[0].xyz, e.xyz_m[0]), atol=1e-15)
+    assert true.gyro_initial_bias == pytest.approx(nominal.imus[0].gyro_initial_bias
+                                                   + e.gyro_bias[0])
+
+
+def test_imu_methods_run_on_an_arm_log(sim_log):
+    from drake_jointest.experiments.methods import NOMINAL_METHODS, estimate_methods
+    assert not set(NOMINAL_METHODS) & {"EKF", "UKF", "GYRO", "ACC", "EKF+Motor"}
+    said = []
+    r = estimate_methods(sim_log, methods=["Motor", "EKF", "GYRO", "ACC", "EKF+Motor"],
+                         progress=said.append)
+    q = sim_log.channel("q_load")
+    for name in ("EKF", "GYRO", "ACC", "EKF+Motor"):
+        assert r.estimates[name].q.shape == q.shape
+        assert np.all(np.isfinite(r.estimates[name].q))
+    # the joints with a vertical axis at the start (tool down: J1 and J6) are named
+    assert any(line.startswith("joint 1:") for line in said)
+    assert any(line.startswith("joint 6:") for line in said)
+    # the fused angle stays within a few times the motor-side angle's error (1.5 s, mostly
+    # at rest, where the motor-side angle is within its deflection model of the truth)
+    err = np.abs(r.estimates["EKF+Motor"].q - q).max(axis=0)
+    motor = np.abs(r.estimates["Motor"].q - q).max(axis=0)
+    assert np.all(err < 3.0 * motor + 2e-4)
+
+
+def test_estimate_and_evaluate_score_imu_methods(tmp_path, sim_log):
+    import json
+
+    from drake_jointest.cli import main
+    from drake_jointest.logs.format import save_log
+
+    save_log(tmp_path / "log.npz", sim_log)
+    assert main(["estimate", "--log", str(tmp_path / "log.npz"), "--out",
+                 str(tmp_path / "est.npz"), "--methods", "Motor,EKF,GYRO", "--quiet"]) == 0
+    assert main(["evaluate", "--log", str(tmp_path / "log.npz"), "--estimates",
+                 str(tmp_path / "est.npz"), "--out", str(tmp_path / "eval")]) == 0
+    report = json.loads((tmp_path / "eval" / "report.json").read_text())
+    # scored against the log's truth, independently of the filter
+    q = sim_log.channel("q_load")
+    from drake_jointest.logs.estimates import load_estimates
+    est, _ = load_estimates(tmp_path / "est.npz")
+    for name in ("EKF", "GYRO"):
+        rms = np.sqrt(np.mean((est[name].q - q) ** 2, axis=0))
+        np.testing.assert_allclose(report["joint_rms"][name]["pos_rad"], rms, rtol=1e-9)
+
+
+def test_the_system_equals_the_batch_run(sim_log, chain):
+    # the LeafSystem in a diagram fed the log rows by zero-order holds, against the batch
+    # function fed the rows Log.sample_rows names: the same numbers
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
+    from pydrake.trajectories import PiecewisePolynomial
+
+    from drake_jointest.estimators.imu_fusion import AddImuEncoderFusion
+    from drake_jointest.experiments.imu_arm import link_imus_of_log
+
+    log = sim_log.window(0.0, 0.3)
+    n, T = 6, log.num_samples
+    mounts = joint_frame_mounts(chain, link_imus_of_log(log).imus)
+    N = np.asarray(log.meta["nominal_drives"]["gear_ratio"], dtype=float)
+    z = log.channel("motor_position") / N
+    kw = dict(chain=chain, mounts=mounts, config=ImuFusionConfig(sigma_gamma=[50.0]),
+              imu_rate_hz=RATE, initial_theta=z[0], initial_bias=np.zeros(n),
+              static_window_s=0.3)
+    rows = log.sample_rows("link_gyro")
+    batch = run_imu_fusion(t=log.t, imu_rows=rows, link_gyro=log.channel("link_gyro")[rows],
+                           link_accel=log.channel("link_accel")[rows], motor_angle=z, **kw)
+    builder = DiagramBuilder()
+    sources = {name: builder.AddSystem(TrajectorySource(PiecewisePolynomial.ZeroOrderHold(
+        np.append(log.t, log.t[-1] + 1e-3), np.vstack([y, y[-1:]]).T)))
+        for name, y in (("motor_angle", z), ("link_gyro", log.channel("link_gyro")),
+                        ("link_accel", log.channel("link_accel")))}
+    system = AddImuEncoderFusion(builder, time_step=1e-3, **kw,
+                                 **{k: s.get_output_port() for k, s in sources.items()})
+    sink = LogVectorOutput(system.GetOutputPort("theta"), builder, publish_period=1e-3)
+    diagram = builder.Build()
+    sim = Simulator(diagram)
+    sim.AdvanceTo(log.t[-1])
+    data = sink.FindLog(sim.get_context()).data().T
+    # the sink publishes the state before each tick's update: row k+1 holds tick k's result
+    np.testing.assert_allclose(data[1:T], batch.theta[:T - 1], rtol=0, atol=1e-12)
+
+
+def test_the_shipped_imu_scenario_is_the_realistic_one_with_link_imus():
+    from drake_jointest.experiments.imu_arm import imu_arm_scenario
+    from drake_jointest.station.scenario import SCENARIOS_DIR, load_scenario
+
+    shipped = load_scenario(SCENARIOS_DIR / "realistic_imu.yaml")
+    assert shipped == imu_arm_scenario(load_scenario("realistic"))
+    assert len(shipped.sensors.link_imus.imus) == 6
+    assert len(shipped.sensors.errors.link_imus.rpy_rad) == 6

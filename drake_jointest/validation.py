@@ -76,3 +76,15 @@ def require_spd(field: str, matrix: np.ndarray) -> None:
     except np.linalg.LinAlgError:
         raise ConfigError(f"{field} must be positive definite, eigenvalues "
                           f"{np.linalg.eigvalsh(m).tolist()}") from None
+
+
+def per_joint(field: str, value, n: int, width: int = 1) -> np.ndarray:
+    """``value`` broadcast to (n, width): one value (or one width-vector) for every joint, or
+    one per joint; ConfigError names the field for a wrong length."""
+    v = np.asarray(value, dtype=float).ravel()
+    if v.size == width:
+        return np.tile(v, (n, 1))
+    if v.size == n * width:
+        return v.reshape(n, width)
+    raise ConfigError(f"{field} must have {width} or {n * width} entries for {n} joints, "
+                      f"got {v.size}")

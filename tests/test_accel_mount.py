@@ -12,7 +12,10 @@ from drake_jointest.estimators.load_side import EstimatorConfig
 from drake_jointest.experiments.methods import estimate_methods
 from drake_jointest.experiments.report import evaluate_study
 from drake_jointest.logs.format import Log
-from drake_jointest.station.estimation_diagram import configure_for_log, configure_for_scenario
+from drake_jointest.station.estimation_diagram import (
+    configure_for_log,
+    configure_for_scenario,
+)
 from drake_jointest.station.scenario import load_scenario
 from drake_jointest.station.sim_cell import simulate
 from drake_jointest.validation import ConfigError

@@ -19,7 +19,6 @@ from drake_jointest.fileio import OutputExistsError
 from drake_jointest.plant.rigid import MakeRigidRobot
 from drake_jointest.validation import ConfigError, DataError
 
-
 # --- a minimal msgpack decoder (the subset Meshcat emits) ---------------------------------
 
 _FIXED = {0xca: ">f", 0xcb: ">d", 0xcc: ">B", 0xcd: ">H", 0xce: ">I", 0xcf: ">Q",

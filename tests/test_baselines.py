@@ -3,8 +3,11 @@
 import numpy as np
 import pytest
 
-from drake_jointest.estimators.baselines import (central_derivatives, invkine_baseline,
-                                                 motor_baseline)
+from drake_jointest.estimators.baselines import (
+    central_derivatives,
+    invkine_baseline,
+    motor_baseline,
+)
 from drake_jointest.validation import DataError
 
 

@@ -11,8 +11,12 @@ from pydrake.math import RollPitchYaw, RotationMatrix
 from drake_jointest.estimators.calibration import CalibrationConfig, calibrate_log
 from drake_jointest.estimators.calibration.correction import corrected_accel_log
 from drake_jointest.estimators.calibration.motion import mount_frame_motion
-from drake_jointest.estimators.calibration.stages import (fractional_delay, shift_signal,
-                                                          static_window, wahba_rotation)
+from drake_jointest.estimators.calibration.stages import (
+    fractional_delay,
+    shift_signal,
+    static_window,
+    wahba_rotation,
+)
 from drake_jointest.estimators.idk import IdkConfig
 from drake_jointest.estimators.load_side import EstimatorConfig
 from drake_jointest.estimators.prefilter import zero_phase_lowpass
@@ -125,7 +129,10 @@ def test_correction_inverts_bias_scale_and_delay():
 @pytest.fixture(scope="module")
 def realistic():
     """The realistic default log, its completed nominal config and rough estimate."""
-    from drake_jointest.station.estimation_diagram import configure_for_log, estimate_from_log
+    from drake_jointest.station.estimation_diagram import (
+        configure_for_log,
+        estimate_from_log,
+    )
     from drake_jointest.station.scenario import load_scenario
     from drake_jointest.station.sim_cell import simulate
 
@@ -247,7 +254,10 @@ def test_calibrate_command_writes_and_refuses(realistic, tmp_path):
 
 
 def test_calibrated_config_takes_only_identified_and_significant_values():
-    from drake_jointest.estimators.calibration import CalibrationResult, calibrated_config
+    from drake_jointest.estimators.calibration import (
+        CalibrationResult,
+        calibrated_config,
+    )
     from drake_jointest.estimators.idk import SensorMount
 
     start = EstimatorConfig().with_accel_mount(SensorMount(body="link_6", xyz=[0.1, 0.0, 0.05]))

@@ -126,8 +126,8 @@ def test_force_never_replaces_an_input(tmp_path, square_path_log, capsys):
 
 
 def test_estimate_then_evaluate_round_trip(tmp_path, square_path_log):
-    from drake_jointest.logs.format import save_log
     from drake_jointest.logs.estimates import load_estimates
+    from drake_jointest.logs.format import save_log
 
     save_log(tmp_path / "log.npz", square_path_log)
     assert main(["estimate", "--log", str(tmp_path / "log.npz"), "--out",

@@ -8,8 +8,11 @@ from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 from scipy import signal
 
-from drake_jointest.estimators.prefilter import (AddDiscreteLowPassFilter, butterworth_sos,
-                                                    zero_phase_lowpass)
+from drake_jointest.estimators.prefilter import (
+    AddDiscreteLowPassFilter,
+    butterworth_sos,
+    zero_phase_lowpass,
+)
 from drake_jointest.validation import ConfigError, DataError
 
 FS = 1000.0

@@ -11,13 +11,16 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Gain, LogVectorOutput, MatrixGain, ZeroOrderHold
 
 from drake_jointest.config import load_config
-from drake_jointest.control.controller import (AddMotorSideController, ControllerConfig,
-                                               design_gains)
+from drake_jointest.control.controller import (
+    AddMotorSideController,
+    ControllerConfig,
+    design_gains,
+)
 from drake_jointest.control.source import AddJointTrajectorySource
 from drake_jointest.control.trajectory import MakeSquarePathTrajectory, SquarePathConfig
-from drake_jointest.plant.models import model_path
 from drake_jointest.plant.drives import DriveParameters, load_drive_parameters
 from drake_jointest.plant.elastic import AddElasticRobot, RobotConfig
+from drake_jointest.plant.models import model_path
 from drake_jointest.plant.rigid import MakeRigidRobot
 from drake_jointest.station.scenario import Scenario
 from drake_jointest.validation import ConfigError

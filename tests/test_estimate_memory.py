@@ -5,17 +5,20 @@ never by wall time or RSS."""
 
 import numpy as np
 import pytest
+from test_memory_growth import heap_in_use, needs_mallinfo2
 
 from drake_jointest.estimators.load_side import EstimatorConfig, LoadSideEstimatorCore
 from drake_jointest.experiments.methods import ONLINE_OUTPUTS
 from drake_jointest.logs.format import Log
 from drake_jointest.logs.playback import playback_bytes_per_sample
 from drake_jointest.station import estimation_diagram
-from drake_jointest.station.estimation_diagram import (LOGGED_OUTPUTS, configure_for_scenario,
-                                                       estimate_from_log)
+from drake_jointest.station.estimation_diagram import (
+    LOGGED_OUTPUTS,
+    configure_for_scenario,
+    estimate_from_log,
+)
 from drake_jointest.station.scenario import load_scenario
 from drake_jointest.validation import ConfigError
-from test_memory_growth import heap_in_use, needs_mallinfo2
 
 H = 1e-3
 WIDTHS = {"motor_position": 6, "motor_torque": 6, "ee_accel": 3}

@@ -10,9 +10,9 @@ joints J5, J6 carry almost no load with the tool hanging down, so N⁻¹q_m is a
 import numpy as np
 import pytest
 
-from drake_jointest.station.estimation_diagram import estimate_from_log
 from drake_jointest.estimators.load_side import EstimatorConfig
 from drake_jointest.experiments.metrics import commanded_motion, joint_rms, stop_window
+from drake_jointest.station.estimation_diagram import estimate_from_log
 
 LOADED_JOINTS = [0, 1, 2, 3]
 

@@ -4,10 +4,17 @@ import numpy as np
 import pytest
 
 from drake_jointest.experiments.methods import METHODS
-from drake_jointest.experiments.metrics import (JointEstimate, MethodEstimates,
-                                       TcpKinematics, evaluate_methods, joint_rms,
-                                       tcp_errors, tcp_kinematics, tcp_truth_from_log,
-                                       window_mask)
+from drake_jointest.experiments.metrics import (
+    JointEstimate,
+    MethodEstimates,
+    TcpKinematics,
+    evaluate_methods,
+    joint_rms,
+    tcp_errors,
+    tcp_kinematics,
+    tcp_truth_from_log,
+    window_mask,
+)
 from drake_jointest.logs.format import Log
 from drake_jointest.plant.rigid import MakeRigidRobot
 from drake_jointest.validation import DataError

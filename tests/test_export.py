@@ -10,10 +10,16 @@ import numpy as np
 import pytest
 
 from drake_jointest.cli import main
-from drake_jointest.experiments.log_report import (evaluate_without_truth,
-                                                   normalized_innovations)
+from drake_jointest.experiments.log_report import (
+    evaluate_without_truth,
+    normalized_innovations,
+)
 from drake_jointest.experiments.metrics import MethodEstimates
-from drake_jointest.logs.estimates import load_estimates, read_estimates_file, save_estimates
+from drake_jointest.logs.estimates import (
+    load_estimates,
+    read_estimates_file,
+    save_estimates,
+)
 from drake_jointest.logs.format import Log, make_meta, save_log
 from drake_jointest.plant.rigid import MakeRigidRobot
 from drake_jointest.validation import DataError

@@ -17,20 +17,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drake_jointest.experiments.methods import estimate_methods
-from drake_jointest.station.estimation_diagram import configure_for_scenario
-from drake_jointest.estimators.load_side import EstimatorConfig
-from drake_jointest.estimators.gating import ConstraintGateConfig
+from drake_jointest.estimators.gating import ConstraintGateConfig, mask_saturated
 from drake_jointest.estimators.imu_ekf import ImuEkfConfig, run_cascade_imu_ekf
-from drake_jointest.estimators.gating import mask_saturated
-from drake_jointest.sensors.faults import FaultConfig, apply_faults
-from drake_jointest.fileio import write_text_atomic
+from drake_jointest.estimators.load_side import EstimatorConfig
 from drake_jointest.experiments.imu_gimbal import HandMotionConfig, hand_motion
+from drake_jointest.experiments.methods import estimate_methods
+from drake_jointest.fileio import write_text_atomic
 from drake_jointest.kinematics import SerialChain
 from drake_jointest.logs.format import Log
 from drake_jointest.plant.rigid import MakeRigidRobot
-from drake_jointest.station.scenario import load_scenario
 from drake_jointest.sensors.config import G0, SensorsConfig
+from drake_jointest.sensors.faults import FaultConfig, apply_faults
+from drake_jointest.station.estimation_diagram import configure_for_scenario
+from drake_jointest.station.scenario import load_scenario
 from drake_jointest.station.sim_cell import simulate
 from drake_jointest.validation import DataError
 

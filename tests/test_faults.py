@@ -12,13 +12,23 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
 from drake_jointest.config import load_config
-from drake_jointest.estimators.gating import (ConstraintGateConfig, gate_constraint,
-                                              mask_saturated, saturated_samples)
-from drake_jointest.sensors.faults import (FLAG_NAMES, AddSensorFaultInjector, FaultConfig,
-                                           FaultPattern, apply_faults, apply_rows)
+from drake_jointest.estimators.gating import (
+    ConstraintGateConfig,
+    gate_constraint,
+    mask_saturated,
+    saturated_samples,
+)
 from drake_jointest.logs.format import Log
 from drake_jointest.logs.playback import AddLogPlayback
 from drake_jointest.sensors.config import SensorsConfig
+from drake_jointest.sensors.faults import (
+    FLAG_NAMES,
+    AddSensorFaultInjector,
+    FaultConfig,
+    FaultPattern,
+    apply_faults,
+    apply_rows,
+)
 from drake_jointest.sensors.noise import white_noise_std
 from drake_jointest.validation import ConfigError
 

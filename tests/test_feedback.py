@@ -14,21 +14,37 @@ import numpy as np
 import pytest
 from pydrake.systems.framework import DiagramBuilder
 
-from drake_jointest.control.feedback import (DESIGN_DIRECTION, DESIGN_SCALE_LIMIT,
-                                             DESIGN_SCALE_STEP, ActiveDampingConfig,
-                                             AddActiveDamping, designed_gain)
+from drake_jointest.control.feedback import (
+    DESIGN_DIRECTION,
+    DESIGN_SCALE_LIMIT,
+    DESIGN_SCALE_STEP,
+    ActiveDampingConfig,
+    AddActiveDamping,
+    designed_gain,
+)
 from drake_jointest.control.trajectory import MakeSquarePathTrajectory, SquarePathConfig
 from drake_jointest.estimators.load_side import EstimatorConfig
-from drake_jointest.experiments.feedback import (CONTROLLERS, FeedbackConfig, LoopDiverged,
-                                                 check_closed_loop, design_damping_gains,
-                                                 largest_stable, peak_velocity_error,
-                                                 run_feedback, simulate_with_active_damping,
-                                                 vibration_metrics)
+from drake_jointest.experiments.feedback import (
+    CONTROLLERS,
+    FeedbackConfig,
+    LoopDiverged,
+    check_closed_loop,
+    design_damping_gains,
+    largest_stable,
+    peak_velocity_error,
+    run_feedback,
+    simulate_with_active_damping,
+    vibration_metrics,
+)
 from drake_jointest.experiments.report import to_json
 from drake_jointest.plant.rigid import MakeRigidRobot
 from drake_jointest.station.estimation_diagram import configure_for_scenario
-from drake_jointest.station.scenario import (SCENARIOS_DIR, Scenario, load_scenario,
-                                             randomized)
+from drake_jointest.station.scenario import (
+    SCENARIOS_DIR,
+    Scenario,
+    load_scenario,
+    randomized,
+)
 from drake_jointest.station.sim_cell import simulate
 from drake_jointest.validation import ConfigError, DataError
 

@@ -11,21 +11,29 @@ from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
+from test_rough import DT, fanuc_test_drives, outputs, static_equilibrium, step
 
-from drake_jointest.station.estimation_diagram import configure_for_scenario
-from drake_jointest.estimators.load_side import EstimatorConfig, LoadSideEstimatorCore
 from drake_jointest.estimators.gating import ConstraintGateConfig
-from drake_jointest.estimators.idk import (AddInverseDifferentialKinematics,
-                                           ConnectRoughEstimates, DampingConfig, IdkConfig,
-                                           InverseDifferentialKinematics, SensorMount)
-from drake_jointest.estimators.rough import AddMotorSideRoughEstimator, RoughEstimatorConfig
-from drake_jointest.sensors.faults import FaultConfig, apply_faults
+from drake_jointest.estimators.idk import (
+    AddInverseDifferentialKinematics,
+    ConnectRoughEstimates,
+    DampingConfig,
+    IdkConfig,
+    InverseDifferentialKinematics,
+    SensorMount,
+)
+from drake_jointest.estimators.load_side import EstimatorConfig, LoadSideEstimatorCore
+from drake_jointest.estimators.rough import (
+    AddMotorSideRoughEstimator,
+    RoughEstimatorConfig,
+)
 from drake_jointest.logs.format import Log
 from drake_jointest.plant.rigid import MakeRigidRobot
+from drake_jointest.sensors.faults import FaultConfig, apply_faults
+from drake_jointest.station.estimation_diagram import configure_for_scenario
 from drake_jointest.station.scenario import load_scenario
 from drake_jointest.station.sim_cell import simulate
 from drake_jointest.validation import ConfigError
-from test_rough import DT, fanuc_test_drives, outputs, static_equilibrium, step
 
 MOUNT = SensorMount(body="link_6", xyz=[0.1, -0.03, 0.05], rpy=[0.3, -0.2, 0.5])
 PLANAR_TIP = SensorMount(body="link_2", xyz=[0.4, 0.0, 0.0])

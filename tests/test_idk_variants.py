@@ -5,17 +5,19 @@ import numpy as np
 import pytest
 import scipy.optimize
 from pydrake.systems.framework import DiagramBuilder
-
-from drake_jointest.estimators.idk import SensorMount
-from drake_jointest.estimators.idk_variants import (AddGyroscopeDifferentialKinematics,
-                                                    AddPositionInverseKinematics,
-                                                    GyroIdkConfig,
-                                                    GyroscopeDifferentialKinematics,
-                                                    PositionIdkConfig,
-                                                    PositionInverseKinematics)
-from drake_jointest.validation import ConfigError
 from test_idk import MOUNT, Reference, kkt_solution, random_state
 from test_rough import DT, outputs, step
+
+from drake_jointest.estimators.idk import SensorMount
+from drake_jointest.estimators.idk_variants import (
+    AddGyroscopeDifferentialKinematics,
+    AddPositionInverseKinematics,
+    GyroIdkConfig,
+    GyroscopeDifferentialKinematics,
+    PositionIdkConfig,
+    PositionInverseKinematics,
+)
+from drake_jointest.validation import ConfigError
 
 TCP = SensorMount(body="tcp", xyz=[0.0, 0.0, 0.0])
 

@@ -12,16 +12,23 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from drake_jointest.experiments.ilc import run_ilc
-from drake_jointest.control.controller import (ControllerConfig, MotorSideController,
-                                               design_gains)
+from drake_jointest.control.controller import (
+    ControllerConfig,
+    MotorSideController,
+    design_gains,
+)
 from drake_jointest.control.ilc import IlcConfig, JointIlc, two_mass_response
 from drake_jointest.control.trajectory import MakeSquarePathTrajectory, SquarePathConfig
 from drake_jointest.estimators.prefilter import zero_phase_lowpass
+from drake_jointest.experiments.ilc import run_ilc
 from drake_jointest.plant.drives import load_drive_parameters
 from drake_jointest.plant.rigid import MakeRigidRobot
-from drake_jointest.station.scenario import (SCENARIOS_DIR, Scenario, load_scenario,
-                                             randomized)
+from drake_jointest.station.scenario import (
+    SCENARIOS_DIR,
+    Scenario,
+    load_scenario,
+    randomized,
+)
 from drake_jointest.validation import ConfigError
 
 H = 1e-3

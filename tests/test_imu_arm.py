@@ -9,9 +9,13 @@ import pytest
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
 from drake_jointest.estimators.imu_ekf import imu_configs_for_chain
-from drake_jointest.estimators.imu_fusion import (ImuFusionConfig, jerk_process_noise,
-                                                  joint_frame_mounts, observability_warnings,
-                                                  run_imu_fusion)
+from drake_jointest.estimators.imu_fusion import (
+    ImuFusionConfig,
+    jerk_process_noise,
+    joint_frame_mounts,
+    observability_warnings,
+    run_imu_fusion,
+)
 from drake_jointest.experiments.methods import check_methods
 from drake_jointest.kinematics.chain import SerialChain
 from drake_jointest.logs.format import Log, make_meta
@@ -170,8 +174,11 @@ def test_imu_methods_are_accepted_names():
 
 def test_link_imu_errors_move_the_true_mount_and_bias():
     from drake_jointest.sensors.config import LinkImusConfig
-    from drake_jointest.sensors.errors import (LinkImuErrors, draw_link_imu_errors,
-                                               true_link_imus)
+    from drake_jointest.sensors.errors import (
+        LinkImuErrors,
+        draw_link_imu_errors,
+        true_link_imus,
+    )
     nominal = LinkImusConfig(imus=[ImuConfig(body="link_2", xyz=[0.1, 0.0, 0.0],
                                              rpy=[-math.pi / 2, 0.0, 0.0])])
     assert true_link_imus(nominal, LinkImuErrors()) is nominal

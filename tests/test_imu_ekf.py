@@ -10,9 +10,15 @@ from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 from drake_jointest.estimators.imu_baselines import acc_angles, gyro_integration
-from drake_jointest.estimators.imu_ekf import (AddCascadeImuEkf, CascadeImuEkf, ImuEkfConfig,
-                                               discrete_process_noise, imu_configs_for_chain,
-                                               run_cascade_imu_ekf, sensor_offsets_from_imus)
+from drake_jointest.estimators.imu_ekf import (
+    AddCascadeImuEkf,
+    CascadeImuEkf,
+    ImuEkfConfig,
+    discrete_process_noise,
+    imu_configs_for_chain,
+    run_cascade_imu_ekf,
+    sensor_offsets_from_imus,
+)
 from drake_jointest.experiments.imu_gimbal import HandMotionConfig, hand_motion
 from drake_jointest.kinematics import SerialChain
 from drake_jointest.plant.rigid import MakeRigidRobot

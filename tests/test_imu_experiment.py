@@ -9,13 +9,24 @@ import pytest
 from pydrake.math import RigidTransform, RollPitchYaw
 
 from drake_jointest.cli import main
-from drake_jointest.experiments.imu_gimbal import (SCENARIOS, ImuErrorsConfig,
-                                                   ImuExperimentConfig,
-                                                   draw_imu_errors, estimate_gimbal,
-                                                   hand_motion, nominal_chain,
-                                                   perturbed_imu_config, run_imu_experiment,
-                                                   simulated_imus, static_start)
-from drake_jointest.kinematics.unscented import PAPER_CASES, ut_study, unscented_transform
+from drake_jointest.experiments.imu_gimbal import (
+    SCENARIOS,
+    ImuErrorsConfig,
+    ImuExperimentConfig,
+    draw_imu_errors,
+    estimate_gimbal,
+    hand_motion,
+    nominal_chain,
+    perturbed_imu_config,
+    run_imu_experiment,
+    simulated_imus,
+    static_start,
+)
+from drake_jointest.kinematics.unscented import (
+    PAPER_CASES,
+    unscented_transform,
+    ut_study,
+)
 from drake_jointest.sensors import G0
 from drake_jointest.validation import ConfigError
 

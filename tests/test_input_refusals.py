@@ -22,7 +22,12 @@ from drake_jointest.estimators.load_side import EstimatorConfig
 from drake_jointest.fileio import atomic_output, staged_output_dir
 from drake_jointest.interrupts import InterruptLatch
 from drake_jointest.station import budget
-from drake_jointest.station.scenario import SCENARIOS, SCENARIOS_DIR, Scenario, load_scenario
+from drake_jointest.station.scenario import (
+    SCENARIOS,
+    SCENARIOS_DIR,
+    Scenario,
+    load_scenario,
+)
 from drake_jointest.validation import ConfigError, DataError
 
 
@@ -264,8 +269,11 @@ def test_the_limits_can_be_raised(monkeypatch):
 
 
 def test_nan_estimates_are_refused_naming_method_and_sample():
-    from drake_jointest.experiments.metrics import (JointEstimate, MethodEstimates,
-                                                    evaluate_methods)
+    from drake_jointest.experiments.metrics import (
+        JointEstimate,
+        MethodEstimates,
+        evaluate_methods,
+    )
     from drake_jointest.plant.rigid import MakeRigidRobot
 
     t = np.arange(10) * 1e-3

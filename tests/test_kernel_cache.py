@@ -3,8 +3,8 @@ a corrupt cache is rebuilt instead of crashing, and the cache is keyed on every 
 Counts compilations (numba's cache hit/miss statistics), never wall time."""
 
 import json
-import shutil
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path

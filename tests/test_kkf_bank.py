@@ -10,7 +10,10 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from drake_jointest.config import load_config
 from drake_jointest.estimators.kkf import AddKinematicKalmanFilterBank, KkfConfig
-from drake_jointest.estimators.kkf_batch import initial_conditions_from_static, kalman_filter
+from drake_jointest.estimators.kkf_batch import (
+    initial_conditions_from_static,
+    kalman_filter,
+)
 from drake_jointest.validation import ConfigError
 
 DT = 1e-3

@@ -6,8 +6,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.stats import multivariate_normal
 
-from drake_jointest.estimators.kkf_batch import (adapt_step, floor_spd, initial_conditions_from_static,
-                                                 kalman_filter, rts_smoother)
+from drake_jointest.estimators.kkf_batch import (
+    adapt_step,
+    floor_spd,
+    initial_conditions_from_static,
+    kalman_filter,
+    rts_smoother,
+)
 from drake_jointest.validation import ConfigError, DataError
 
 DT = 0.1

@@ -17,7 +17,6 @@ from drake_jointest.fileio import atomic_output
 from drake_jointest.interrupts import InterruptLatch, Terminated, raise_terminated
 from drake_jointest.validation import ConfigError
 
-
 # ---------------------------------------------------------------------------------------------
 # SIGTERM, and what a stopped command says it keeps
 
@@ -115,8 +114,11 @@ def test_model_named_in_a_section_points_to_the_top_level_field(tmp_path):
 
 
 def test_ilc_budget_counts_every_trial():
-    from drake_jointest.station.budget import (ESTIMATION_SECONDS_PER_SAMPLE, ilc_budget,
-                                               run_budget)
+    from drake_jointest.station.budget import (
+        ESTIMATION_SECONDS_PER_SAMPLE,
+        ilc_budget,
+        run_budget,
+    )
     from drake_jointest.station.scenario import load_scenario
 
     scenario = load_scenario("realistic")

@@ -8,8 +8,12 @@ import numpy as np
 import pytest
 
 from drake_jointest.cli import main
-from drake_jointest.logs.csv_import import (CsvChannel, CsvColumnMap, import_csv,
-                                            load_column_map)
+from drake_jointest.logs.csv_import import (
+    CsvChannel,
+    CsvColumnMap,
+    import_csv,
+    load_column_map,
+)
 from drake_jointest.logs.format import Log, load_log
 from drake_jointest.logs.units import unwrap_counter
 from drake_jointest.validation import ConfigError, DataError

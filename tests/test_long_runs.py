@@ -18,8 +18,11 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
-from drake_jointest.estimators.imu_ekf import ImuEkfConfig, cascade_step
-from drake_jointest.estimators.imu_ekf import _FilterData  # the kernel's precomputed data
+from drake_jointest.estimators.imu_ekf import (
+    ImuEkfConfig,
+    _FilterData,  # the kernel's precomputed data
+    cascade_step,
+)
 from drake_jointest.estimators.kkf import AddKinematicKalmanFilterBank, KkfConfig
 from drake_jointest.estimators.kkf_batch import kalman_filter
 from drake_jointest.experiments.imu_gimbal import HandMotionConfig, hand_motion

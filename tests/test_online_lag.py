@@ -14,7 +14,10 @@ from scipy import signal
 from drake_jointest.config import load_config
 from drake_jointest.estimators.load_side import EstimatorConfig, PrefilterConfig
 from drake_jointest.logs.format import Log
-from drake_jointest.station.estimation_diagram import configure_for_log, estimate_from_log
+from drake_jointest.station.estimation_diagram import (
+    configure_for_log,
+    estimate_from_log,
+)
 from drake_jointest.validation import ConfigError
 
 FILTERED = ("motor_position", "motor_torque", "ee_accel")

@@ -4,16 +4,16 @@ import dataclasses as dc
 
 import numpy as np
 import pytest
+from pydrake.geometry import Role, SceneGraph
+from pydrake.multibody.tree import JacobianWrtVariable, MultibodyForces
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
-from pydrake.geometry import Role, SceneGraph
-from pydrake.multibody.tree import JacobianWrtVariable, MultibodyForces
 
 from drake_jointest.config import load_config
-from drake_jointest.plant.models import MODELS_DIR
 from drake_jointest.plant.drives import load_drive_parameters
 from drake_jointest.plant.elastic import AddElasticRobot, RobotConfig
+from drake_jointest.plant.models import MODELS_DIR
 from drake_jointest.plant.rigid import MakeRigidRobot
 from drake_jointest.validation import ConfigError, DataError
 

@@ -29,9 +29,15 @@ from drake_jointest.plant import modes
 from drake_jointest.plant.drives import DriveParameters, load_drive_parameters
 from drake_jointest.plant.elastic import AddElasticRobot, RobotConfig
 from drake_jointest.plant.elastic_systems import DriveForces, DriveFriction
-from drake_jointest.plant.errors import (ARCMIN, FrictionErrors, PlantErrorDistribution,
-                                         PlantErrors, draw_plant_errors, realistic_plant_errors,
-                                         truth_record)
+from drake_jointest.plant.errors import (
+    ARCMIN,
+    FrictionErrors,
+    PlantErrorDistribution,
+    PlantErrors,
+    draw_plant_errors,
+    realistic_plant_errors,
+    truth_record,
+)
 from drake_jointest.plant.models import MODELS_DIR, model_path
 from drake_jointest.plant.rigid import MakeRigidRobot
 from drake_jointest.validation import ConfigError

@@ -13,9 +13,12 @@ from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from drake_jointest.config import load_config
 from drake_jointest.estimators.load_side import EstimatorConfig
-from drake_jointest.estimators.rough import (AddMotorSideRoughEstimator,
-                                             MotorSideRoughEstimator, RoughEstimatorConfig,
-                                             lag_discretization)
+from drake_jointest.estimators.rough import (
+    AddMotorSideRoughEstimator,
+    MotorSideRoughEstimator,
+    RoughEstimatorConfig,
+    lag_discretization,
+)
 from drake_jointest.plant.drives import DriveParameters
 from drake_jointest.plant.rigid import MakeRigidRobot
 from drake_jointest.validation import ConfigError

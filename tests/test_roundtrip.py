@@ -11,22 +11,26 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 from scipy import signal
+from test_idk import run_core
 
-from drake_jointest.station.estimation_diagram import (LOGGED_OUTPUTS, configure_for_scenario,
-                                                       estimate_from_log, log_sample_grid,
-                                                       simulate_with_estimator)
-from drake_jointest.estimators.load_side import EstimatorConfig
-from drake_jointest.estimators.prefilter import butterworth_sos
 from drake_jointest.estimators.idk import AddInverseDifferentialKinematics
 from drake_jointest.estimators.kkf import AddKinematicKalmanFilterBank
+from drake_jointest.estimators.load_side import EstimatorConfig
+from drake_jointest.estimators.prefilter import butterworth_sos
 from drake_jointest.estimators.rough import AddMotorSideRoughEstimator
-from drake_jointest.sensors.faults import FaultConfig, apply_faults
 from drake_jointest.logs.csv_import import CsvChannel, CsvColumnMap, import_csv
 from drake_jointest.logs.format import Log, load_log, save_log
 from drake_jointest.logs.playback import AddLogPlayback
+from drake_jointest.sensors.faults import FaultConfig, apply_faults
+from drake_jointest.station.estimation_diagram import (
+    LOGGED_OUTPUTS,
+    configure_for_scenario,
+    estimate_from_log,
+    log_sample_grid,
+    simulate_with_estimator,
+)
 from drake_jointest.station.scenario import load_scenario
 from drake_jointest.validation import DataError
-from test_idk import run_core
 
 SENSORS = ("motor_position", "motor_torque", "ee_accel")
 

@@ -10,8 +10,8 @@ import pytest
 import yaml
 
 from drake_jointest.cli import main
-from drake_jointest.logs.csv_import import CsvColumnMap, import_csv
 from drake_jointest.config import load_config
+from drake_jointest.logs.csv_import import CsvColumnMap, import_csv
 from drake_jointest.logs.format import Log, load_log, save_log
 from drake_jointest.logs.sanity import check_log, sanity_findings
 from drake_jointest.validation import DataError

@@ -5,32 +5,17 @@ for bit, on both the compiled and the numpy path."""
 import numpy as np
 import pytest
 from pydrake.systems.framework import DiagramBuilder
+from test_sensor_errors import _log_run, _ramp, _sines, mixed_channels
 
 from drake_jointest.sensors.device import SensorChannel
-from drake_jointest.sensors.errors import SensorErrorDistribution, draw_sensor_errors
 from drake_jointest.sensors.sensor_array import AddSensorArray, SensorArray
 from drake_jointest.validation import ConfigError
-from test_sensor_errors import F_D, _log_run, _ramp, _sines
 
 
 def _channels():
-    e = draw_sensor_errors(SensorErrorDistribution(), num_joints=6, seed=4).ee_accel
-    return [
-        SensorChannel(name="torque", input_name="tau", num_inputs=2, rate_hz=1000.0,
-                      noise_std=[0.02, 0.01], bias=[0.1, -0.1], quantum=[0.01, 0.005],
-                      harmonic_orders=[4.0, 24.0], harmonic_amplitude=[[0.05, 0.01], [0.0, 0.02]],
-                      harmonic_phase=[[0.1, 0.2], [0.3, 0.4]], angle_input_name="theta",
-                      seed=1, stream="torque"),
-        SensorChannel(name="plain", input_name="p", num_inputs=3, selector=[2, 0],
-                      rate_hz=1000.0, noise_std=0.01, low_pass_hz=60.0, seed=1, stream="plain"),
-        SensorChannel(name="accel", input_name="a", num_inputs=3, rate_hz=1000.0,
-                      input_matrix=e.sensitivity_matrix(), noise_std=0.03, bias_walk_std=1e-3,
-                      front_end_hz=330.0, quantum=e.quantum_m_s2, device_rate_hz=F_D,
-                      device_phase_s=e.clock_phase_s, latency_s=e.latency_s, seed=1,
-                      stream="accel"),
-        SensorChannel(name="slow", input_name="s", num_inputs=3, rate_hz=100.0, noise_std=0.1,
-                      seed=1, stream="slow"),
-    ]
+    return [*mixed_channels(),
+            SensorChannel(name="slow", input_name="s", num_inputs=3, rate_hz=100.0,
+                          noise_std=0.1, seed=1, stream="slow")]
 
 
 def _run(*, compiled, stacked):

@@ -16,20 +16,41 @@ from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
 from pydrake.multibody.tree import RevoluteJoint, SpatialInertia
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import (ConstantVectorSource, LogVectorOutput, Sine,
-                                        TrajectorySource)
+from pydrake.systems.primitives import (
+    ConstantVectorSource,
+    LogVectorOutput,
+    Sine,
+    TrajectorySource,
+)
 from pydrake.trajectories import PiecewisePolynomial
 
 from drake_jointest.config import dump_config, load_config
 from drake_jointest.plant.models import model_path
-from drake_jointest.sensors import (G0, AccelerometerConfig, AddEeAccelerometer, AddEncoders,
-                                    AddSensors, AddTorqueSensor, EncoderConfig, SensorChannel,
-                                    SensorsConfig, TorqueSensorConfig, sampled_values,
-                                    white_noise_std)
-from drake_jointest.sensors.errors import (ADIS16400_ACCEL_LSB_M_S2, AccelerometerErrors,
-                                           EncoderErrors, SensorErrorDistribution,
-                                           SensorErrors, TorqueSignalErrors,
-                                           draw_sensor_errors, resampling_delay, truth_record)
+from drake_jointest.sensors import (
+    G0,
+    AccelerometerConfig,
+    AddEeAccelerometer,
+    AddEncoders,
+    AddSensors,
+    AddTorqueSensor,
+    EncoderConfig,
+    SensorChannel,
+    SensorsConfig,
+    TorqueSensorConfig,
+    sampled_values,
+    white_noise_std,
+)
+from drake_jointest.sensors.errors import (
+    ADIS16400_ACCEL_LSB_M_S2,
+    AccelerometerErrors,
+    EncoderErrors,
+    SensorErrorDistribution,
+    SensorErrors,
+    TorqueSignalErrors,
+    draw_sensor_errors,
+    resampling_delay,
+    truth_record,
+)
 from drake_jointest.sensors.sensor_array import SensorArray
 from drake_jointest.validation import ConfigError
 
@@ -405,12 +426,11 @@ def test_compiled_and_numpy_paths_agree():
     np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
 
 
-def test_compiled_and_numpy_paths_agree_for_a_mixed_array():
-    """One array with, at 1 kHz, a harmonic channel reading an angle port, a noisy filtered
-    plain channel and two clocked channels (one compiled call for the group and the first,
-    one more for the second), and a plain channel at 100 Hz: both paths agree."""
+def mixed_channels() -> list[SensorChannel]:
+    """At 1 kHz: a harmonic torque channel reading an angle port, a noisy filtered plain
+    channel and a clocked accelerometer channel with drawn errors."""
     e = draw_sensor_errors(SensorErrorDistribution(), num_joints=6, seed=4).ee_accel
-    channels = [
+    return [
         SensorChannel(name="torque", input_name="tau", num_inputs=2, rate_hz=1000.0,
                       noise_std=[0.02, 0.01], bias=[0.1, -0.1], quantum=[0.01, 0.005],
                       harmonic_orders=[4.0, 24.0], harmonic_amplitude=[[0.05, 0.01], [0.0, 0.02]],
@@ -423,6 +443,15 @@ def test_compiled_and_numpy_paths_agree_for_a_mixed_array():
                       front_end_hz=330.0, quantum=e.quantum_m_s2, device_rate_hz=F_D,
                       device_phase_s=e.clock_phase_s, latency_s=e.latency_s, seed=1,
                       stream="accel"),
+    ]
+
+
+def test_compiled_and_numpy_paths_agree_for_a_mixed_array():
+    """One array with, at 1 kHz, a harmonic channel reading an angle port, a noisy filtered
+    plain channel and two clocked channels (one compiled call for the group and the first,
+    one more for the second), and a plain channel at 100 Hz: both paths agree."""
+    channels = [
+        *mixed_channels(),
         SensorChannel(name="late", input_name="l", num_inputs=3, rate_hz=1000.0,
                       latency_s=2.5e-3, noise_std=0.02, seed=1, stream="late"),
         SensorChannel(name="slow", input_name="s", num_inputs=3, rate_hz=100.0, noise_std=0.1,

@@ -13,8 +13,15 @@ from pydrake.systems.primitives import ConstantVectorSource
 
 from drake_jointest.config import load_config
 from drake_jointest.plant.models import model_path
-from drake_jointest.sensors import (BUS_PORTS, AccelerometerConfig, AddSensors, ImuConfig,
-                                    LinkImusConfig, ResolveMounting, SensorsConfig)
+from drake_jointest.sensors import (
+    BUS_PORTS,
+    AccelerometerConfig,
+    AddSensors,
+    ImuConfig,
+    LinkImusConfig,
+    ResolveMounting,
+    SensorsConfig,
+)
 from drake_jointest.validation import ConfigError
 
 

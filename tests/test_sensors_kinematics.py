@@ -19,10 +19,18 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
 from drake_jointest.plant.models import model_path
-from drake_jointest.sensors import (AccelerometerConfig, AddDiscreteSensor, AddSensors,
-                                    ImuConfig, LinkImusConfig, SensorsConfig,
-                                    angular_velocity_S, sampled_values, specific_force_S,
-                                    white_noise_std)
+from drake_jointest.sensors import (
+    AccelerometerConfig,
+    AddDiscreteSensor,
+    AddSensors,
+    ImuConfig,
+    LinkImusConfig,
+    SensorsConfig,
+    angular_velocity_S,
+    sampled_values,
+    specific_force_S,
+    white_noise_std,
+)
 
 EE_RATE = 1000.0
 IMU_RATE = 200.0

@@ -10,9 +10,16 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from drake_jointest.plant.models import model_path
-from drake_jointest.sensors import (AddDiscreteSensor, AddLinkImus, GaussianStream, ImuConfig,
-                                    LinkImusConfig, random_walk_step_std, sampled_values,
-                                    white_noise_std)
+from drake_jointest.sensors import (
+    AddDiscreteSensor,
+    AddLinkImus,
+    GaussianStream,
+    ImuConfig,
+    LinkImusConfig,
+    random_walk_step_std,
+    sampled_values,
+    white_noise_std,
+)
 from drake_jointest.sensors.noise import stream_id
 
 

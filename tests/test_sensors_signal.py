@@ -9,14 +9,25 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import (ConstantVectorSource, LogVectorOutput, Sine,
-                                        TrajectorySource)
+from pydrake.systems.primitives import (
+    ConstantVectorSource,
+    LogVectorOutput,
+    Sine,
+    TrajectorySource,
+)
 from pydrake.trajectories import PiecewisePolynomial
 
 from drake_jointest.plant.models import model_path
-from drake_jointest.sensors import (AccelerometerConfig, AddDiscreteSensor, AddEeAccelerometer,
-                                    AddEncoders, AddTorqueSensor, EncoderConfig,
-                                    TorqueSensorConfig, sampled_values)
+from drake_jointest.sensors import (
+    AccelerometerConfig,
+    AddDiscreteSensor,
+    AddEeAccelerometer,
+    AddEncoders,
+    AddTorqueSensor,
+    EncoderConfig,
+    TorqueSensorConfig,
+    sampled_values,
+)
 
 
 def _run(builder, port, rate_hz: float, duration: float):
@@ -147,8 +158,13 @@ def test_bus_array_equals_the_single_sensor_helpers_bit_for_bit():
     rate); each channel must equal the DiscreteSensor its Add... helper builds from the same
     config, bit for bit: noise, bias random walk, gyro selector, clip, both quantizers, the
     anti-alias filter, two rates (IMUs at 100 Hz, the rest at 1 kHz)."""
-    from drake_jointest.sensors import (AddLinkImus, AddSensors, ImuConfig, LinkImusConfig,
-                                        SensorsConfig)
+    from drake_jointest.sensors import (
+        AddLinkImus,
+        AddSensors,
+        ImuConfig,
+        LinkImusConfig,
+        SensorsConfig,
+    )
 
     config = SensorsConfig(
         encoder=EncoderConfig(counts_per_revolution=4096),

@@ -12,8 +12,14 @@ from drake_jointest.logs.format import load_log
 from drake_jointest.plant import modes
 from drake_jointest.plant.drives import load_drive_parameters
 from drake_jointest.plant.rigid import MakeRigidRobot
-from drake_jointest.station.scenario import (DEFAULT_SCENARIO, SCENARIOS, SCENARIOS_DIR, Scenario,
-                                             default_scenario, load_scenario)
+from drake_jointest.station.scenario import (
+    DEFAULT_SCENARIO,
+    SCENARIOS,
+    SCENARIOS_DIR,
+    Scenario,
+    default_scenario,
+    load_scenario,
+)
 from drake_jointest.station.sim_cell import simulate
 from drake_jointest.validation import ConfigError
 
@@ -203,7 +209,11 @@ def test_collect_log_keeps_the_first_samples_of_the_cell():
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
 
-    from drake_jointest.station.sim_cell import AddSimulatedCell, SetInitialState, collect_log
+    from drake_jointest.station.sim_cell import (
+        AddSimulatedCell,
+        SetInitialState,
+        collect_log,
+    )
 
     short = dc.replace(SHORT, duration=0.03)
     builder = DiagramBuilder()
@@ -229,7 +239,10 @@ def test_butterworth_design_is_scipys_bit_for_bit(order, cutoff_hz, rate_hz):
     """The numpy design the sensors use (no scipy.signal import in a simulation) against
     scipy.signal.butter / tf2ss / group_delay themselves."""
     signal = pytest.importorskip("scipy.signal")
-    from drake_jointest.sensors.device import butterworth_lowpass, butterworth_state_space
+    from drake_jointest.sensors.device import (
+        butterworth_lowpass,
+        butterworth_state_space,
+    )
     from drake_jointest.sensors.errors import filter_dc_delay
 
     b, a = signal.butter(order, cutoff_hz, btype="low", fs=rate_hz)

@@ -20,7 +20,12 @@ import numpy as np
 import pytest
 
 from drake_jointest.config import load_config
-from drake_jointest.experiments.sweep_spec import SweepSpec, load_spec, plan_tasks, robot_seed
+from drake_jointest.experiments.sweep_spec import (
+    SweepSpec,
+    load_spec,
+    plan_tasks,
+    robot_seed,
+)
 from drake_jointest.experiments.sweep_tasks import run_task, task_configs
 from drake_jointest.validation import ConfigError
 

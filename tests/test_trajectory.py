@@ -10,8 +10,12 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
 from drake_jointest.control.source import AddJointTrajectorySource
-from drake_jointest.control.trajectory import (MIN_JERK_PEAK_SPEED, MakeSquarePathTrajectory,
-                                               SquarePathConfig, min_jerk)
+from drake_jointest.control.trajectory import (
+    MIN_JERK_PEAK_SPEED,
+    MakeSquarePathTrajectory,
+    SquarePathConfig,
+    min_jerk,
+)
 from drake_jointest.plant.rigid import MakeRigidRobot
 from drake_jointest.validation import ConfigError
 

@@ -14,7 +14,10 @@ import drake_jointest.estimators as estimators_package
 from drake_jointest.estimators.load_side import EstimatorConfig
 from drake_jointest.experiments.methods import estimate_methods
 from drake_jointest.logs.format import Log
-from drake_jointest.station.estimation_diagram import configure_for_log, configure_for_scenario
+from drake_jointest.station.estimation_diagram import (
+    configure_for_log,
+    configure_for_scenario,
+)
 from drake_jointest.station.scenario import load_scenario, randomized
 from drake_jointest.station.sim_cell import simulate
 

@@ -26,7 +26,10 @@ from pydrake.systems.primitives import LogVectorOutput, Multiplexer
 from drake_jointest.estimators.load_side import EstimatorConfig, LoadSideEstimatorCore
 from drake_jointest.experiments.methods import estimate_methods
 from drake_jointest.logs.playback import AddLogPlayback
-from drake_jointest.station.estimation_diagram import configure_for_log, estimate_from_log
+from drake_jointest.station.estimation_diagram import (
+    configure_for_log,
+    estimate_from_log,
+)
 from drake_jointest.station.scenario import default_scenario
 from drake_jointest.station.sim_cell import simulate
 

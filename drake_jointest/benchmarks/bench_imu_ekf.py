@@ -15,8 +15,11 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from drake_jointest.estimators.imu_ekf import (AddCascadeImuEkf, ImuEkfConfig,
-                                               run_cascade_imu_ekf)
+from drake_jointest.estimators.imu_ekf import (
+    AddCascadeImuEkf,
+    ImuEkfConfig,
+    run_cascade_imu_ekf,
+)
 from drake_jointest.kinematics import SerialChain
 from drake_jointest.plant.rigid import MakeRigidRobot
 

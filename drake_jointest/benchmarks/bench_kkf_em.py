@@ -47,7 +47,9 @@ def _em(y, u, iterations):
 
 def _pykalman_em_seconds(y, u, iterations):
     """pykalman on one joint; returns seconds for that single joint."""
-    from pykalman import KalmanFilter  # optional (the bench extra): imported only when present
+    from pykalman import (
+        KalmanFilter,  # optional (the bench extra): imported only when present
+    )
     A = np.array([[1.0, DT], [0.0, 1.0]])
     B = np.array([0.5 * DT * DT, DT])
     kf = KalmanFilter(transition_matrices=A, observation_matrices=np.array([[1.0, 0.0]]),

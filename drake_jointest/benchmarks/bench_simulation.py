@@ -21,7 +21,11 @@ import time
 from pydrake.systems.analysis import Simulator
 
 from drake_jointest.station.scenario import default_scenario
-from drake_jointest.station.sim_cell import MakeSimulationDiagram, SetInitialState, collect_log
+from drake_jointest.station.sim_cell import (
+    MakeSimulationDiagram,
+    SetInitialState,
+    collect_log,
+)
 
 
 def run_once(scenario, profiler: cProfile.Profile | None = None) -> dict[str, float]:

@@ -15,9 +15,15 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, ZeroOrderHold
 
-from drake_jointest.estimators.idk import (AddInverseDifferentialKinematics,
-                                           ConnectRoughEstimates, IdkConfig)
-from drake_jointest.estimators.rough import AddMotorSideRoughEstimator, RoughEstimatorConfig
+from drake_jointest.estimators.idk import (
+    AddInverseDifferentialKinematics,
+    ConnectRoughEstimates,
+    IdkConfig,
+)
+from drake_jointest.estimators.rough import (
+    AddMotorSideRoughEstimator,
+    RoughEstimatorConfig,
+)
 from drake_jointest.station.scenario import default_scenario
 
 DT = 1e-3

@@ -12,7 +12,11 @@ import json
 import sys
 from pathlib import Path
 
-from drake_jointest.commands.common import check_out_file, load_config_or_default, make_say
+from drake_jointest.commands.common import (
+    check_out_file,
+    load_config_or_default,
+    make_say,
+)
 from drake_jointest.config import dump_config
 from drake_jointest.estimators.load_side import EstimatorConfig, estimator_input_ports
 from drake_jointest.experiments.calibration import calibrate_from_log

@@ -8,11 +8,22 @@ from pathlib import Path
 from typing import Callable, Sequence, TypeVar
 
 from drake_jointest.config import load_config
-from drake_jointest.station.budget import (HOURS_ENV, MEMORY_ENV, check_budget,
-                                           estimation_budget, resource_limits, run_budget)
-from drake_jointest.station.scenario import (DEFAULT_SCENARIO, SCENARIOS, Scenario, load_scenario,
-                                             scenario_name)
 from drake_jointest.fileio import check_output_file
+from drake_jointest.station.budget import (
+    HOURS_ENV,
+    MEMORY_ENV,
+    check_budget,
+    estimation_budget,
+    resource_limits,
+    run_budget,
+)
+from drake_jointest.station.scenario import (
+    DEFAULT_SCENARIO,
+    SCENARIOS,
+    Scenario,
+    load_scenario,
+    scenario_name,
+)
 from drake_jointest.validation import ConfigError
 
 T = TypeVar("T")
@@ -72,6 +83,16 @@ def add_scenario_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=None, metavar="N",
                         help="seed of every random source (default: the scenario's)")
     add_limit_arguments(parser)
+
+
+def add_log_arguments(parser: argparse.ArgumentParser, *, log_help: str) -> None:
+    """``--log`` (an .npz log, a CSV export or a ROS bag) and the maps a CSV or a bag needs:
+    what :func:`drake_jointest.logs.reader.read_sensor_log` takes."""
+    parser.add_argument("--log", required=True, metavar="LOG.npz|FILE.csv|BAG", help=log_help)
+    parser.add_argument("--columns", default=None, metavar="MAP.yaml",
+                        help="column map of a CSV --log (docs/column_map.md)")
+    parser.add_argument("--topics", default=None, metavar="MAP.yaml",
+                        help="topic map of a ROS bag --log (docs/column_map.md)")
 
 
 def add_limit_arguments(parser: argparse.ArgumentParser) -> None:

@@ -13,15 +13,29 @@ import sys
 import time
 from pathlib import Path
 
-from drake_jointest.commands.common import (add_scenario_arguments, load_config_or_default,
-                                            make_say, scenario_from_arguments)
+from drake_jointest.commands.common import (
+    add_scenario_arguments,
+    load_config_or_default,
+    make_say,
+    scenario_from_arguments,
+)
 from drake_jointest.estimators.load_side import EstimatorConfig
 from drake_jointest.experiments.animation import write_animation_html
 from drake_jointest.experiments.calibration import calibrate_from_log
-from drake_jointest.experiments.calibration_report import (calibration_markdown,
-                                                           write_residual_figure)
-from drake_jointest.experiments.methods import CALIBRATED_METHODS, METHODS, estimate_methods
-from drake_jointest.experiments.report import evaluate_study, write_figures, write_report
+from drake_jointest.experiments.calibration_report import (
+    calibration_markdown,
+    write_residual_figure,
+)
+from drake_jointest.experiments.methods import (
+    CALIBRATED_METHODS,
+    METHODS,
+    estimate_methods,
+)
+from drake_jointest.experiments.report import (
+    evaluate_study,
+    write_figures,
+    write_report,
+)
 from drake_jointest.fileio import staged_output_dir
 from drake_jointest.logs.estimates import save_estimates
 from drake_jointest.logs.format import save_log

@@ -13,29 +13,36 @@ from __future__ import annotations
 import argparse
 import sys
 
-from drake_jointest.commands.common import (add_limit_arguments, check_log_budget, check_out_file,
-                                            load_config_or_default, make_say)
-from drake_jointest.commands.import_log import read_sensor_log
+from drake_jointest.commands.common import (
+    add_limit_arguments,
+    add_log_arguments,
+    check_log_budget,
+    check_out_file,
+    load_config_or_default,
+    make_say,
+)
 from drake_jointest.estimators.load_side import EstimatorConfig, estimator_input_ports
-from drake_jointest.experiments.methods import NOMINAL_METHODS, estimate_methods, parse_methods
+from drake_jointest.experiments.methods import (
+    NOMINAL_METHODS,
+    estimate_methods,
+    parse_methods,
+)
 from drake_jointest.logs.estimates import save_estimates
+from drake_jointest.logs.reader import read_sensor_log
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--log", required=True, metavar="LOG.npz|FILE.csv|BAG",
-                        help="sensor log, a CSV export (with --columns) or a ROS bag (with "
-                             "--topics)")
-    parser.add_argument("--columns", default=None, metavar="MAP.yaml",
-                        help="column map of a CSV --log (docs/column_map.md)")
-    parser.add_argument("--topics", default=None, metavar="MAP.yaml",
-                        help="topic map of a ROS bag --log (docs/column_map.md)")
+    add_log_arguments(parser, log_help="sensor log, a CSV export (with --columns) or a ROS bag "
+                                       "(with --topics)")
     parser.add_argument("--no-sanity-checks", action="store_true",
                         help="skip the unit sanity checks at load")
     parser.add_argument("--config", default=None, metavar="EST.yaml",
                         help="estimator configuration (default: the paper's §V-B settings)")
     parser.add_argument("--methods", default=",".join(NOMINAL_METHODS),
-                        help="comma-separated methods (default: %(default)s; add the -Unc "
-                             "variants by name)")
+                        help="comma-separated methods (default: %(default)s; add "
+                             "KKF-Online-Paper, the -Unc variants or the link-IMU methods by "
+                             "name; for a calibrated estimator, --config DIR/estimator.yaml "
+                             "from `calibrate`)")
     parser.add_argument("--out", required=True, metavar="EST.npz", help="estimates file")
     parser.add_argument("--force", action="store_true", help="overwrite an existing --out")
     parser.add_argument("--rate", type=float, default=None, metavar="HZ",

@@ -19,24 +19,24 @@ from pathlib import Path
 
 import numpy as np
 
-from drake_jointest.commands.import_log import read_sensor_log
+from drake_jointest.commands.common import add_log_arguments
 from drake_jointest.config import load_config
 from drake_jointest.estimators.load_side import EstimatorConfig
-from drake_jointest.experiments.report import evaluate_study, write_figures, write_report
+from drake_jointest.experiments.report import (
+    evaluate_study,
+    write_figures,
+    write_report,
+)
 from drake_jointest.fileio import staged_output_dir
 from drake_jointest.logs.estimates import read_estimates_file
+from drake_jointest.logs.reader import read_sensor_log
 from drake_jointest.plant.rigid import MakeRigidRobot
 from drake_jointest.validation import ConfigError, DataError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--log", required=True, metavar="LOG.npz|FILE.csv|BAG",
-                        help="the sensor log the estimates were made from (ground truth "
-                             "optional)")
-    parser.add_argument("--columns", default=None, metavar="MAP.yaml",
-                        help="column map of a CSV --log")
-    parser.add_argument("--topics", default=None, metavar="MAP.yaml",
-                        help="topic map of a ROS bag --log")
+    add_log_arguments(parser, log_help="the sensor log the estimates were made from (ground "
+                                       "truth optional)")
     parser.add_argument("--estimates", required=True, metavar="EST.npz",
                         help="estimates (from `estimate`)")
     parser.add_argument("--out", required=True, metavar="DIR", help="report folder")
@@ -79,8 +79,11 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _write_log_report(out: Path, log, file, config, rigid, title: str, *, force: bool) -> None:
-    from drake_jointest.experiments.log_report import (evaluate_without_truth, write_log_figures,
-                                                       write_log_report)
+    from drake_jointest.experiments.log_report import (
+        evaluate_without_truth,
+        write_log_figures,
+        write_log_report,
+    )
     from drake_jointest.plant.drives import load_drive_parameters
     from drake_jointest.station.estimation_diagram import log_accel_mount
 

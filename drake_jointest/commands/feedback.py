@@ -15,9 +15,17 @@ from __future__ import annotations
 
 import argparse
 
-from drake_jointest.commands.common import (add_scenario_arguments, load_config_or_default,
-                                            make_say, scenario_from_arguments)
-from drake_jointest.experiments.feedback import FeedbackConfig, plot_feedback, run_feedback
+from drake_jointest.commands.common import (
+    add_scenario_arguments,
+    load_config_or_default,
+    make_say,
+    scenario_from_arguments,
+)
+from drake_jointest.experiments.feedback import (
+    FeedbackConfig,
+    plot_feedback,
+    run_feedback,
+)
 from drake_jointest.experiments.plotting import save_figure
 from drake_jointest.experiments.report import to_json
 from drake_jointest.fileio import check_output_dir, write_text_atomic

@@ -17,8 +17,12 @@ import functools
 import sys
 from pathlib import Path
 
-from drake_jointest.commands.common import (add_scenario_arguments, load_config_or_default,
-                                            make_say, scenario_from_arguments)
+from drake_jointest.commands.common import (
+    add_scenario_arguments,
+    load_config_or_default,
+    make_say,
+    scenario_from_arguments,
+)
 from drake_jointest.control.ilc import IlcConfig
 from drake_jointest.experiments.ilc import LEARNERS, plot_ilc_convergence, run_ilc
 from drake_jointest.experiments.plotting import save_figure

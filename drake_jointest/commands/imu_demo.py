@@ -11,9 +11,14 @@ import argparse
 import json
 
 from drake_jointest.commands.common import add_limit_arguments
-from drake_jointest.experiments.imu_gimbal import (SCENARIOS, ImuExperimentConfig,
-                                                   imu_errors_report, report_markdown,
-                                                   run_imu_experiment, write_gimbal_figures)
+from drake_jointest.experiments.imu_gimbal import (
+    SCENARIOS,
+    ImuExperimentConfig,
+    imu_errors_report,
+    report_markdown,
+    run_imu_experiment,
+    write_gimbal_figures,
+)
 from drake_jointest.fileio import staged_output_dir, write_text_atomic
 from drake_jointest.station.budget import check_budget, imu_run_budget, resource_limits
 from drake_jointest.validation import ConfigError, require_positive

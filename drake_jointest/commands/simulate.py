@@ -11,8 +11,11 @@ import argparse
 import sys
 import time
 
-from drake_jointest.commands.common import (add_scenario_arguments, check_out_file,
-                                            scenario_from_arguments)
+from drake_jointest.commands.common import (
+    add_scenario_arguments,
+    check_out_file,
+    scenario_from_arguments,
+)
 from drake_jointest.logs.format import save_log
 from drake_jointest.station.sim_cell import print_progress, simulate
 

@@ -32,8 +32,12 @@ from drake_jointest.control.trajectory import JointTrajectory
 from drake_jointest.jit import kernel
 from drake_jointest.plant.drives import DriveParameters
 from drake_jointest.plant.rigid import RigidRobot
-from drake_jointest.validation import (ConfigError, require_finite, require_nonnegative,
-                                       require_positive)
+from drake_jointest.validation import (
+    ConfigError,
+    require_finite,
+    require_nonnegative,
+    require_positive,
+)
 
 
 @dc.dataclass
@@ -369,7 +373,6 @@ class MotorSideController(LeafSystem):
         return theta_d, tau_ff
 
     def _update(self, context: Context, discrete_state) -> None:
-        n = self._n
         q_m = self._motor_position.Eval(context)
         if self._table is None:
             theta_d, tau_ff = self.reference(self._q_d.Eval(context), self._v_d.Eval(context),

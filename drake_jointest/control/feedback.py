@@ -56,7 +56,7 @@ from collections.abc import Sequence
 import numpy as np
 from pydrake.systems.framework import Context, DiagramBuilder, LeafSystem
 
-from drake_jointest.validation import (ConfigError, require_nonnegative, require_positive)
+from drake_jointest.validation import ConfigError, require_nonnegative, require_positive
 
 #: The design behind the default gains (module doc; ``scripts/design_active_damping.py`` on
 #: ``ideal`` with the default EstimatorConfig): the per-group limits g_max,G per joint (step

@@ -44,8 +44,14 @@ from scipy import fft as sp_fft
 from drake_jointest.control.controller import JointGains
 from drake_jointest.plant.drives import DriveParameters
 from drake_jointest.plant.rigid import RigidRobot
-from drake_jointest.validation import (ConfigError, DataError, require_choice,
-                                       require_finite, require_nonnegative, require_positive)
+from drake_jointest.validation import (
+    ConfigError,
+    DataError,
+    require_choice,
+    require_finite,
+    require_nonnegative,
+    require_positive,
+)
 
 LEARNING_LAWS = ("model_inverse", "p_type")
 CHANNELS = ("load", "motor")

@@ -25,8 +25,13 @@ from pydrake.math import RigidTransform, RollPitchYaw
 
 from drake_jointest.control.ik import ToolKinematics
 from drake_jointest.plant.rigid import RigidRobot
-from drake_jointest.validation import (ConfigError, require_finite, require_length,
-                                       require_nonnegative, require_positive)
+from drake_jointest.validation import (
+    ConfigError,
+    require_finite,
+    require_length,
+    require_nonnegative,
+    require_positive,
+)
 
 
 @dc.dataclass

@@ -66,17 +66,27 @@ from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.tree import BodyIndex, JacobianWrtVariable
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
-from drake_jointest.jit import kernel
-from drake_jointest.estimators.gating import (ADIS16400_ACCEL_FULL_SCALE, ADIS16400_ACCEL_LSB,
-                                              ConstraintGateConfig, at_rail, gate_step,
-                                              rail_limit)
+from drake_jointest.estimators.gating import (
+    ADIS16400_ACCEL_FULL_SCALE,
+    ADIS16400_ACCEL_LSB,
+    ConstraintGateConfig,
+    at_rail,
+    gate_step,
+    rail_limit,
+)
 from drake_jointest.estimators.rough import declare_state_output_groups
+from drake_jointest.jit import kernel
 from drake_jointest.kinematics.chain import SerialChain
 from drake_jointest.kinematics.recursion import measurement_into, propagate_link
 from drake_jointest.plant.models import DEFAULT_MODEL
 from drake_jointest.plant.rigid import MakeRigidRobot, RigidRobot
-from drake_jointest.validation import (ConfigError, require_finite, require_length,
-                                       require_nonnegative, require_positive)
+from drake_jointest.validation import (
+    ConfigError,
+    require_finite,
+    require_length,
+    require_nonnegative,
+    require_positive,
+)
 
 
 @dc.dataclass

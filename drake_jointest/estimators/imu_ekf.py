@@ -25,13 +25,22 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem, OutputPort
 
 from drake_jointest.jit import kernel
 from drake_jointest.kinematics.chain import SerialChain
+from drake_jointest.kinematics.recursion import (
+    measurement_into,
+    measurement_jacobian_into,
+    propagate_link,
+)
 from drake_jointest.kinematics.unscented import unscented_weights
-from drake_jointest.kinematics.recursion import (measurement_into, measurement_jacobian_into,
-                                                 propagate_link)
 from drake_jointest.plant.rigid import MakeRigidRobot
 from drake_jointest.sensors.config import ImuConfig
-from drake_jointest.validation import (ConfigError, require_choice, require_finite,
-                                       require_nonnegative, require_positive)
+from drake_jointest.validation import (
+    ConfigError,
+    per_joint,
+    require_choice,
+    require_finite,
+    require_nonnegative,
+    require_positive,
+)
 
 #: d[theta, theta_dot, theta_ddot]/d[delta_theta, beta, theta_ddot] (diagonal): theta =
 #: integral(omega_i - omega_{i-1,z}) - delta_theta (eq. 12), theta_dot = omega_i -
@@ -326,16 +335,6 @@ class ImuEkfConfig:
                               f"{self.ut_kappa!r}")
 
 
-def _per_joint(field: str, value, n: int, width: int = 1) -> np.ndarray:
-    """``value`` broadcast to (n, width); ConfigError names the field for a wrong length."""
-    v = np.asarray(value, dtype=float).ravel()
-    if v.size == width:
-        return np.tile(v, (n, 1))
-    if v.size == n * width:
-        return v.reshape(n, width)
-    raise ConfigError(f"{field} must have {width} or {n * width} entries for {n} joints, "
-                      f"got {v.size}")
-
 
 def discrete_process_noise(dt: float, sigma_w, sigma_beta, sigma_gamma) -> np.ndarray:
     """Q_d of eq. (14) for each joint, (n, 3, 3)."""
@@ -371,11 +370,11 @@ class _FilterData:
         n = chain.num_joints
         D = chain.check_offsets(sensor_offsets)
         dt = 1.0 / config.rate_hz
-        sw, sb, sg = (_per_joint(f"config.{f}", getattr(config, f), n)[:, 0]
+        sw, sb, sg = (per_joint(f"config.{f}", getattr(config, f), n)[:, 0]
                       for f in ("sigma_w", "sigma_beta", "sigma_gamma"))
-        sa = _per_joint("config.sigma_a", config.sigma_a, n, 3)
-        std0 = _per_joint("config.initial_std", config.initial_std, n, 3)
-        th0, b0, thdd0 = (_per_joint(f"config.{f}", getattr(config, f), n)[:, 0]
+        sa = per_joint("config.sigma_a", config.sigma_a, n, 3)
+        std0 = per_joint("config.initial_std", config.initial_std, n, 3)
+        th0, b0, thdd0 = (per_joint(f"config.{f}", getattr(config, f), n)[:, 0]
                           for f in ("initial_theta", "initial_bias", "initial_theta_ddot"))
         cov0 = np.zeros((n, 6))
         cov0[:, [0, 3, 5]] = std0 ** 2                       # P_{i,o}, diagonal

@@ -32,17 +32,26 @@ filter (gyro as a measurement rather than Wang's input); the Wang EKF/UKF themse
 
 import dataclasses as dc
 import math
+
 import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.framework import DiagramBuilder, LeafSystem, OutputPort
 
 from drake_jointest.jit import kernel
 from drake_jointest.kinematics.chain import SerialChain
-from drake_jointest.kinematics.recursion import (measurement_into, measurement_jacobian_into,
-                                                 propagate_link)
+from drake_jointest.kinematics.recursion import (
+    measurement_into,
+    measurement_jacobian_into,
+    propagate_link,
+)
 from drake_jointest.sensors.config import ImuConfig
-from drake_jointest.validation import (ConfigError, DataError, require_nonnegative,
-                                       require_positive)
+from drake_jointest.validation import (
+    ConfigError,
+    DataError,
+    per_joint,
+    require_nonnegative,
+    require_positive,
+)
 
 #: State size per joint: theta, theta_dot, theta_ddot, beta, delta_m, psi.
 NX = 6
@@ -205,15 +214,6 @@ class ImuFusionConfig:
         require_nonnegative(f"{pre}accel_model_std", self.accel_model_std)
         require_nonnegative(f"{pre}gyro_model_std", self.gyro_model_std)
 
-
-def _per_joint(field: str, value, n: int, width: int = 1) -> np.ndarray:
-    v = np.asarray(value, dtype=float).ravel()
-    if v.size == width:
-        return np.tile(v, (n, 1))
-    if v.size == n * width:
-        return v.reshape(n, width)
-    raise ConfigError(f"{field} must have {width} or {n * width} entries for {n} joints, "
-                      f"got {v.size}")
 
 
 def jerk_noise_from_trajectory(a_desired: np.ndarray, *, dt: float, rate_hz: float
@@ -464,19 +464,19 @@ class _FusionData:
         require_positive("dt", dt)
         require_positive("imu_rate_hz", imu_rate_hz)
         n = chain.num_joints
-        sw = _per_joint("config.sigma_w", config.sigma_w, n)[:, 0]
-        sb = _per_joint("config.sigma_beta", config.sigma_beta, n)[:, 0]
-        sa = _per_joint("config.sigma_a", config.sigma_a, n, 3)
+        sw = per_joint("config.sigma_w", config.sigma_w, n)[:, 0]
+        sb = per_joint("config.sigma_beta", config.sigma_beta, n)[:, 0]
+        sa = per_joint("config.sigma_a", config.sigma_a, n, 3)
         if sigma_gamma is None:
             if config.sigma_gamma is None:
                 raise ConfigError("config.sigma_gamma is null (the rule) and no sigma_gamma "
                                   "was given: pass the trajectory's "
                                   "(jerk_noise_from_trajectory)")
-            sigma_gamma = _per_joint("config.sigma_gamma", config.sigma_gamma, n)[:, 0]
+            sigma_gamma = per_joint("config.sigma_gamma", config.sigma_gamma, n)[:, 0]
         sg = np.broadcast_to(np.asarray(sigma_gamma, dtype=float), (n,)).copy()
-        sm = _per_joint("config.sigma_motor", config.sigma_motor, n)[:, 0]
-        s0 = _per_joint("config.motor_offset_std", config.motor_offset_std, n)[:, 0]
-        sd = _per_joint("config.motor_offset_walk", config.motor_offset_walk, n)[:, 0]
+        sm = per_joint("config.sigma_motor", config.sigma_motor, n)[:, 0]
+        s0 = per_joint("config.motor_offset_std", config.motor_offset_std, n)[:, 0]
+        sd = per_joint("config.motor_offset_walk", config.motor_offset_walk, n)[:, 0]
         # per-sample noise of the IMU: density * sqrt(rate) (sensors.noise's convention)
         Rg = sw ** 2 * imu_rate_hz + config.gyro_model_std ** 2
         Ra = np.zeros((n, 3, 3))
@@ -495,7 +495,7 @@ class _FusionData:
         P[:, 2, 2] = std0[2] ** 2
         P[:, 3, 3] = np.broadcast_to(b_std, (n,)) ** 2
         P[:, 4, 4] = s0 ** 2
-        P[:, 5, 5] = _per_joint("config.mount_yaw_std", config.mount_yaw_std, n)[:, 0] ** 2
+        P[:, 5, 5] = per_joint("config.mount_yaw_std", config.mount_yaw_std, n)[:, 0] ** 2
         if config.use_motor:
             # theta starts at the motor-side angle, so its error and delta_m's are opposite
             P[:, 0, 4] = P[:, 4, 0] = -s0 ** 2

@@ -27,14 +27,26 @@ import math
 import numpy as np
 from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
 
+from drake_jointest.estimators.kkf_batch import (
+    DEFAULT_COVARIANCE_FLOOR,
+    DEFAULT_INPUT_MISSING_VARIANCE,
+    adapt_q_allowed,
+    adapt_step,
+    as_covariances,
+    as_states,
+    cross_covariance,
+    predict_step,
+    static_initial_conditions,
+    update_step,
+)
 from drake_jointest.jit import kernel
-from drake_jointest.estimators.kkf_batch import (DEFAULT_COVARIANCE_FLOOR,
-                                                 DEFAULT_INPUT_MISSING_VARIANCE, adapt_step,
-                                                 as_covariances, as_states, cross_covariance,
-                                                 predict_step, update_step, adapt_q_allowed,
-                                                 static_initial_conditions)
-from drake_jointest.validation import (ConfigError, DataError, require_choice, require_nonnegative,
-                                       require_positive)
+from drake_jointest.validation import (
+    ConfigError,
+    DataError,
+    require_choice,
+    require_nonnegative,
+    require_positive,
+)
 
 
 @dc.dataclass

@@ -67,24 +67,43 @@ from collections.abc import Mapping, Sequence
 from typing import Optional
 
 import numpy as np
-from pydrake.systems.framework import (Context, Diagram, DiagramBuilder, LeafSystem,
-                                       OutputPort)
+from pydrake.systems.framework import (
+    Context,
+    Diagram,
+    DiagramBuilder,
+    LeafSystem,
+    OutputPort,
+)
 from pydrake.systems.primitives import Demultiplexer, Multiplexer, VectorLog
 
-from drake_jointest.jit import kernel
-from drake_jointest.estimators.prefilter import DiscreteLowPassFilter, lowpass_step
 from drake_jointest.estimators.gating import at_rail
-from drake_jointest.estimators.idk import (IdkConfig, InverseDifferentialKinematics, SensorMount,
-                                           idk_stage_step)
-from drake_jointest.estimators.kkf import (KinematicKalmanFilterBank, KkfConfig, bank_step,
-                                           install_static_conditions)
-from drake_jointest.estimators.rough import (MotorSideRoughEstimator, RoughEstimatorConfig,
-                                             rough_stage_step)
+from drake_jointest.estimators.idk import (
+    IdkConfig,
+    InverseDifferentialKinematics,
+    SensorMount,
+    idk_stage_step,
+)
+from drake_jointest.estimators.kkf import (
+    KinematicKalmanFilterBank,
+    KkfConfig,
+    bank_step,
+    install_static_conditions,
+)
+from drake_jointest.estimators.prefilter import DiscreteLowPassFilter, lowpass_step
+from drake_jointest.estimators.rough import (
+    MotorSideRoughEstimator,
+    RoughEstimatorConfig,
+    rough_stage_step,
+)
+from drake_jointest.jit import kernel
 from drake_jointest.plant.drives import DriveParameters
 from drake_jointest.plant.models import DEFAULT_MODEL, model_path
-from drake_jointest.validation import (ConfigError, require_choice, require_nonnegative,
-                                       require_positive)
-
+from drake_jointest.validation import (
+    ConfigError,
+    require_choice,
+    require_nonnegative,
+    require_positive,
+)
 
 #: Where the online low-pass acts (``PrefilterConfig.mode``; module doc, docs/online_filter.md).
 PREFILTER_MODES = ("deflection", "paper")

@@ -66,8 +66,12 @@ from drake_jointest.jit import kernel
 from drake_jointest.plant.drives import DriveParameters, load_drive_parameters
 from drake_jointest.plant.models import DEFAULT_MODEL
 from drake_jointest.plant.rigid import MakeRigidRobot
-from drake_jointest.validation import (ConfigError, require_choice, require_nonnegative,
-                                       require_positive)
+from drake_jointest.validation import (
+    ConfigError,
+    require_choice,
+    require_nonnegative,
+    require_positive,
+)
 
 DISCRETIZATIONS = ("auto", "euler", "zoh")
 

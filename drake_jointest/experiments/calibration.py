@@ -9,11 +9,18 @@ estimator config (identified values only) beside the result.
 import dataclasses as dc
 from typing import Callable, Optional
 
-from drake_jointest.estimators.calibration import (CalibrationConfig, CalibrationResult,
-                                                   calibrate_log, calibrated_config)
+from drake_jointest.estimators.calibration import (
+    CalibrationConfig,
+    CalibrationResult,
+    calibrate_log,
+    calibrated_config,
+)
 from drake_jointest.estimators.load_side import EstimatorConfig
 from drake_jointest.logs.format import Log
-from drake_jointest.station.estimation_diagram import configure_for_log, estimate_from_log
+from drake_jointest.station.estimation_diagram import (
+    configure_for_log,
+    estimate_from_log,
+)
 
 
 @dc.dataclass

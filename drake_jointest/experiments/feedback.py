@@ -37,10 +37,19 @@ from drake_jointest.logs.format import Log
 from drake_jointest.plant.rigid import MakeRigidRobot, RigidRobot
 from drake_jointest.station.estimation_diagram import configure_for_scenario
 from drake_jointest.station.scenario import Scenario
-from drake_jointest.station.sim_cell import (AddSimulatedCell, SetInitialState, collect_log,
-                                             sample_count, simulate)
-from drake_jointest.validation import (ConfigError, DataError, require_nonnegative,
-                                       require_positive)
+from drake_jointest.station.sim_cell import (
+    AddSimulatedCell,
+    SetInitialState,
+    collect_log,
+    sample_count,
+    simulate,
+)
+from drake_jointest.validation import (
+    ConfigError,
+    DataError,
+    require_nonnegative,
+    require_positive,
+)
 
 #: Controllers compared by :func:`run_feedback` (the -Unc one uses 2x K̂_J, D̂_J, §V-E).
 CONTROLLERS = ("motor_pd", "estimate_feedback", "estimate_feedback_unc")

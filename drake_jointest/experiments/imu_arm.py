@@ -28,12 +28,19 @@ import numpy as np
 
 from drake_jointest.config import load_config
 from drake_jointest.estimators.imu_baselines import acc_angles, gyro_integration
-from drake_jointest.estimators.imu_ekf import (ImuEkfConfig, imu_configs_for_chain,
-                                               run_cascade_imu_ekf)
-from drake_jointest.estimators.imu_fusion import (ImuFusionConfig, ImuFusionResult,
-                                                  joint_frame_mounts,
-                                                  jerk_noise_from_trajectory,
-                                                  observability_warnings, run_imu_fusion)
+from drake_jointest.estimators.imu_ekf import (
+    ImuEkfConfig,
+    imu_configs_for_chain,
+    run_cascade_imu_ekf,
+)
+from drake_jointest.estimators.imu_fusion import (
+    ImuFusionConfig,
+    ImuFusionResult,
+    jerk_noise_from_trajectory,
+    joint_frame_mounts,
+    observability_warnings,
+    run_imu_fusion,
+)
 from drake_jointest.kinematics.chain import SerialChain
 from drake_jointest.logs.format import Log
 from drake_jointest.plant.rigid import MakeRigidRobot
@@ -64,7 +71,9 @@ def link_imus_of_log(log: Log) -> LinkImusConfig:
         if not isinstance(text, str):
             raise ConfigError("the log declares no link IMU mounts (meta['link_imus'] or a "
                               "scenario in meta['config'])")
-        from drake_jointest.station.scenario import Scenario   # station depends on this layer
+        from drake_jointest.station.scenario import (
+            Scenario,  # station depends on this layer
+        )
         config = load_config(Scenario, data=text).sensors.link_imus
     if not config.imus:
         raise ConfigError("the log's link IMU configuration lists no IMUs")
@@ -257,7 +266,9 @@ def run_study(scenario, *, duration: float | None, methods=STUDY_METHODS,
     (None: the trajectory) and returns per method the RMS and peak angle error per joint
     (deg, over the whole run), plus the fused filter's NEES coverage (fraction of samples
     inside chi^2(1)'s 95 % band, per joint)."""
-    from drake_jointest.experiments.methods import estimate_methods   # methods imports this
+    from drake_jointest.experiments.methods import (
+        estimate_methods,  # methods imports this
+    )
     from drake_jointest.station.sim_cell import simulate
     log = simulate(imu_arm_scenario(scenario, duration=duration))
     result = estimate_methods(log, methods=list(methods), progress=say)

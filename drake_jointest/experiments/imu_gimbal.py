@@ -61,15 +61,24 @@ from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 from drake_jointest.estimators.imu_baselines import acc_angles, gyro_integration
-from drake_jointest.estimators.imu_ekf import (ImuEkfConfig, ImuEkfResult, imu_configs_for_chain,
-                                               run_cascade_imu_ekf)
+from drake_jointest.estimators.imu_ekf import (
+    ImuEkfConfig,
+    ImuEkfResult,
+    imu_configs_for_chain,
+    run_cascade_imu_ekf,
+)
 from drake_jointest.experiments import plotting
 from drake_jointest.kinematics.chain import SerialChain
 from drake_jointest.plant.models import model_path
 from drake_jointest.plant.rigid import MakeRigidRobot
 from drake_jointest.sensors import G0, AddLinkImus, ImuConfig, LinkImusConfig
-from drake_jointest.validation import (ConfigError, require_choice, require_finite,
-                                       require_nonnegative, require_positive)
+from drake_jointest.validation import (
+    ConfigError,
+    require_choice,
+    require_finite,
+    require_nonnegative,
+    require_positive,
+)
 
 #: The gimbal's model name.
 MODEL = "gimbal_2dof"

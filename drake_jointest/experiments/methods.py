@@ -23,13 +23,16 @@ import numpy as np
 
 from drake_jointest.estimators.baselines import motor_baseline
 from drake_jointest.estimators.calibration.correction import corrected_accel_log
-from drake_jointest.estimators.load_side import EstimatorConfig, SENSOR_PORTS
+from drake_jointest.estimators.load_side import SENSOR_PORTS, EstimatorConfig
 from drake_jointest.estimators.offline import OfflineResult, kkf_offline
 from drake_jointest.experiments.imu_arm import IMU_METHODS, imu_estimates
 from drake_jointest.experiments.metrics import MethodEstimates
 from drake_jointest.logs.format import Log
-from drake_jointest.station.estimation_diagram import (EstimationRun, configure_for_log,
-                                                       estimate_from_log)
+from drake_jointest.station.estimation_diagram import (
+    EstimationRun,
+    configure_for_log,
+    estimate_from_log,
+)
 from drake_jointest.validation import ConfigError, DataError
 
 #: The suffix of the §V-E variants, whose estimator uses K̂_J, D̂_J scaled (2x in the paper).
@@ -44,8 +47,10 @@ METHODS = ("Motor", "KKF-Offline", "KKF-Online", "KKF-Online-Paper", "InvKine",
 #: is ``EstimationResult.online[PAPER_SUFFIX]``.
 PAPER_SUFFIX = "-Paper"
 PAPER_PREFILTER_METHOD = "KKF-Online" + PAPER_SUFFIX
-#: The methods built from the nominal model only (what ``estimate`` runs by default).
-NOMINAL_METHODS = tuple(m for m in METHODS if not m.endswith(UNCERTAIN_SUFFIX))
+#: The methods built from the nominal model only, in their own settings (what ``estimate``
+#: runs by default; the paper's literal KKF-Online, a reference for Table I, by name).
+NOMINAL_METHODS = tuple(m for m in METHODS
+                        if not m.endswith(UNCERTAIN_SUFFIX) and m != PAPER_PREFILTER_METHOD)
 #: The suffix of the methods whose estimator was calibrated on the log itself (issue #15,
 #: ``drake-jointest calibrate``): ``-Cal`` from the nominal config, ``-Unc-Cal`` from the -Unc
 #: one; their configs come in ``estimate_methods(calibrated_config=...)``.

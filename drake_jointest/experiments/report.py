@@ -20,9 +20,16 @@ import numpy as np
 
 from drake_jointest.experiments import plotting
 from drake_jointest.experiments.methods import ALL_METHODS
-from drake_jointest.experiments.metrics import (JointEstimate, MethodEstimates, TcpKinematics,
-                                                evaluate_methods, euclidean_errors, stop_window,
-                                                tcp_kinematics, tcp_truth_from_log)
+from drake_jointest.experiments.metrics import (
+    JointEstimate,
+    MethodEstimates,
+    TcpKinematics,
+    euclidean_errors,
+    evaluate_methods,
+    stop_window,
+    tcp_kinematics,
+    tcp_truth_from_log,
+)
 from drake_jointest.fileio import write_text_atomic
 from drake_jointest.logs.format import Log
 from drake_jointest.plant.models import DEFAULT_MODEL

@@ -36,8 +36,12 @@ from typing import Optional
 
 from drake_jointest.config import dump_config
 from drake_jointest.experiments.report import to_json
-from drake_jointest.experiments.sweep_results import (result_rows, results_csv, summarize,
-                                                      write_figures)
+from drake_jointest.experiments.sweep_results import (
+    result_rows,
+    results_csv,
+    summarize,
+    write_figures,
+)
 from drake_jointest.experiments.sweep_spec import SweepSpec, TaskSpec, plan_tasks
 from drake_jointest.experiments.sweep_tasks import DEFAULT_TASK, execute, one_line_error
 from drake_jointest.fileio import OutputExistsError, write_text_atomic

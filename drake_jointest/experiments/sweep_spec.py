@@ -44,7 +44,11 @@ import numpy as np
 from drake_jointest import __version__
 from drake_jointest.config import dump_config, load_config
 from drake_jointest.estimators.load_side import EstimatorConfig
-from drake_jointest.experiments.methods import CALIBRATED_METHODS, METHODS, check_methods
+from drake_jointest.experiments.methods import (
+    CALIBRATED_METHODS,
+    METHODS,
+    check_methods,
+)
 from drake_jointest.station.estimation_diagram import configure_for_scenario
 from drake_jointest.station.scenario import SCENARIOS, Scenario, load_scenario
 from drake_jointest.validation import ConfigError, require_positive

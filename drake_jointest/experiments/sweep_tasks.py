@@ -21,8 +21,11 @@ from drake_jointest import __version__
 from drake_jointest.config import load_config
 from drake_jointest.estimators.load_side import EstimatorConfig
 from drake_jointest.experiments.calibration import calibrate_from_log
-from drake_jointest.experiments.methods import (CALIBRATED_SUFFIX, UNCERTAIN_SUFFIX,
-                                                estimate_methods)
+from drake_jointest.experiments.methods import (
+    CALIBRATED_SUFFIX,
+    UNCERTAIN_SUFFIX,
+    estimate_methods,
+)
 from drake_jointest.experiments.report import evaluate_study
 from drake_jointest.experiments.sweep_spec import apply_overrides
 from drake_jointest.plant.rigid import MakeRigidRobot

@@ -9,8 +9,11 @@ from typing import Callable
 
 import numpy as np
 
-from drake_jointest.kinematics.recursion import (measurement, measurement_batch,
-                                                 measurement_jacobian)
+from drake_jointest.kinematics.recursion import (
+    measurement,
+    measurement_batch,
+    measurement_jacobian,
+)
 
 #: The operating point of §5.1 ("from the real data").
 PAPER_POINT = dict(w=[0.0, 1.2498, 0.0], a=[0.0, -0.2279, 0.0], p=[-6.6696, 0.0, -7.2059],

@@ -30,8 +30,15 @@ import numpy as np
 
 from drake_jointest.config import dump_config, load_config
 from drake_jointest.logs.format import DEFAULT_UNITS, Log, make_meta, validate_log
-from drake_jointest.logs.units import (INPUT_UNITS, SIDES, TIME_UNITS, AxisConversion,
-                                       canonical_unit, time_in_seconds, to_motor_side)
+from drake_jointest.logs.units import (
+    INPUT_UNITS,
+    SIDES,
+    TIME_UNITS,
+    AxisConversion,
+    canonical_unit,
+    time_in_seconds,
+    to_motor_side,
+)
 from drake_jointest.validation import ConfigError, DataError, require_choice
 
 #: Files above this size are refused before reading (1 GiB).

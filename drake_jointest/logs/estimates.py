@@ -28,8 +28,14 @@ import numpy as np
 from drake_jointest.config import dump_config
 from drake_jointest.experiments.metrics import MethodEstimates
 from drake_jointest.fileio import atomic_output
-from drake_jointest.logs.format import (FORMAT_NAME, FORMAT_VERSION, _check_time, _parse_meta,
-                                        _read_arrays, _READ_ERRORS)
+from drake_jointest.logs.format import (
+    _READ_ERRORS,
+    FORMAT_NAME,
+    FORMAT_VERSION,
+    _check_time,
+    _parse_meta,
+    _read_arrays,
+)
 from drake_jointest.validation import DataError
 
 KIND = "estimates"

@@ -41,8 +41,12 @@ from pydrake.systems.primitives import Demultiplexer, TrajectorySource
 from pydrake.trajectories import BsplineTrajectory
 
 from drake_jointest.logs.format import Log
-from drake_jointest.validation import ConfigError, DataError, require_nonnegative, \
-    require_positive
+from drake_jointest.validation import (
+    ConfigError,
+    DataError,
+    require_nonnegative,
+    require_positive,
+)
 
 #: A sample may sit at most this fraction of a period from its tick (the playback's default
 #: tolerance is half a period; the margin keeps the breaks away from the ticks).

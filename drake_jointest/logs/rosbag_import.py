@@ -115,33 +115,23 @@ class ImuTopic:
 
 
 @dc.dataclass
-class LinkImuTopic:
-    """A ``sensor_msgs/Imu`` topic of one link IMU: its gyro rate about the frame's z axis and
-    its accelerometer (see the module doc)."""
+class LinkImuTopic(ImuTopic):
+    """A ``sensor_msgs/Imu`` topic of one link IMU: its accelerometer as for :class:`ImuTopic`
+    (``mount`` is the pose of the message's frame S on its link, X_BS, for meta["link_imus"])
+    and its gyro rate about the frame's z axis (see the module doc)."""
 
     topic: str = ""
-    #: The header frame_id the messages must carry ("" = not checked).
-    frame_id: str = ""
-    #: The pose of the message's frame S on its link (X_BS), for meta["link_imus"].
-    mount: Optional[AccelMountDeclaration] = None
-    linear_acceleration: AxisConversion = dc.field(
-        default_factory=lambda: AxisConversion(unit="m/s^2"))
     #: The conversion of angular_velocity.z.
     angular_velocity: AxisConversion = dc.field(
         default_factory=lambda: AxisConversion(unit="rad/s"))
 
     def validate(self, prefix: str) -> None:
-        if not self.topic:
-            raise ConfigError(f"{prefix}.topic must name a topic, got ''")
-        if self.mount is not None:
-            self.mount.validate(f"{prefix}.mount")
-        for name, unit in (("linear_acceleration", "m/s^2"), ("angular_velocity", "rad/s")):
-            conversion = getattr(self, name)
-            conversion.validate(f"{prefix}.{name}")
-            si = conversion.si_unit()
-            if si and si != unit:
-                raise ConfigError(f"{prefix}.{name}.unit {conversion.unit!r} converts to {si}, "
-                                  f"not {unit}")
+        super().validate(prefix)
+        self.angular_velocity.validate(f"{prefix}.angular_velocity")
+        si = self.angular_velocity.si_unit()
+        if si and si != "rad/s":
+            raise ConfigError(f"{prefix}.angular_velocity.unit {self.angular_velocity.unit!r} "
+                              f"converts to {si}, not rad/s")
 
 
 @dc.dataclass

@@ -11,8 +11,12 @@ import dataclasses as dc
 
 import numpy as np
 
-from drake_jointest.validation import (ConfigError, require_length, require_nonnegative,
-                                       require_positive)
+from drake_jointest.validation import (
+    ConfigError,
+    require_length,
+    require_nonnegative,
+    require_positive,
+)
 
 
 @dc.dataclass

@@ -40,16 +40,25 @@ from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import DiscreteContactApproximation, MultibodyPlant
-from pydrake.multibody.tree import (FixedOffsetFrame, RevoluteJoint, RevoluteSpring,
-                                    RotationalInertia, SpatialInertia)
+from pydrake.multibody.tree import (
+    FixedOffsetFrame,
+    RevoluteJoint,
+    RevoluteSpring,
+    RotationalInertia,
+    SpatialInertia,
+)
 from pydrake.systems.framework import DiagramBuilder, InputPort, LeafSystem, OutputPort
 from pydrake.systems.primitives import Gain, MatrixGain
 
 from drake_jointest.plant import modes
 from drake_jointest.plant.coordinates import ElasticCoordinates
 from drake_jointest.plant.drives import DriveParameters, load_drive_parameters
-from drake_jointest.plant.elastic_systems import (DriveForces, DriveFriction, ElasticRobotTruth,
-                                                  TcpWrench)
+from drake_jointest.plant.elastic_systems import (
+    DriveForces,
+    DriveFriction,
+    ElasticRobotTruth,
+    TcpWrench,
+)
 from drake_jointest.plant.errors import PlantErrors, ReducerLaw
 from drake_jointest.plant.models import model_path
 from drake_jointest.plant.rigid import MakeRigidRobot

@@ -31,8 +31,12 @@ from typing import Optional
 import numpy as np
 
 from drake_jointest.plant.drives import DriveParameters
-from drake_jointest.validation import (ConfigError, require_finite, require_nonnegative,
-                                       require_positive)
+from drake_jointest.validation import (
+    ConfigError,
+    require_finite,
+    require_nonnegative,
+    require_positive,
+)
 
 #: One arc minute [rad]: reducer catalogues quote lost motion and hysteresis in arcmin.
 ARCMIN = math.pi / (180.0 * 60.0)

@@ -18,23 +18,55 @@ does not reseed the sensors (pydrake cannot fix a ``RandomSource`` seed at const
 is why ``RandomSource`` is not used).
 """
 
-from drake_jointest.sensors.bus import (BUS_PORTS, AddEeAccelerometer, AddEncoders,
-                                        AddLinkImus, AddSensors, AddTorqueSensor, SensorBus)
-from drake_jointest.sensors.config import (G0, AccelerometerConfig, EncoderConfig, ImuConfig,
-                                           LinkImusConfig, SensorsConfig, TorqueSensorConfig)
+from drake_jointest.sensors.bus import (
+                                        BUS_PORTS,
+                                        AddEeAccelerometer,
+                                        AddEncoders,
+                                        AddLinkImus,
+                                        AddSensors,
+                                        AddTorqueSensor,
+                                        SensorBus,
+)
+from drake_jointest.sensors.config import (
+                                        G0,
+                                        AccelerometerConfig,
+                                        EncoderConfig,
+                                        ImuConfig,
+                                        LinkImusConfig,
+                                        SensorsConfig,
+                                        TorqueSensorConfig,
+)
 from drake_jointest.sensors.device import DeviceModel, SensorChannel
-from drake_jointest.sensors.discrete_sensor import (AddDiscreteSensor, DiscreteSensor,
-                                                    butterworth_state_space, sampled_values)
-from drake_jointest.sensors.errors import (AccelerometerErrors, EncoderErrors,
-                                           SensorErrorDistribution, SensorErrors,
-                                           TorqueSignalErrors, draw_sensor_errors,
-                                           true_accel_mount, true_accel_pose,
-                                           truth_record)
-from drake_jointest.sensors.mounting import (AddTrueAccelerometer, AddTrueGyroscope,
-                                             ResolveMounting, angular_velocity_S, gravity_W,
-                                             specific_force_S)
-from drake_jointest.sensors.noise import (GaussianStream, random_walk_step_std,
-                                          white_noise_std)
+from drake_jointest.sensors.discrete_sensor import (
+                                        AddDiscreteSensor,
+                                        DiscreteSensor,
+                                        butterworth_state_space,
+                                        sampled_values,
+)
+from drake_jointest.sensors.errors import (
+                                        AccelerometerErrors,
+                                        EncoderErrors,
+                                        SensorErrorDistribution,
+                                        SensorErrors,
+                                        TorqueSignalErrors,
+                                        draw_sensor_errors,
+                                        true_accel_mount,
+                                        true_accel_pose,
+                                        truth_record,
+)
+from drake_jointest.sensors.mounting import (
+                                        AddTrueAccelerometer,
+                                        AddTrueGyroscope,
+                                        ResolveMounting,
+                                        angular_velocity_S,
+                                        gravity_W,
+                                        specific_force_S,
+)
+from drake_jointest.sensors.noise import (
+                                        GaussianStream,
+                                        random_walk_step_std,
+                                        white_noise_std,
+)
 from drake_jointest.sensors.sensor_array import AddSensorArray, SensorArray
 
 __all__ = [

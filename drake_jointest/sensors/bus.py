@@ -17,15 +17,28 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import DiagramBuilder, LeafSystem, OutputPort
 from pydrake.systems.primitives import Multiplexer
 
-from drake_jointest.sensors.config import (AccelerometerConfig, EncoderConfig, LinkImusConfig,
-                                           SensorsConfig, TorqueSensorConfig)
+from drake_jointest.sensors.config import (
+    AccelerometerConfig,
+    EncoderConfig,
+    LinkImusConfig,
+    SensorsConfig,
+    TorqueSensorConfig,
+)
 from drake_jointest.sensors.device import SensorChannel
 from drake_jointest.sensors.discrete_sensor import AddDiscreteSensor, DiscreteSensor
-from drake_jointest.sensors.errors import (AccelerometerErrors, EncoderErrors, SensorErrors,
-                                           TorqueSignalErrors, true_accel_pose,
-                                           true_link_imus)
-from drake_jointest.sensors.mounting import (AddTrueAccelerometer, AddTrueGyroscope,
-                                             ResolveMounting)
+from drake_jointest.sensors.errors import (
+    AccelerometerErrors,
+    EncoderErrors,
+    SensorErrors,
+    TorqueSignalErrors,
+    true_accel_pose,
+    true_link_imus,
+)
+from drake_jointest.sensors.mounting import (
+    AddTrueAccelerometer,
+    AddTrueGyroscope,
+    ResolveMounting,
+)
 from drake_jointest.sensors.noise import random_walk_step_std, white_noise_std
 from drake_jointest.sensors.sensor_array import AddSensorArray, SensorArray
 from drake_jointest.validation import ConfigError

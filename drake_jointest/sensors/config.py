@@ -23,8 +23,12 @@ import dataclasses as dc
 import math
 
 from drake_jointest.sensors.errors import SensorErrors
-from drake_jointest.validation import (ConfigError, require_finite, require_nonnegative,
-                                       require_positive)
+from drake_jointest.validation import (
+    ConfigError,
+    require_finite,
+    require_nonnegative,
+    require_positive,
+)
 
 #: Standard gravity (m/s^2), for datasheet values given in g.
 G0 = 9.80665

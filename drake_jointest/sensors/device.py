@@ -38,8 +38,12 @@ from typing import Optional, Sequence
 import numpy as np
 
 from drake_jointest.sensors.noise import GaussianStream, stream_id
-from drake_jointest.validation import (ConfigError, require_finite, require_nonnegative,
-                                       require_positive)
+from drake_jointest.validation import (
+    ConfigError,
+    require_finite,
+    require_nonnegative,
+    require_positive,
+)
 
 QUANTIZATION_MODES = ("floor", "round")
 

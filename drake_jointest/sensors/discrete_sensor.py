@@ -15,8 +15,11 @@ from typing import Sequence
 import numpy as np
 from pydrake.systems.framework import DiagramBuilder
 
-from drake_jointest.sensors.device import (QUANTIZATION_MODES, SensorChannel,
-                                           butterworth_state_space)
+from drake_jointest.sensors.device import (
+    QUANTIZATION_MODES,
+    SensorChannel,
+    butterworth_state_space,
+)
 from drake_jointest.sensors.sensor_array import SensorArray
 
 __all__ = ["QUANTIZATION_MODES", "butterworth_state_space", "DiscreteSensor",

@@ -23,8 +23,12 @@ from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
 from drake_jointest.sensors.device import butterworth_lowpass
 from drake_jointest.sensors.noise import stream_id
-from drake_jointest.validation import (ConfigError, require_finite, require_nonnegative,
-                                       require_positive)
+from drake_jointest.validation import (
+    ConfigError,
+    require_finite,
+    require_nonnegative,
+    require_positive,
+)
 
 #: Standard gravity (m/s^2); the same value as ``sensors.config.G0`` (which imports this
 #: module, hence the copy).

@@ -32,8 +32,12 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem, OutputPort
 
 from drake_jointest.sensors.config import SensorsConfig
 from drake_jointest.sensors.noise import stream_id, white_noise_std
-from drake_jointest.validation import ConfigError, require_finite, require_nonnegative, \
-    require_positive
+from drake_jointest.validation import (
+    ConfigError,
+    require_finite,
+    require_nonnegative,
+    require_positive,
+)
 
 ACCEL, ENCODER, GYRO = "ee_accel", "motor_position", "link_gyro"
 #: The channels a fault can touch.

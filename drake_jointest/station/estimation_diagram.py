@@ -43,15 +43,23 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort
 from pydrake.systems.primitives import Gain, LogVectorOutput, VectorLogSink
 
 from drake_jointest.estimators.idk import SensorMount
-from drake_jointest.estimators.load_side import (DESIRED_ACCELERATION_PORT, AddLoadSideEstimator,
-                                                 EstimatorConfig, LoadSideEstimator,
-                                                 estimator_input_ports)
+from drake_jointest.estimators.load_side import (
+    DESIRED_ACCELERATION_PORT,
+    AddLoadSideEstimator,
+    EstimatorConfig,
+    LoadSideEstimator,
+    estimator_input_ports,
+)
 from drake_jointest.logs.format import Log
 from drake_jointest.logs.playback import AddLogPlayback, SampleGrid, sample_grid
 from drake_jointest.plant.drives import DriveParameters
 from drake_jointest.station.scenario import Scenario
-from drake_jointest.station.sim_cell import (AddSimulatedCell, SetInitialState, collect_log,
-                                             sample_count)
+from drake_jointest.station.sim_cell import (
+    AddSimulatedCell,
+    SetInitialState,
+    collect_log,
+    sample_count,
+)
 from drake_jointest.validation import ConfigError, DataError
 
 #: Estimator outputs returned by :func:`run_estimation` by default (one sink on the

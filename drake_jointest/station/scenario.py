@@ -25,8 +25,8 @@ from drake_jointest.config import load_config
 from drake_jointest.control.controller import ControllerConfig
 from drake_jointest.control.trajectory import SquarePathConfig
 from drake_jointest.estimators.idk import SensorMount
-from drake_jointest.plant.drives import DriveParameters
 from drake_jointest.plant import errors as plant_errors
+from drake_jointest.plant.drives import DriveParameters
 from drake_jointest.plant.elastic import RobotConfig
 from drake_jointest.plant.errors import PlantErrorDistribution, draw_plant_errors
 from drake_jointest.plant.rigid import MakeRigidRobot

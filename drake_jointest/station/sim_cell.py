@@ -23,14 +23,20 @@ from pydrake.systems.framework import Context, Diagram, DiagramBuilder, OutputPo
 from pydrake.systems.primitives import LogVectorOutput, Multiplexer, VectorLogSink
 
 from drake_jointest.config import dump_config
-from drake_jointest.control.controller import AddMotorSideController, MotorSideController
-from drake_jointest.control.source import AddJointTrajectorySource, JointTrajectorySource
+from drake_jointest.control.controller import (
+    AddMotorSideController,
+    MotorSideController,
+)
+from drake_jointest.control.source import (
+    AddJointTrajectorySource,
+    JointTrajectorySource,
+)
 from drake_jointest.control.trajectory import JointTrajectory, MakeSquarePathTrajectory
 from drake_jointest.logs.format import DEFAULT_UNITS, Log, make_meta
 from drake_jointest.plant.elastic import AddElasticRobot, ElasticRobot
 from drake_jointest.plant.rigid import MakeRigidRobot, RigidRobot
-from drake_jointest.station.scenario import Scenario
 from drake_jointest.sensors import AddSensors, SensorBus
+from drake_jointest.station.scenario import Scenario
 
 #: Ground-truth ports of the elastic robot that are logged (docs/conventions.md).
 GROUND_TRUTH_PORTS = ("q_load", "v_load", "a_load", "q_motor", "v_motor", "tcp_pose",

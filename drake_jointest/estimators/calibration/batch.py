@@ -76,17 +76,27 @@ from pydrake.math import RollPitchYaw, RotationMatrix
 from scipy.interpolate import CubicSpline
 from scipy.optimize import least_squares
 
-from drake_jointest.estimators.calibration.motion import MountFrameMotion, mount_frame_motion
+from drake_jointest.estimators.calibration.motion import (
+    MountFrameMotion,
+    mount_frame_motion,
+)
 from drake_jointest.estimators.calibration.ringing import ringing_estimate
-from drake_jointest.estimators.calibration.stages import (fractional_delay, static_window,
-                                                          wahba_rotation)
+from drake_jointest.estimators.calibration.stages import (
+    fractional_delay,
+    static_window,
+    wahba_rotation,
+)
 from drake_jointest.estimators.idk import SensorMount
 from drake_jointest.estimators.load_side import EstimatorConfig
 from drake_jointest.estimators.prefilter import zero_phase_lowpass
 from drake_jointest.logs.format import Log
 from drake_jointest.plant.rigid import MakeRigidRobot
-from drake_jointest.validation import (ConfigError, DataError, require_nonnegative,
-                                       require_positive)
+from drake_jointest.validation import (
+    ConfigError,
+    DataError,
+    require_nonnegative,
+    require_positive,
+)
 
 
 @dc.dataclass

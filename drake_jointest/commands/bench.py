@@ -75,7 +75,8 @@ TARGETS = (
     ("cold_simulate_seconds", "fresh `simulate` (5.5 s path), wall", "s", "max", 2.0),
     ("cold_estimate_seconds", "fresh `estimate` (5.5 s log), wall", "s", "max", 3.0),
     ("cold_demo_seconds", "fresh `demo`, wall", "s", "max", 10.0),
-    ("estimate_peak_rss_mb", "`estimate` peak memory on a 120 s log", "MB", "max", 600.0),
+    ("estimate_peak_rss_mb", "`estimate` peak memory, 120 s log (quick: 30 s)", "MB",
+     "max", 600.0),
     ("estimate_rss_kb_per_sample", "`estimate` memory growth per sample", "KB", "max", 1.0),
 )
 

@@ -26,8 +26,7 @@ import traceback
 from typing import Sequence
 
 from drake_jointest import __version__
-from drake_jointest.fileio import OutputExistsError
-from drake_jointest.interrupts import Terminated, terminate_as_interrupt
+from drake_jointest.fileio import OutputExistsError, Terminated, terminate_as_interrupt
 from drake_jointest.validation import ConfigError, DataError
 
 #: command name -> (module, one-line help)

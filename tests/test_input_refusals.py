@@ -19,8 +19,7 @@ from pydrake.common.yaml import yaml_load_typed
 from drake_jointest import cli
 from drake_jointest.config import load_config
 from drake_jointest.estimators.load_side import EstimatorConfig
-from drake_jointest.fileio import atomic_output, staged_output_dir
-from drake_jointest.interrupts import InterruptLatch
+from drake_jointest.fileio import InterruptLatch, atomic_output, staged_output_dir
 from drake_jointest.station import budget
 from drake_jointest.station.scenario import (
     SCENARIOS,

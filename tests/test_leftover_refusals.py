@@ -13,8 +13,12 @@ import pytest
 
 from drake_jointest import cli
 from drake_jointest.config import load_config
-from drake_jointest.fileio import atomic_output
-from drake_jointest.interrupts import InterruptLatch, Terminated, raise_terminated
+from drake_jointest.fileio import (
+    InterruptLatch,
+    Terminated,
+    atomic_output,
+    raise_terminated,
+)
 from drake_jointest.validation import ConfigError
 
 # ---------------------------------------------------------------------------------------------
@@ -74,7 +78,7 @@ def test_an_interrupted_command_says_what_it_keeps(tmp_path, monkeypatch, capsys
 @pytest.mark.skipif(signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL,
                     reason="SIGTERM already has a handler in this process")
 def test_latch_defers_sigterm_like_sigint():
-    from drake_jointest.interrupts import terminate_as_interrupt
+    from drake_jointest.fileio import terminate_as_interrupt
 
     with terminate_as_interrupt():
         with pytest.raises(Terminated):

@@ -42,8 +42,7 @@ from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex
 from pydrake.systems.framework import Diagram, DiagramBuilder
 
-from drake_jointest.fileio import check_output_file, write_text_atomic
-from drake_jointest.interrupts import InterruptLatch
+from drake_jointest.fileio import InterruptLatch, check_output_file, write_text_atomic
 from drake_jointest.plant.models import model_path
 from drake_jointest.plant.rigid import MakeRigidRobot
 from drake_jointest.validation import ConfigError, DataError
@@ -227,7 +226,7 @@ def render_animation_html(*, model: str = "fanuc_m16ib20", t: np.ndarray, q_true
     # The server is bound to localhost on an ephemeral port: nothing is exposed and parallel
     # calls never compete for a port. Nobody connects; only the recording is used.
     # Meshcat's C++ calls back into Python logging, where a KeyboardInterrupt would be
-    # swallowed (drake_jointest.interrupts): Ctrl-C is latched and honoured between frames.
+    # swallowed (drake_jointest.fileio): Ctrl-C is latched and honoured between frames.
     with InterruptLatch() as latch:
         meshcat = Meshcat(MeshcatParams(host="localhost", port=0, show_stats_plot=False))
         try:

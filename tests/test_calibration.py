@@ -215,19 +215,46 @@ def test_realistic_log_against_its_truth(realistic, realistic_calibration, smoot
     # the model made.
     assert abs(ideal.delay_s - delay) < 1e-5
     # K_J of J1-J3 is identified (J4-J6 not: flagged). J3 meets the issue's 15 %; J1 is
-    # within its standard error of the truth (16 % off, std 14 %); J2 is not (0.65x, std
-    # 10 %): what the achieved values are, not the target (see the report).
+    # within its standard error of the truth. J2 is not: the fit scales the rough deflection
+    # δ̂ (a line through zero torque), so it finds the secant stiffness of J2's drawn soft
+    # zone, backlash and hysteresis around zero torque, not the catalogue K_J. That secant,
+    # from the true deflection regressed on δ̂ through the origin, is what it must find.
     K_ratio = res.stiffness / np.asarray(truth["stiffness_nm_rad"])
     assert res.identifiable["kappa"][:3].all() and not res.identifiable["kappa"][3:].any()
     assert abs(K_ratio[2] - 1.0) < 0.15
     assert abs(np.log(K_ratio[0])) < 3.0 * res.std["kappa"][0]
-    assert 0.5 < K_ratio[1] < 0.8
+    N = np.asarray(config.nominal_drives().gear_ratio, float)
+    q_link_m = log.channel("motor_position") / N
+    true_deflection = q_link_m[:, 1] - log.channel("q_load")[:, 1]
+    rough_deflection = q_link_m[:, 1] - realistic[2][:, 1]
+    slope = true_deflection @ rough_deflection / (rough_deflection @ rough_deflection)
+    K_secant = np.asarray(config.nominal_drives().joint_stiffness)[1] / slope
+    assert abs(np.log(res.stiffness[1] / K_secant)) < 3.0 * res.std["kappa"][1]
+    assert K_secant < 0.85 * truth["stiffness_nm_rad"][1]   # the bias is the reducer's
     # The lever arm is not excited by this slow, orientation-locked path at 5 Hz: flagged.
     assert not res.identifiable["xyz"].any()
     assert res.residual_rms_after.max() < 0.5 * res.residual_rms_before.max()
 
 
 @pytest.mark.slow
+def test_calibration_ignores_the_truth_in_the_log(realistic, realistic_calibration):
+    """Another robot's meta["truth"] and no truth channels at all: the same calibration."""
+    from drake_jointest.station.scenario import load_scenario, randomized
+
+    log, config, q_rough = realistic
+    other = randomized(load_scenario("realistic"), robot_seed=3).truth_record()
+    assert other != log.meta["truth"]
+    truth_channels = {"q_load", "v_load", "a_load", "q_motor", "v_motor", "tcp_pose",
+                      "tcp_velocity", "tcp_acceleration"}
+    assert truth_channels & set(log.channels)
+    sensors_only = Log(t=log.t, meta={**log.meta, "truth": other},
+                       channels={k: v for k, v in log.channels.items()
+                                 if k not in truth_channels})
+    a = realistic_calibration.as_json()
+    b = calibrate_log(sensors_only, config, q_rough=q_rough).as_json()
+    assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
+
+
 def test_calibrate_command_writes_and_refuses(realistic, tmp_path):
     from drake_jointest.cli import main
     from drake_jointest.config import load_config

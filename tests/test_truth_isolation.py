@@ -72,7 +72,9 @@ def test_the_estimators_read_only_sensor_data_and_nominal_models():
                          "drake_jointest.station", "drake_jointest.experiments")
     forbidden_names = {"truth", "q_load", "v_load", "a_load", "tcp_pose"}
     folder = Path(estimators_package.__file__).parent
-    for path in sorted(folder.glob("*.py")):
+    paths = sorted(folder.rglob("*.py"))
+    assert folder / "calibration" / "batch.py" in paths   # subpackages are read too
+    for path in paths:
         tree = ast.parse(path.read_text())
         for node in ast.walk(tree):
             if isinstance(node, ast.ImportFrom):

@@ -609,6 +609,9 @@ class ImuEncoderFusion(LeafSystem):
         self._dt = float(time_step)
         n = chain.num_joints
         self._n = n
+        # Made once: the motor angle when it is not fused, and the NIS the system discards.
+        self._no_motor = np.full(n, np.nan)
+        self._nis = np.empty((2, n))
         self._motor = self.DeclareVectorInputPort("motor_angle", n)
         self._gyro = self.DeclareVectorInputPort("link_gyro", n)
         self._accel = self.DeclareVectorInputPort("link_accel", 3 * n)
@@ -639,15 +642,13 @@ class ImuEncoderFusion(LeafSystem):
         x = discrete_state.get_mutable_vector(self._x).get_mutable_value().reshape(n, NX)
         P = discrete_state.get_mutable_vector(self._P).get_mutable_value().reshape(n, NX, NX)
         d = self._data
-        z = np.asarray(self._motor.Eval(context), dtype=float)
-        if not d.use_motor:
-            z = np.full(n, np.nan)
+        z = (np.ascontiguousarray(self._motor.Eval(context), dtype=float) if d.use_motor
+             else self._no_motor)
         gyro = self._mounts.gyro_in_joint_frames(self._gyro.Eval(context)[None])[0]
         accel = self._mounts.accel_in_joint_frames(self._accel.Eval(context)[None])[0]
-        nis_imu, nis_motor = np.empty(n), np.empty(n)
-        fusion_tick(*d.args, np.ascontiguousarray(z), d.Rm, d.use_motor, k > 0, has_imu,
+        fusion_tick(*d.args, z, d.Rm, d.use_motor, k > 0, has_imu,
                     np.ascontiguousarray(gyro), np.ascontiguousarray(accel), d.Rg, d.Ra, x, P,
-                    nis_imu, nis_motor)
+                    self._nis[0], self._nis[1])
         discrete_state.get_mutable_vector(self._count).SetFromVector(
             [k + 1, visible if has_imu else taken])
 

@@ -537,15 +537,30 @@ class LoadSideEstimator(Diagram):
         """Splits ``log`` (a sink on ``estimates`` publishing every period from t = 0) into
         the named outputs (default all), row k the estimate for sensor sample k (each output
         shifted back by its latency)."""
-        values = log.data().T
+        data = log.data()
         outputs = {}
         for name in (self.output_slices if names is None else names):
             lag = self.latency_ticks[name]
-            if values.shape[0] < num_samples + lag:
-                raise RuntimeError(f"estimator output {name!r} has {values.shape[0]} samples, "
+            if data.shape[1] < num_samples + lag:
+                raise RuntimeError(f"estimator output {name!r} has {data.shape[1]} samples, "
                                    f"expected {num_samples + lag}: advance to run_time()")
-            outputs[name] = values[lag:lag + num_samples, self.output_slices[name]].copy()
+            width = self.output_slices[name].stop - self.output_slices[name].start
+            outputs[name] = np.empty((num_samples, width))
+        self.copy_published(data, first_tick=0, into=outputs)
         return outputs
+
+    def copy_published(self, data: np.ndarray, *, first_tick: int,
+                       into: Mapping[str, np.ndarray]) -> None:
+        """Copies the published ``estimates`` columns ``data`` (a sink's data, ticks
+        ``first_tick``, ``first_tick`` + 1, ...) into the rows of ``into`` (output name →
+        (num_samples, width)) whose estimates they hold: tick j holds sample j − latency."""
+        m = data.shape[1]
+        for name, out in into.items():
+            lag = self.latency_ticks[name]
+            first, last = max(first_tick - lag, 0), min(first_tick + m - lag, out.shape[0])
+            if last > first:
+                j0 = first + lag - first_tick
+                out[first:last] = data[self.output_slices[name], j0:j0 + last - first].T
 
 
 def AddLoadSideEstimator(builder: DiagramBuilder, *, config: EstimatorConfig, time_step: float,

@@ -321,9 +321,8 @@ def run_estimation(diagram: Diagram, handles: EstimationHandles, *, num_samples:
     sink = handles.logger.FindMutableLog(context)
     sink.Reserve(capacity)
     lag = {name: estimator.latency_ticks[name] for name in names}
-    slices = {name: estimator.output_slices[name] for name in names}
-    values = {name: np.empty((num_samples, slices[name].stop - slices[name].start))
-              for name in names}
+    values = {name: np.empty((num_samples, estimator.output_slices[name].stop
+                              - estimator.output_slices[name].start)) for name in names}
     t = np.empty(num_samples)
     consumed = 0  # sink samples (published ticks, from t = 0) moved into ``values`` so far
     reported = -1
@@ -334,12 +333,7 @@ def run_estimation(diagram: Diagram, handles: EstimationHandles, *, num_samples:
         end = min(consumed + m, num_samples)
         if end > consumed:
             t[consumed:end] = times[:end - consumed]
-        for name in names:
-            # Sink sample j is the tick of row j - lag (each output shifted back by its latency).
-            first, last = max(consumed - lag[name], 0), min(consumed + m - lag[name], num_samples)
-            if last > first:
-                j0 = first + lag[name] - consumed
-                values[name][first:last] = data[slices[name], j0:j0 + last - first].T
+        estimator.copy_published(data, first_tick=consumed, into=values)
         consumed += m
         sink.Clear()
         sink.Reserve(capacity)

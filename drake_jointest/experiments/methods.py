@@ -158,6 +158,16 @@ def estimate_methods(log: Log, config: EstimatorConfig | None = None, *,
                           f"shorter than the log ({log.duration:.6g} s)")
     estimates = MethodEstimates(t=log.t.copy())
     result = EstimationResult(estimates=estimates, config=config)
+
+    def online(cfg: EstimatorConfig, key: str, label: str) -> dict[str, np.ndarray]:
+        """The outputs of the causal diagram with ``cfg``, run once per ``key``."""
+        if key not in result.online:
+            say(label)
+            result.online[key] = estimate_from_log(
+                corrected_accel_log(log, cfg.idk, delay=False), cfg, prefilter=True,
+                outputs=ONLINE_OUTPUTS)
+        return result.online[key].outputs
+
     if "Motor" in methods:
         say("Motor")
         b = motor_baseline(t=log.t, motor_position=hold_nonfinite(log.channel("motor_position")),
@@ -176,11 +186,7 @@ def estimate_methods(log: Log, config: EstimatorConfig | None = None, *,
         else:
             cfg = config.uncertain() if suffix else config
         if "InvKine" in wanted or "KKF-Online" in wanted:
-            say(f"online estimator{suffix}")
-            run = estimate_from_log(corrected_accel_log(log, cfg.idk, delay=False), cfg,
-                                    prefilter=True, outputs=ONLINE_OUTPUTS)
-            result.online[suffix] = run
-            o = run.outputs
+            o = online(cfg, suffix, f"online estimator{suffix}")
             if "InvKine" in wanted:
                 estimates.add("InvKine" + suffix, q=o["q_rough"], v=o["v_rough"],
                               a=o["a_estimate"])
@@ -198,22 +204,15 @@ def estimate_methods(log: Log, config: EstimatorConfig | None = None, *,
             xs = offline.em.x_smooth
             estimates.add("KKF-Offline" + suffix, q=xs[:, :, 0], v=xs[:, :, 1], a=offline.u)
     if PAPER_PREFILTER_METHOD in methods:
-        say("online estimator, §V-B prefilter on every raw signal")
-        cfg = dc.replace(config, online_prefilter=dc.replace(config.online_prefilter,
-                                                             mode="paper"))
-        run = estimate_from_log(corrected_accel_log(log, cfg.idk, delay=False), cfg,
-                                prefilter=True, outputs=ONLINE_OUTPUTS)
-        result.online[PAPER_SUFFIX] = run
-        estimates.add(PAPER_PREFILTER_METHOD, q=run.outputs["q_estimate"],
-                      v=run.outputs["v_estimate"], a=run.outputs["a_estimate"])
+        paper = dc.replace(config, online_prefilter=dc.replace(config.online_prefilter,
+                                                               mode="paper"))
+        o = online(paper, PAPER_SUFFIX, "online estimator, §V-B prefilter on every raw signal")
+        estimates.add(PAPER_PREFILTER_METHOD, q=o["q_estimate"], v=o["v_estimate"],
+                      a=o["a_estimate"])
     if imu_methods:
         q_rough = None
         if "EKF+Motor" in imu_methods:
-            if "" not in result.online:
-                say("online estimator (eq. 3 for EKF+Motor)")
-                result.online[""] = estimate_from_log(log, config, prefilter=True,
-                                                      outputs=ONLINE_OUTPUTS)
-            q_rough = result.online[""].outputs["q_rough"]
+            q_rough = online(config, "", "online estimator (eq. 3 for EKF+Motor)")["q_rough"]
         say(", ".join(imu_methods))
         imu = imu_estimates(log, methods=imu_methods, q_rough=q_rough, say=say,
                             gear_ratio=np.asarray(config.nominal_drives().gear_ratio, float))

@@ -18,8 +18,11 @@ not wall time; the figures are rounded up):
 * trajectory: 882 B per sample of the joint trajectory (sampled on the control clock over
   the whole path, whatever ``duration`` is), 13 µs of CPU per sample (inverse kinematics);
 * simulation: 0.11 ms of CPU per plant step;
-* estimation (README's bench: ``estimate`` on a 120 s log): 2.9 KB and 0.1 ms per sample for
-  the nominal methods; ``demo`` runs them twice (with the -Unc variants).
+* estimation (``estimate`` on a 120 s log, before the streamed playback and outputs): 2.9 KB
+  and 0.1 ms per sample for the nominal methods; ``demo`` runs them twice (with the -Unc
+  variants). The bench now measures 0.46-0.48 KB per sample of growth above a higher fixed
+  cost than :data:`BASE_BYTES` (777 MB on 120 s), so the figure is kept: an estimate on the
+  safe side for logs up to hours.
 * ``imu-demo`` (the 2-DOF gimbal, :func:`imu_run_budget`): 10 s against 60 s simulated, peak
   RSS 473 and 486 MB, CPU 18.8 and 19.9 s: 0.26 MB and 22 ms per simulated second.
 """

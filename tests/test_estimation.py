@@ -170,12 +170,10 @@ def test_every_joint_kkf_online_position_within_motor_on_the_realistic_robot(rea
     assert (d_pos <= POSITION_MARGIN_RAD).all(), d_pos
 
 
-@pytest.mark.xfail(strict=True, reason="finding (docs/online_filter.md): on the realistic "
-                   "robot the torque noise (1-2 % of rated) differentiated in eq. (3) and "
-                   "passed through the IDK's null space makes KKF-Online's wrist velocity "
-                   "1.6-5x Motor's (J4-J6); no prefilter placement or R/Q rule measured met "
-                   "+1 mrad/s on every joint")
 def test_every_joint_kkf_online_velocity_within_motor_on_the_realistic_robot(realistic_report):
+    """The torque noise that δ̂ of eq. (3) carries reaches the wrist's KKF input through the
+    IDK's null space; the wrist joints (low accelerometer leverage) take the motor-side
+    prior instead (online_prefilter.motor_side_prior_leverage, docs/online_filter.md)."""
     d_vel = _online_minus_motor(realistic_report[2], "vel_rad_s")
     assert (d_vel <= VELOCITY_MARGIN_RAD_S).all(), d_vel
 

@@ -102,3 +102,64 @@ def test_yaml_keys_stay_backward_compatible():
     with pytest.raises(ConfigError, match=r"online_prefilter\.mode.*'literal'"):
         dc.replace(EstimatorConfig(), online_prefilter=PrefilterConfig(mode="literal")
                    ).validate("estimator")
+
+
+# ------------------------------------------------- the motor-side IDK prior (wrist joints)
+def test_leverage_is_the_diagonal_of_the_row_space_projection():
+    """L_jj against numpy's projection Aᵀ(AAᵀ)⁻¹A; the leverages of a rank-3 constraint sum
+    to 3 (the trace of a projection is its rank)."""
+    from drake_jointest.estimators.idk import constraint_leverage
+
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        A = rng.normal(size=(3, 6)) * rng.uniform(0.05, 1.0, size=6)
+        expected = np.diag(A.T @ np.linalg.solve(A @ A.T, A))
+        out = np.empty(6)
+        constraint_leverage(A, 1e-12, 1e-12, 0, out)   # no damping at this conditioning
+        np.testing.assert_allclose(out, expected, rtol=0, atol=1e-12)
+        assert out.sum() == pytest.approx(3.0, abs=1e-12)
+
+
+def test_motor_side_prior_changes_only_the_kkf_input_of_low_leverage_joints(short_log):
+    """The stage outputs (q̂_l°, q̂̇_l°, q̂̈_l) do not depend on the option; J1-J3 (leverage
+    0.9+ on this arm) keep their KKF input, so their estimates are identical; the wrist's
+    differ."""
+    on = estimate_from_log(short_log, EstimatorConfig(), prefilter=True).outputs
+    off = estimate_from_log(short_log, EstimatorConfig(online_prefilter=PrefilterConfig(
+        motor_side_prior_leverage=0.0)), prefilter=True).outputs
+    for name in ("q_rough", "v_rough", "a_estimate"):
+        np.testing.assert_array_equal(on[name], off[name], err_msg=name)
+    for name in ("q_estimate", "v_estimate"):
+        np.testing.assert_array_equal(on[name][:, :3], off[name][:, :3], err_msg=name)
+        assert (np.abs(on[name][:, 3:] - off[name][:, 3:]).max(axis=0) > 0.0).all(), name
+
+
+def test_motor_side_prior_leverage_is_validated():
+    old = load_config(EstimatorConfig, data="online_prefilter: {cutoff_hz: 100.0, order: 2}\n")
+    assert old.online_prefilter.motor_side_prior_leverage == 0.5
+    with pytest.raises(ConfigError, match=r"online_prefilter\.motor_side_prior_leverage.*1\.5"):
+        dc.replace(EstimatorConfig(), online_prefilter=PrefilterConfig(
+            motor_side_prior_leverage=1.5)).validate("estimator")
+
+
+def test_motor_prior_solve_equals_the_general_solve_and_leverage():
+    """The shared-factor kernel against :func:`_idk_solve` and the general leverage path (the
+    one taken with structural directions dropped), with and without damping."""
+    from drake_jointest.estimators.idk import (
+        _damped_constrained_lsq,
+        _idk_solve,
+        _motor_prior_solve,
+    )
+
+    rng = np.random.default_rng(3)
+    for scale in (1.0, 0.02):  # 0.02: σ_min below ε = 0.05, the damped branch
+        A = rng.normal(size=(3, 6)) * scale
+        b, v, v_int = rng.normal(size=3), rng.normal(size=6), rng.normal(size=6)
+        lev = np.empty(6)
+        a = _motor_prior_solve(A, b, v, v_int, 1e3, 0.0025, 0.0025, lev)
+        ref, _, s2 = _idk_solve(A, b, v, v_int, 1e3, 0.0025, 0.0025, 0)
+        assert (s2 < 0.0025) == (scale < 1.0)
+        np.testing.assert_allclose(a, ref, rtol=1e-10, atol=1e-9)
+        for j in range(6):
+            x, _, _ = _damped_constrained_lsq(A, A[:, j].copy(), np.zeros(6), 0.0025, 0.0025, 0)
+            assert lev[j] == pytest.approx(x[j], rel=1e-10, abs=1e-14)

@@ -13,7 +13,10 @@ from pydrake.systems.primitives import LogVectorOutput
 from scipy import signal
 from test_idk import run_core
 
-from drake_jointest.estimators.idk import AddInverseDifferentialKinematics
+from drake_jointest.estimators.idk import (
+    AddInverseDifferentialKinematics,
+    InverseDifferentialKinematics,
+)
 from drake_jointest.estimators.kkf import AddKinematicKalmanFilterBank
 from drake_jointest.estimators.load_side import EstimatorConfig
 from drake_jointest.estimators.prefilter import butterworth_sos
@@ -137,9 +140,33 @@ def test_fused_update_equals_the_chain_of_stage_systems(live_run):
                   "ee_accel": filtered["ee_accel"], "rough_valid": rough["sample_valid"]}, h,
                  ["a_estimate", "residual", "sample_valid"])
     n = rough["q_rough"].shape[1]
+    # The KKF's input on the joints of low accelerometer leverage (online_prefilter
+    # .motor_side_prior_leverage): eq. (15) on the same constraint with the prior from the raw
+    # encoder's N⁻¹q̇_m and its own eq. (12) integral; both solutions satisfy A q̈ = b, so
+    # a_m = a + (I − P)(p_m − p) with P = Aᵀ(AAᵀ)⁻¹A from the plant's Jacobian (the rotation
+    # to frame J leaves P as is), blended with a by L_jj² = P_jj².
+    inv_N = 1.0 / np.asarray(config.nominal_drives().gear_ratio, float)
+    q_m = raw["motor_position"]
+    v_m = np.diff(q_m, axis=0, prepend=q_m[:1]) * inv_N / h
+    kin = InverseDifferentialKinematics(config=config.idk, time_step=h,
+                                        model=config.model).kinematics
+    a, v = idk["a_estimate"], rough["v_rough"]
+    a_m, L = np.empty_like(a), np.empty_like(a)
+    v_int, v_int_m = v[0].copy(), v_m[0].copy()
+    for k, q in enumerate(rough["q_rough"]):
+        kin.set_state(q)
+        J = kin.Jv_v_WS()
+        P = J.T @ np.linalg.solve(J @ J.T, J)
+        L[k] = np.diag(P)
+        a_m[k] = a[k] + (np.eye(n) - P) @ ((v_m[k] - v_int_m) - (v[k] - v_int)) / h
+        v_int += a[k] * h
+        v_int_m += a_m[k] * h
+    low = L < f.motor_side_prior_leverage
+    assert low[:, 3:].all() and not low[:, :3].any()  # the wrist, on this arm
+    u = np.where(low, a_m + L ** 2 * (a - a_m), a)
     kkf = _stage(lambda b: AddKinematicKalmanFilterBank(b, num_joints=n, time_step=h,
                                                         config=config.kkf),
-                 {"q_rough": rough["q_rough"][settle:], "a_estimate": idk["a_estimate"][settle:]},
+                 {"q_rough": rough["q_rough"][settle:], "a_estimate": u[settle:]},
                  h, ["q_estimate", "v_estimate", "covariance", "innovation",
                      "measurement_valid"])
     expected = {"q_rough": rough["q_rough"][settle:], "v_rough": rough["v_rough"][settle:],

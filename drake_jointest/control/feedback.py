@@ -17,10 +17,10 @@ derivative action onto the link velocity (g > 0) stiffens that mode and takes da
 it: on the nominal model (``ideal``) J1's ringing after the stop goes from 12.8 Hz, ζ ≈ 10 %
 to 13.5 Hz, ζ ≈ 7.6 % (a damped cosine fitted by least squares to q̇_l1 over 0.6 s after the
 stop), so the first excursion after the stop shrinks but the ringing lasts longer. With the
-default gains, on the whole square path: residual vibration 2.26 → 1.87 mm (−17 %; −14 % with
-the -Unc estimator), settling time 0.46 → 0.58 s, tracking RMS 0.69 → 0.64 mm; on the
-``realistic`` robot (nominal + drawn errors, more friction and hysteresis) 2.28 → 2.17 mm
-(−5 %; −3.5 % -Unc), settling 0.37 → 0.38 s, tracking RMS 0.97 → 0.93 mm. Too much gain loses
+default gains, on the whole square path: residual vibration 2.26 → 1.90 mm (−16 %; −13 % with
+the -Unc estimator), settling time 0.46 → 0.55 s, tracking RMS 0.69 → 0.64 mm; on the
+``realistic`` robot (nominal + drawn errors, more friction and hysteresis) 2.28 → 2.20 mm
+(−3.5 %; −3.9 % -Unc), settling 0.37 → 0.38 s, tracking RMS 0.97 → 0.93 mm. Too much gain loses
 the collocation and, with the loop's latency (KKF-Online one tick, plus the prefilter's
 ~2.25 ms group delay on its deflection estimate, docs/online_filter.md; this block and the
 controller one tick each), the loop goes unstable.
@@ -34,12 +34,13 @@ design_damping_gains` on ``ideal`` with the default estimator in the loop
 1. per joint group, the others at 0, the largest g on a 0.02 grid at which the whole path
    stays stable (no NaN, no joint's peak velocity error above twice the PD's, settled before
    the end): J1 0.24 (at 0.26 J1's torque drives the 55 Hz J4 mode unstable while moving),
-   J2+J3 0.44 (coupled through the off-diagonal inertia; NaN at 0.46), J4-J6 0.42;
-2. the groups couple, so along d = (0.24, 0.44, 0.44, 0.42, 0.42, 0.42) the largest stable
-   common scale on a 0.05 grid: k_max = 0.90 (NaN at 0.95);
+   J2+J3 0.44 (coupled through the off-diagonal inertia; NaN at 0.46), J4-J6 0.96 (J5's
+   peak velocity error 2.05x the PD's at 0.98);
+2. the groups couple, so along d = (0.24, 0.44, 0.44, 0.96, 0.96, 0.96) the largest stable
+   common scale on a 0.05 grid: k_max = 0.80 (J5 2.23x the PD's at 0.85);
 3. a gain margin of 2 (6 dB) along d: g = k_max d / 2, rounded down to 0.01.
 
-Default: [0.10, 0.19, 0.19, 0.18, 0.18, 0.18]. The margin is the nominal model's: on the
+Default: [0.09, 0.17, 0.17, 0.38, 0.38, 0.38]. The margin is the nominal model's: on the
 realistic robot twice the default is not stable by the same test (the TCP has not settled
 before the final window; with the -Unc estimator it has). Redo the design when the drives or
 the estimator change (``tests/test_feedback.py`` checks the recorded limit against the loop).
@@ -62,8 +63,8 @@ from drake_jointest.validation import ConfigError, require_nonnegative, require_
 #: ``ideal`` with the default EstimatorConfig): the per-group limits g_max,G per joint (step
 #: 1, on a 0.02 grid), the largest stable common scale of them (step 2, on a
 #: ``DESIGN_SCALE_STEP`` grid) and the gain margin (step 3).
-DESIGN_DIRECTION = (0.24, 0.44, 0.44, 0.42, 0.42, 0.42)
-DESIGN_SCALE_LIMIT = 0.90
+DESIGN_DIRECTION = (0.24, 0.44, 0.44, 0.96, 0.96, 0.96)
+DESIGN_SCALE_LIMIT = 0.80
 DESIGN_SCALE_STEP = 0.05
 DESIGN_GAIN_MARGIN = 2.0
 

@@ -330,11 +330,30 @@ def idk_stage_step(q, v, f_S, inputs_ok, a_out, residual_out, singular_out, gate
         v_int[:] = v
         hidden[0] = 1.0
         hidden[1] = gate_max_rejections
+    A, b, accept, nu = _gated_constraint(q, v, f_S, a_out, hidden, saturated, R_JF, p_JF_J,
+                                         g_F0, link, d_J, R_JS, gate_threshold,
+                                         gate_inv_sigma2, gate_max_rejections, rail)
+    if not accept:
+        gated_out[0] = 1.0
+    a, residual, s2 = _idk_solve(A, b, v, v_int, 1.0 / dt, eps2, lam2_max, drop)
+    a_out[:] = a
+    residual_out[0] = residual if accept else np.sqrt(nu @ nu)
+    singular_out[0] = 1.0 if s2 < eps2 else 0.0
+    for i in range(v_int.shape[0]):
+        v_int[i] += a_out[i] * dt                                                  # eq. (12)
+    valid_out[0] = 1.0
+
+
+@kernel
+def _gated_constraint(q, v, f_S, a_prev, hidden, saturated, R_JF, p_JF_J, g_F0, link, d_J,
+                      R_JS, gate_threshold, gate_inv_sigma2, gate_max_rejections, rail):
+    """A, b of eq. (14), (16) after the input defences (:func:`idk_stage_step`); returns
+    (A, b, accepted, ν). A rejected reading's b is its prediction A q̂̈_{k−1} (``a_prev``)."""
     A, b = _chain_constraint(R_JF, p_JF_J, g_F0, link, d_J, R_JS, q, v, f_S)  # eq. (14), (16)
     nu = b.copy()  # ν = b − A q̂̈_{k−1}: innovation against the last estimate (gating doc)
-    for j in range(a_out.shape[0]):
+    for j in range(a_prev.shape[0]):
         for k in range(3):
-            nu[k] -= A[k, j] * a_out[j]
+            nu[k] -= A[k, j] * a_prev[j]
     if saturated:  # the pinned axes are bounds: |f_i| >= the rail (gating module doc)
         accept = True
         dn = R_JS.T @ nu  # f_S − its prediction, in S
@@ -347,14 +366,155 @@ def idk_stage_step(q, v, f_S, inputs_ok, a_out, residual_out, singular_out, gate
         accept, _ = gate_step(nu, hidden[1:2], gate_threshold, gate_inv_sigma2,
                               gate_max_rejections)
     if not accept:  # the reading is replaced by its prediction A q̂̈_{k−1}
-        gated_out[0] = 1.0
         b = b - nu
-    a, residual, s2 = _idk_solve(A, b, v, v_int, 1.0 / dt, eps2, lam2_max, drop)
-    a_out[:] = a
+    return A, b, accept, nu
+
+
+@kernel
+def _damped_cholesky3(A, eps2, lam2_max):
+    """The Cholesky factor (l00, l10, l20, l11, l21, l22) of AAᵀ + λ²I for a 3-row A, with
+    the damping λ² of :func:`_damped_constrained_lsq`."""
+    M = A @ A.T
+    s_min = _sym3_min_eigenvalue(M)
+    lam2 = 0.0 if s_min >= eps2 else lam2_max * (1.0 - max(s_min, 0.0) / eps2)
+    l00 = np.sqrt(M[0, 0] + lam2)
+    l10 = M[1, 0] / l00
+    l20 = M[2, 0] / l00
+    l11 = np.sqrt(M[1, 1] + lam2 - l10 * l10)
+    l21 = (M[2, 1] - l20 * l10) / l11
+    l22 = np.sqrt(M[2, 2] + lam2 - l20 * l20 - l21 * l21)
+    return l00, l10, l20, l11, l21, l22
+
+
+@kernel
+def _column_leverage(A, j, L):
+    """a_jᵀ(LLᵀ)⁻¹a_j = ‖L⁻¹a_j‖² for column j of A and the factor L of
+    :func:`_damped_cholesky3`."""
+    l00, l10, l20, l11, l21, l22 = L
+    z0 = A[0, j] / l00
+    z1 = (A[1, j] - l10 * z0) / l11
+    z2 = (A[2, j] - l20 * z0 - l21 * z1) / l22
+    return z0 * z0 + z1 * z1 + z2 * z2
+
+
+@kernel
+def constraint_leverage(A, eps2, lam2_max, drop, out):
+    """Per joint j the leverage L_jj = [Aᵀ(AAᵀ + λ²I)⁻¹A]_jj in ``out`` (n), with the damping
+    λ² of :func:`_damped_constrained_lsq`: the part of a change of joint j's prior that the
+    constraint of eq. (15) takes out again (1: the accelerometer determines q̈_j alone; 0:
+    q̈_j is its prior, the null space of A). One Cholesky factor for all joints (3 rows,
+    nothing dropped); with structural directions dropped, the solve per joint."""
+    n = A.shape[1]
+    if drop != 0 or A.shape[0] != 3:
+        e = np.zeros(A.shape[0])
+        zero = np.zeros(n)
+        for j in range(n):
+            for k in range(A.shape[0]):
+                e[k] = A[k, j]
+            x, _, _ = _damped_constrained_lsq(A, e, zero, eps2, lam2_max, drop)
+            out[j] = x[j]
+        return
+    L = _damped_cholesky3(A, eps2, lam2_max)
+    for j in range(n):
+        out[j] = _column_leverage(A, j, L)
+
+
+@kernel
+def _motor_prior_solve(A, b, v_m, v_int_m, inv_dt, eps2, lam2_max, leverage):
+    """Eq. (12)-(15) for the prior from ``v_m`` and the leverage (into ``leverage``) with the
+    damping rule of :func:`_damped_constrained_lsq` and one Cholesky factor of AAᵀ + λ²I for
+    both (3 rows, nothing dropped): what :func:`_idk_solve` and :func:`constraint_leverage`
+    give, to round-off. Returns q̂̈ from v_m."""
+    n = A.shape[1]
+    L = _damped_cholesky3(A, eps2, lam2_max)
+    l00, l10, l20, l11, l21, l22 = L
+    x = (v_m - v_int_m) * inv_dt                                               # eq. (12)-(13)
+    r = b - A @ x
+    z0 = r[0] / l00
+    z1 = (r[1] - l10 * z0) / l11
+    z2 = (r[2] - l20 * z0 - l21 * z1) / l22
+    y2 = z2 / l22
+    y1 = (z1 - l21 * y2) / l11
+    y0 = (z0 - l10 * y1 - l20 * y2) / l00
+    for j in range(n):
+        x[j] += A[0, j] * y0 + A[1, j] * y1 + A[2, j] * y2                         # eq. (15)
+        leverage[j] = _column_leverage(A, j, L)
+    return x
+
+
+@kernel
+def idk_motor_prior_step(q, v, v_m, f_S, inputs_ok, reading_new, leverage_max, a_out,
+                         residual_out, singular_out, gated_out, saturated_out, v_int, hidden,
+                         valid_out, u_out, v_int_m, leverage, R_JF, p_JF_J, g_F0, link, d_J,
+                         R_JS, dt, eps2, lam2_max, drop, gate_threshold, gate_inv_sigma2,
+                         gate_max_rejections, rail):
+    """:func:`idk_stage_step` with a second prior for the joints the accelerometer hardly
+    constrains (docs/online_filter.md, "the wrist velocity").
+
+    Eq. (15) is solved twice on the same gated constraint: with the prior of eq. (13) from
+    q̂̇_l° (``v``, integral ``v_int``; the solution a goes to ``a_out`` as in
+    :func:`idk_stage_step`, and the innovation gate keeps using it), and with the prior from
+    the motor side N⁻¹q̇_m (``v_m``, its own integral ``v_int_m``), which carries no
+    deflection rate and so none of the torque signal's noise that δ̂ of eq. (3)
+    differentiates. ``leverage`` (n, out) is L_jj of :func:`constraint_leverage`;
+    ``u_out`` (n), the KKF's input, is a_m + L_jj² (a − a_m) on a joint with L_jj <
+    ``leverage_max`` and a on the others. (``a_out`` stays the constraint solution: as an
+    acceleration estimate the blend omits the wrist's deflection acceleration, which the
+    TCP acceleration at the stop shows: docs/online_filter.md.) Why: with L_jj ≪ 1
+    joint j's q̈ is its prior (the null space of eq. 15), so a carries the δ̂ noise twice
+    differentiated; the motor-side prior omits the true deflection acceleration instead, and
+    the small L² share of a (measured: 0 and L both fail, any 0.01-0.03 passes on the
+    FANUC wrist, where L² = 0.0007/0.017/4e-6) keeps the KKF's static-period Q from
+    trusting that omission. A joint with L_jj ≥ ``leverage_max`` keeps a: its q̈ is set
+    by the accelerometer, and the other solve would pass the wrist's omitted deflection
+    acceleration on to it through the coupling of eq. (15).
+
+    ``reading_new`` False (the raw accelerometer sample was missing and ``f_S`` is a held
+    value) makes the motor-side solution its prior, and u_out = a_m on the low-leverage
+    joints: a held reading of a moving arm biases the row-space part of both solutions, and
+    the wrist's KKF, which trusts this input, would integrate that bias (measured: a 200 ms
+    accelerometer burst took J4's velocity error to −55 mrad/s)."""
+    saturated = at_rail(f_S, rail)
+    saturated_out[0] = 1.0 if saturated else 0.0
+    gated_out[0] = 0.0
+    if not (inputs_ok and np.isfinite(q).all() and np.isfinite(v).all()
+            and np.isfinite(v_m).all() and np.isfinite(f_S).all()):
+        valid_out[0] = 0.0
+        hidden[1] = gate_max_rejections
+        return
+    if hidden[0] == 0.0:
+        v_int[:] = v
+        v_int_m[:] = v_m
+        hidden[0] = 1.0
+        hidden[1] = gate_max_rejections
+    A, b, accept, nu = _gated_constraint(q, v, f_S, a_out, hidden, saturated, R_JF, p_JF_J,
+                                         g_F0, link, d_J, R_JS, gate_threshold,
+                                         gate_inv_sigma2, gate_max_rejections, rail)
+    if not accept:
+        gated_out[0] = 1.0
+    inv_dt = 1.0 / dt
+    # The q̂_l°-prior solution exactly as idk_stage_step computes it (published unchanged).
+    a, residual, s2 = _idk_solve(A, b, v, v_int, inv_dt, eps2, lam2_max, drop)
+    if drop == 0 and A.shape[0] == 3:
+        a_m = _motor_prior_solve(A, b, v_m, v_int_m, inv_dt, eps2, lam2_max, leverage)
+    else:
+        a_m, _, _ = _idk_solve(A, b, v_m, v_int_m, inv_dt, eps2, lam2_max, drop)
+        constraint_leverage(A, eps2, lam2_max, drop, leverage)
+    if not reading_new:
+        a_m = (v_m - v_int_m) * inv_dt                                            # eq. (13)
+    for i in range(a.shape[0]):
+        a_out[i] = a[i]
+        v_int[i] += a[i] * dt                                                      # eq. (12)
+        v_int_m[i] += a_m[i] * dt
+        L = leverage[i]
+        if L >= leverage_max:
+            u_out[i] = a[i]
+        elif reading_new:
+            u_out[i] = a_m[i] + L * L * (a[i] - a_m[i])
+        else:
+            u_out[i] = a_m[i]
     residual_out[0] = residual if accept else np.sqrt(nu @ nu)
     singular_out[0] = 1.0 if s2 < eps2 else 0.0
-    for i in range(v_int.shape[0]):
-        v_int[i] += a_out[i] * dt                                                  # eq. (12)
     valid_out[0] = 1.0
 
 

@@ -40,7 +40,12 @@ Where the filter acts (``online_prefilter.mode``, measured in docs/online_filter
   eq. 3 needs τ_m and q̈_m on one time base), but the unfiltered encoder angle is put back,
   q̂_l° = N⁻¹q_m − δ̂_f. Only the deflection estimate δ̂ (a few 1e-4 rad) carries the delay,
   and q̂̇_l° is the Euler difference of this q̂_l°. The IDK reads this q̂_l°, q̂̇_l° and the
-  filtered f_a.
+  filtered f_a. On the joints whose q̈ the accelerometer hardly constrains (leverage
+  L_jj < ``online_prefilter.motor_side_prior_leverage``: the FANUC wrist) the KKF's input is
+  mostly a second eq. (15) solution with the prior from the motor side N⁻¹q̇_m, which keeps
+  the twice-differentiated torque noise of δ̂ out of the wrist's velocity
+  (:func:`~drake_jointest.estimators.idk.idk_motor_prior_step`); the published q̂̈_l is
+  unchanged.
 
 Missing samples: with the prefilter, a non-finite entry holds that filter channel (the
 stages downstream read the held value, as with the separate DiscreteLowPassFilter). Without
@@ -81,6 +86,7 @@ from drake_jointest.estimators.idk import (
     IdkConfig,
     InverseDifferentialKinematics,
     SensorMount,
+    idk_motor_prior_step,
     idk_stage_step,
 )
 from drake_jointest.estimators.kkf import (
@@ -120,12 +126,23 @@ class PrefilterConfig:
     #: δ of eq. (3) carries the filter's delay; "paper" is §V-B literally (q̂_l° from the
     #: filtered encoder too: ~2.2 ms behind the motor side at 100 Hz).
     mode: str = "deflection"
+    #: Online, deflection mode only: a joint whose accelerometer leverage L_jj =
+    #: [Aᵀ(AAᵀ)⁻¹A]_jj (eq. 15; 0..1, the share of its q̈ the accelerometer determines) is
+    #: below this takes its IDK acceleration mostly from a second solve whose eq. (13) prior
+    #: is the motor side N⁻¹q̇_m instead of q̂̇_l° (idk.idk_motor_prior_step). Rule: 1/2,
+    #: "the prior decides more of q̈_j than the accelerometer"; on the FANUC arm L is
+    #: 0.91-0.97 on J1-J3 and 0.002-0.14 on J4-J6 over the square path, so any value between
+    #: selects the wrist. 0 turns it off (every joint's prior from q̂̇_l°).
+    motor_side_prior_leverage: float = 0.5
 
     def validate(self, prefix: str = "prefilter") -> None:
         require_nonnegative(f"{prefix}.cutoff_hz", self.cutoff_hz)
         if not (isinstance(self.order, int) and 1 <= self.order <= 8):
             raise ConfigError(f"{prefix}.order must be an integer in 1..8, got {self.order!r}")
         require_choice(f"{prefix}.mode", self.mode, PREFILTER_MODES)
+        if not (0.0 <= self.motor_side_prior_leverage <= 1.0):
+            raise ConfigError(f"{prefix}.motor_side_prior_leverage must be in [0, 1], got "
+                              f"{self.motor_side_prior_leverage!r}")
 
 
 @dc.dataclass
@@ -230,16 +247,27 @@ OUTPUTS = (("q_rough", 1), ("v_rough", 1), ("a_estimate", 1), ("q_estimate", 1),
  _SAT) = range(len(OUTPUTS))
 # Hidden state segments: low-pass sections z, low-pass output, low-pass started flag, rough
 # hidden state, IDK q̂̇_l,k (eq. 12), IDK [started, gate rejections], the encoder's unfiltered
-# part N⁻¹(q_m − q_m,filtered) of the last tick (deflection mode), KKF internal accumulators
+# part N⁻¹(q_m − q_m,filtered) of the last tick (deflection mode), the motor-side IDK prior
+# [q_m of the last finite sample, N⁻¹q̇_m, its eq. (12) integral, the KKF's input u,
+# leverage L_jj (n each), samples since that q_m (0 = none yet)], KKF internal accumulators
 # (last: install_static_conditions reads X[xo[_XI]:]).
-(_XZ, _XY, _XS, _XR, _XVI, _XIDK, _XC, _XI) = range(8)
+(_XZ, _XY, _XS, _XR, _XVI, _XIDK, _XC, _XM, _XI) = range(9)
 # Float parameters: rough Coulomb scale, time step, IDK ε², λ_max², gate threshold, 1/σ², M,
-# the saturation limit |f| >= full scale − LSB (0 = off).
-_F_GATE, _F_RAIL = 4, 7
+# the saturation limit |f| >= full scale − LSB (0 = off), the motor-side prior's leverage
+# limit (0 = off).
+_F_GATE, _F_RAIL, _F_LEVERAGE = 4, 7, 8
 # Integer parameters after the offsets: prefilter width (0 = off), desired acceleration used,
 # the IDK's sensor link and structural directions dropped, prefilter mode deflection (1) or
 # paper (0).
 _I_WIDTH, _I_QDD, _I_LINK, _I_DROP, _I_DEFLECTION = range(5)
+
+
+@kernel
+def _finite_vector(q_m):
+    for i in range(q_m.shape[0]):
+        if not math.isfinite(q_m[i]):
+            return False
+    return True
 
 
 def _offsets(sizes) -> np.ndarray:
@@ -288,21 +316,48 @@ def _estimator_step(Y, X, u, yo, xo, ints, fl, sos, zi, rough_p, R_JF, p_JF_J, S
             Yv[i] += (ci - c[i]) * inv_dt                   # Euler difference of q̂_l°, eq. (3)
             c[i] = ci
     Ya, Yiv = Y[yo[_A]:yo[_A + 1]], Y[yo[_IV]:yo[_IV + 1]]
-    idk_stage_step(Yq, Yv, ff, Yrv[0] > 0.5, Ya, Y[yo[_RES]:yo[_RES + 1]],    # eq. (12)-(16)
-                   Y[yo[_SING]:yo[_SING + 1]], Y[yo[_GATED]:yo[_GATED + 1]],
-                   sat_scratch, X[xo[_XVI]:xo[_XVI + 1]], X[xo[_XIDK]:xo[_XIDK + 1]], Yiv,
-                   R_JF, p_JF_J, S[0], ints[_I_LINK], S[1], S[2:5], fl[1], fl[2], fl[3],
-                   ints[_I_DROP], fl[_F_GATE], fl[_F_GATE + 1], fl[_F_GATE + 2],
-                   0.0 if width > 0 else fl[_F_RAIL])
+    motor_prior = width > 0 and ints[_I_DEFLECTION] != 0 and fl[_F_LEVERAGE] > 0.0
+    if motor_prior:
+        # The motor-side prior N⁻¹q̇_m: Euler difference of the raw encoder over the samples
+        # since the last finite one (it holds over a gap).
+        m = X[xo[_XM]:xo[_XM + 1]]
+        q_prev, v_m = m[:n], m[n:2 * n]
+        if _finite_vector(q_m):
+            h = m[5 * n]
+            for i in range(n):
+                v_m[i] = rough_p[0, i] * (q_m[i] - q_prev[i]) / (h * fl[1]) if h > 0 else 0.0
+                q_prev[i] = q_m[i]
+            m[5 * n] = 1.0
+        elif m[5 * n] > 0:
+            m[5 * n] += 1.0
+        idk_motor_prior_step(Yq, Yv, v_m, ff, Yrv[0] > 0.5, _finite_vector(f_S),
+                             fl[_F_LEVERAGE], Ya,
+                             Y[yo[_RES]:yo[_RES + 1]], Y[yo[_SING]:yo[_SING + 1]],
+                             Y[yo[_GATED]:yo[_GATED + 1]], sat_scratch,
+                             X[xo[_XVI]:xo[_XVI + 1]], X[xo[_XIDK]:xo[_XIDK + 1]], Yiv,
+                             m[3 * n:4 * n], m[2 * n:3 * n], m[4 * n:5 * n], R_JF, p_JF_J,
+                             S[0], ints[_I_LINK], S[1], S[2:5], fl[1], fl[2], fl[3],
+                             ints[_I_DROP], fl[_F_GATE], fl[_F_GATE + 1], fl[_F_GATE + 2],
+                             0.0)
+    else:
+        idk_stage_step(Yq, Yv, ff, Yrv[0] > 0.5, Ya, Y[yo[_RES]:yo[_RES + 1]],  # eq. (12)-(16)
+                       Y[yo[_SING]:yo[_SING + 1]], Y[yo[_GATED]:yo[_GATED + 1]],
+                       sat_scratch, X[xo[_XVI]:xo[_XVI + 1]], X[xo[_XIDK]:xo[_XIDK + 1]], Yiv,
+                       R_JF, p_JF_J, S[0], ints[_I_LINK], S[1], S[2:5], fl[1], fl[2], fl[3],
+                       ints[_I_DROP], fl[_F_GATE], fl[_F_GATE + 1], fl[_F_GATE + 2],
+                       0.0 if width > 0 else fl[_F_RAIL])
     if not run_kkf:
         return 0
     # A held rough estimate is no new measurement: the bank predicts only. A held q̂̈_l stays
     # the input (the last acceleration is a better guess over a gap than u = 0 with inflated
     # covariance: measured on the fault suite's saturated-accelerometer case).
     y = Yq.copy() if Yrv[0] > 0.5 else np.full(n, np.nan)
+    # The KKF's input: the motor-side blend on the joints the accelerometer hardly
+    # constrains (idk_motor_prior_step), else q̂̈_l.
+    u_kkf = X[xo[_XM] + 3 * n:xo[_XM] + 4 * n] if motor_prior else Ya
     return bank_step(Y[yo[_QE]:yo[_QE + 1]], Y[yo[_VE]:yo[_VE + 1]],        # eq. (19), (24-25)
                       Y[yo[_P]:yo[_P + 1]], Y[yo[_E]:yo[_E + 1]], Y[yo[_N]:yo[_N + 1]],
-                      Y[yo[_M]:yo[_M + 1]], X[xo[_XI]:xo[_XI + 1]], y, Ya, kkf_params)
+                      Y[yo[_M]:yo[_M + 1]], X[xo[_XI]:xo[_XI + 1]], y, u_kkf, kkf_params)
 
 
 class LoadSideEstimatorCore(LeafSystem):
@@ -355,7 +410,7 @@ class LoadSideEstimatorCore(LeafSystem):
                               for i, (name, _) in enumerate(OUTPUTS)}
         kkf_init = self.kkf.CreateDefaultContext().get_discrete_state()
         hidden_sizes = [2 * sos.shape[0] * width if self.prefilter else 0,
-                        width if self.prefilter else 0, 1, 5 * n + 2, n, 2, n,
+                        width if self.prefilter else 0, 1, 5 * n + 2, n, 2, n, 5 * n + 1,
                         kkf_init.get_vector(6).size()]
         self._xo = _offsets(hidden_sizes)
         y0 = np.zeros(self._yo[-1])
@@ -374,7 +429,8 @@ class LoadSideEstimatorCore(LeafSystem):
             np.array([width if self.prefilter else 0, int(use_qdd), idk.link, idk.drop,
                       int(config.online_prefilter.mode == "deflection")], np.int64),
             np.array([rough.alpha, self.time_step, idk.eps2, idk.lam2_max, idk.gate_threshold,
-                      idk.gate_inv_sigma2, idk.gate_max_rejections, idk.rail]),
+                      idk.gate_inv_sigma2, idk.gate_max_rejections, idk.rail,
+                      config.online_prefilter.motor_side_prior_leverage]),
             np.ascontiguousarray(sos), np.ascontiguousarray(zi), rough.per_joint(), idk.R_JF,
             idk.p_JF_J, np.ascontiguousarray(np.vstack([idk.g_F0, idk.d_J, idk.R_JS])),
             kkf_params, np.zeros(1))

@@ -1,6 +1,7 @@
 """The IMU-arm study of issue #20: the realistic arm with one IMU per link, per joint RMS and
-peak error of Motor, KKF-Online, KKF-Offline, EKF and EKF+Motor over the square path and a
-longer run (drift). Writes OUT/imu_arm.json and OUT/imu_arm.md.
+peak error of Motor, KKF-Online, KKF-Offline, EKF, EKF+Motor and EKF+Motor+EE over the
+square path and a longer run (drift), with the fused filters' NEES and NIS. Writes
+OUT/imu_arm.json and OUT/imu_arm.md.
 
     python scripts/imu_arm_study.py --out /tmp/imu_arm [--long 60] [--methods ...]
 """
@@ -37,9 +38,14 @@ def main() -> int:
     text = []
     for name, study in runs.items():
         text += [f"## {name} ({study['duration_s']:g} s)", "", study_markdown(study)]
-        if "ekf_motor_nees_inside_95" in study:
-            text.append("EKF+Motor NEES inside the 95 % band: " + ", ".join(
-                f"{x:.3f}" for x in study["ekf_motor_nees_inside_95"]) + "\n")
+        for name, f in study.get("fused", {}).items():
+            line = (f"{name}: NEES inside the 95 % band " + ", ".join(
+                f"{x:.3f}" for x in f["nees_inside_95"]) + "; mean NIS IMU (dim 4) "
+                + ", ".join(f"{x:.2f}" for x in f["mean_nis_imu"]) + ", motor (dim 1) "
+                + ", ".join(f"{x:.2f}" for x in f["mean_nis_motor"]))
+            if f["mean_nis_ee"] is not None:
+                line += f", end-effector accelerometer (dim 3) {f['mean_nis_ee']:.2f}"
+            text.append(line + "\n")
     (out / "imu_arm.md").write_text("\n".join(text))
     print("\n".join(text))
     return 0

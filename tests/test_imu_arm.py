@@ -167,7 +167,7 @@ def test_fusion_beats_the_motor_side_angle_and_its_covariance_covers_the_error(c
 
 
 def test_imu_methods_are_accepted_names():
-    assert check_methods(["EKF", "UKF", "GYRO", "ACC", "EKF+Motor", "Motor"])
+    assert check_methods(["EKF", "UKF", "GYRO", "ACC", "EKF+Motor", "EKF+Motor+EE", "Motor"])
     with pytest.raises(ConfigError, match="unknown"):
         check_methods(["EKF+Gps"])
 
@@ -197,12 +197,12 @@ def test_link_imu_errors_move_the_true_mount_and_bias():
 
 def test_imu_methods_run_on_an_arm_log(sim_log):
     from drake_jointest.experiments.methods import NOMINAL_METHODS, estimate_methods
-    assert not set(NOMINAL_METHODS) & {"EKF", "UKF", "GYRO", "ACC", "EKF+Motor"}
+    assert not set(NOMINAL_METHODS) & {"EKF", "UKF", "GYRO", "ACC", "EKF+Motor", "EKF+Motor+EE"}
     said = []
-    r = estimate_methods(sim_log, methods=["Motor", "EKF", "GYRO", "ACC", "EKF+Motor"],
-                         progress=said.append)
+    r = estimate_methods(sim_log, methods=["Motor", "EKF", "GYRO", "ACC", "EKF+Motor",
+                                           "EKF+Motor+EE"], progress=said.append)
     q = sim_log.channel("q_load")
-    for name in ("EKF", "GYRO", "ACC", "EKF+Motor"):
+    for name in ("EKF", "GYRO", "ACC", "EKF+Motor", "EKF+Motor+EE"):
         assert r.estimates[name].q.shape == q.shape
         assert np.all(np.isfinite(r.estimates[name].q))
     # the joints with a vertical axis at the start (tool down: J1 and J6) are named
@@ -210,9 +210,14 @@ def test_imu_methods_run_on_an_arm_log(sim_log):
     assert any(line.startswith("joint 6:") for line in said)
     # the fused angle stays within a few times the motor-side angle's error (1.5 s, mostly
     # at rest, where the motor-side angle is within its deflection model of the truth)
-    err = np.abs(r.estimates["EKF+Motor"].q - q).max(axis=0)
     motor = np.abs(r.estimates["Motor"].q - q).max(axis=0)
-    assert np.all(err < 3.0 * motor + 2e-4)
+    for name in ("EKF+Motor", "EKF+Motor+EE"):
+        err = np.abs(r.estimates[name].q - q).max(axis=0)
+        assert np.all(err < 3.0 * motor + 2e-4), name
+    # the end-effector accelerometer's updates are on its own sample rows, each with a NIS
+    ee = r.imu.fusions["EKF+Motor+EE"].nis_ee
+    assert ee.size == sim_log.sample_rows("ee_accel").size and np.isfinite(ee).mean() > 0.99
+    assert r.imu.fusions["EKF+Motor"].nis_ee is None
 
 
 def test_estimate_and_evaluate_score_imu_methods(tmp_path, sim_log):
@@ -282,3 +287,87 @@ def test_the_shipped_imu_scenario_is_the_realistic_one_with_link_imus():
     assert shipped == imu_arm_scenario(load_scenario("realistic"))
     assert len(shipped.sensors.link_imus.imus) == 6
     assert len(shipped.sensors.errors.link_imus.rpy_rad) == 6
+
+
+def test_wang_cascade_covariance_covers_the_error_with_the_upstream_part(chain):
+    # Wang's cascade (EKF and UKF) on the same synthetic arm as the fused filter's test, IMU
+    # samples only: the NEES of every joint's angle inside chi^2(1)'s 95 % band at least 90 %
+    # of the time over 20 seeds. The truth is the synthetic motion, not the filter; sampled
+    # at exactly the IMU rate (the filter's own clock).
+    from drake_jointest.estimators.imu_ekf import ImuEkfConfig, run_cascade_imu_ekf
+    inside = {"fol": [], "ut": []}
+    for seed in range(20):
+        _, ticks, D, gyro, accel, _, q, _, _ = _synthetic(chain, seed=seed, T=300,
+                                                          dt=1.0 / RATE)
+        qs = q[ticks]
+        for approx in inside:
+            ekf = ImuEkfConfig(rate_hz=RATE, sigma_gamma=[30.0], initial_theta=qs[0].tolist(),
+                               initial_std=[1e-3, 0.01, 1.0], approximation=approx)
+            r = run_cascade_imu_ekf(chain=chain, sensor_offsets=D, config=ekf,
+                                    link_gyro=gyro, link_accel=accel)
+            nees = (r.theta - qs) ** 2 / r.theta_std() ** 2
+            inside[approx].append(np.mean(nees[15:] < 5.024, axis=0))
+    for approx, values in inside.items():
+        per_joint = np.mean(values, axis=0)
+        assert np.all(per_joint >= 0.90), (approx, per_joint)
+
+
+def _link_rates_from_drake(q, v, body_names):
+    """omega of each link in its body frame (N, n, 3), from Drake's plant: independent of the
+    chain's recursion."""
+    plant = MakeRigidRobot("fanuc_m16ib20").plant
+    ctx = plant.CreateDefaultContext()
+    out = np.empty((q.shape[0], len(body_names), 3))
+    bodies = [plant.GetBodyByName(b) for b in body_names]
+    for k in range(q.shape[0]):
+        plant.SetPositions(ctx, q[k])
+        plant.SetVelocities(ctx, v[k])
+        for i, body in enumerate(bodies):
+            R_WB = body.EvalPoseInWorld(ctx).rotation().matrix()
+            out[k, i] = R_WB.T @ body.EvalSpatialVelocityInWorld(ctx).rotational()
+    return out
+
+
+def test_fused_cascade_takes_a_gyro_off_the_joint_axis(chain):
+    # IMU 3 turned 30 deg about its x axis: its gyro reads s . omega_3 (Drake's link rate), its
+    # accelerometer the same specific force in the turned frame. The fused cascade, told the
+    # turned mount, must stay as good as with the nominal one and its NEES inside the band;
+    # Wang's filter refuses it, and so does the fused cascade at 85 deg, naming the joint.
+    t, ticks, D, gyro, accel, z, q, _, cfg = _synthetic(chain, seed=3, T=1500)
+    dt = t[1] - t[0]
+    v = np.gradient(q, dt, axis=0)
+    nominal = imu_configs_for_chain(chain, D)
+    i = 2
+    w_B = _link_rates_from_drake(q[ticks], v[ticks], chain.body_names)
+    R_BS = RotationMatrix(RollPitchYaw(nominal[i].rpy)).matrix()
+    clean = chain.imu_signals(q[ticks], v[ticks], np.gradient(v, dt, axis=0)[ticks], D)[0]
+    # Drake's rate along the nominal gyro axis is the chain's joint-frame z reading
+    np.testing.assert_allclose(w_B[:, i] @ R_BS[:, 2], clean[:, i], atol=1e-3)
+    R_SS2 = RotationMatrix.MakeXRotation(math.radians(30.0)).matrix()
+    turned = list(nominal)
+    turned[i] = dc.replace(nominal[i], rpy=RollPitchYaw(RotationMatrix(R_BS @ R_SS2)).vector()
+                           .tolist())
+    g2, a2 = gyro.copy(), accel.copy()
+    g2[:, i] = w_B[:, i] @ (R_BS @ R_SS2)[:, 2] + (gyro[:, i] - clean[:, i])
+    a2[:, 3 * i:3 * i + 3] = accel[:, 3 * i:3 * i + 3] @ R_SS2
+    kw = dict(chain=chain, config=cfg, t=t, imu_rows=ticks, imu_rate_hz=RATE, motor_angle=z,
+              initial_theta=z[0], initial_bias=np.zeros(6), static_window_s=1.0)
+    ref = run_imu_fusion(mounts=joint_frame_mounts(chain, nominal), link_gyro=gyro,
+                         link_accel=accel, **kw)
+    from drake_jointest.estimators.imu_fusion import FUSED_GYRO_AXIS_TOL
+    mounts = joint_frame_mounts(chain, turned, axis_tol=FUSED_GYRO_AXIS_TOL)
+    r = run_imu_fusion(mounts=mounts, link_gyro=g2, link_accel=a2, **kw)
+    def rms(x):
+        return np.sqrt(np.mean((x.theta - q)[300:] ** 2, axis=0))
+
+    assert np.all(rms(r) <= 1.2 * rms(ref) + 1e-6)
+    nees = (r.theta - q) ** 2 / r.variance[:, :, 0]
+    assert np.mean(nees[300:, i] < 5.024) >= 0.9
+    with pytest.raises(ConfigError, match="joint 3"):
+        joint_frame_mounts(chain, turned)
+    R_far = RotationMatrix.MakeXRotation(math.radians(85.0)).matrix()
+    far = list(nominal)
+    far[i] = dc.replace(nominal[i], rpy=RollPitchYaw(RotationMatrix(R_BS @ R_far)).vector()
+                        .tolist())
+    with pytest.raises(ConfigError, match=r"joint 3\): the gyro axis z of the IMU is 85.0 deg"):
+        joint_frame_mounts(chain, far, axis_tol=FUSED_GYRO_AXIS_TOL)

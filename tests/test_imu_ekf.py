@@ -53,12 +53,15 @@ def _config(q, qdd, **kw):
                         **kw)
 
 
-def test_noise_free_tracking_within_0p05_deg(chain):
+def test_noise_free_tracking_within_0p1_deg(chain):
     t, q, qd, qdd = _motion(40.0)
     gyro, accel = chain.imu_signals(q, qd, qdd, OFFSETS)
     r = run_cascade_imu_ekf(chain=chain, sensor_offsets=OFFSETS, config=_config(q, qdd),
                             link_gyro=gyro, link_accel=accel)
-    assert np.max(np.abs(np.degrees(r.theta - q))) < 0.05
+    # joint 2's accelerometer noise holds joint 1's uncertainty (honest covariances), so it
+    # leans on its gyro more than with the data sheet's noise alone: 0.09 deg peak, 0.012 RMS
+    assert np.max(np.abs(np.degrees(r.theta - q))) < 0.1
+    assert np.sqrt(np.mean(np.degrees(r.theta - q) ** 2)) < 0.02
     assert np.max(np.abs(r.theta_dot - qd)) < 0.01
     assert not r.correction_skipped.any()
 

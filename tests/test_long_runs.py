@@ -163,12 +163,12 @@ def test_two_minutes_through_the_leaf_system_bank_match_the_batch_math():
 
 
 @njit(cache=True)
-def _ekf_chunk(R_JF, p_JF_J, g0, D, dt, Qd, Rd, gyro, accel, started, trapezoid, use_ut, Wm,
-               Wc, gamma, theta, theta_dot, theta_ddot, beta, cov, skipped, theta_out,
+def _ekf_chunk(R_JF, p_JF_J, g0, D, dt, Qd, Rd, Rw, gyro, accel, started, trapezoid, use_ut,
+               Wm, Wc, gamma, theta, theta_dot, theta_ddot, beta, cov, skipped, theta_out,
                cov_out):
     """cascade_step over a chunk, carrying the state arrays; records θ and P per step."""
     for k in range(gyro.shape[0]):
-        cascade_step(R_JF, p_JF_J, g0, D, dt, Qd, Rd, gyro[k], accel[k], started or k > 0,
+        cascade_step(R_JF, p_JF_J, g0, D, dt, Qd, Rd, Rw, gyro[k], accel[k], started or k > 0,
                      trapezoid, use_ut, Wm, Wc, gamma, theta, theta_dot, theta_ddot, beta, cov,
                      skipped)
         theta_out[k] = theta

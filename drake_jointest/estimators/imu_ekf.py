@@ -13,6 +13,12 @@ theta_ddot^+ dt" integrates that velocity theta_dot^+. H of eq. (16) is the Jaco
 filter state, i.e. dh/d[theta, theta_dot, theta_ddot] times diag(-1, -1, 1): the printed
 appendix (A.2) is exactly that (tests/test_kinematics_appendix.py).
 
+Honest covariances: joint i's accelerometer noise holds the upstream joints' uncertainty
+(:func:`~drake_jointest.estimators.imu_upstream.add_upstream_noise`, the same function as the
+fused filter's), their [theta, theta_dot, theta_ddot] covariance being the filter's
+[delta_theta, beta, theta_ddot] block times ``STATE_FROM_JOINT`` plus the gyro's white noise on
+the velocity.
+
 The per-step work is one compiled call (:func:`cascade_step`) for all joints.
 """
 
@@ -23,6 +29,7 @@ import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.framework import DiagramBuilder, LeafSystem, OutputPort
 
+from drake_jointest.estimators.imu_upstream import add_upstream_noise
 from drake_jointest.jit import kernel
 from drake_jointest.kinematics.chain import SerialChain
 from drake_jointest.kinematics.recursion import (
@@ -46,6 +53,9 @@ from drake_jointest.validation import (
 #: integral(omega_i - omega_{i-1,z}) - delta_theta (eq. 12), theta_dot = omega_i -
 #: omega_{i-1,z} - beta (eq. 7-8). Multiply H's columns by it to get the filter-state Jacobian.
 STATE_FROM_JOINT = np.array([-1.0, -1.0, 1.0])
+
+#: The gyro axis of Wang's mount (assumption (2) of §2: z along the joint axis).
+_Z_AXIS = np.array([0.0, 0.0, 1.0])
 
 #: Number of sigma points of the 3-state unscented transform.
 NUM_SIGMA = 7
@@ -130,12 +140,11 @@ def _propagate_covariance(P, dt, Q):
 
 
 @kernel
-def _fol_correction(P, Hx, innov, Rd, dx):
-    """EKF correction (Table 1, "Filter gain" and "Correction") with the Joseph form."""
+def _fol_correction(P, Hx, innov, R, dx):
+    """EKF correction (Table 1, "Filter gain" and "Correction") with the Joseph form; ``R``
+    (3, 3): eq. (17)'s R_d = R / dt plus the upstream joints' part."""
     PHt = P @ Hx.T
-    S = Hx @ PHt
-    for k in range(3):
-        S[k, k] += Rd[k]                                     # eq. (17): R_d = R / dt
+    S = Hx @ PHt + R
     Sinv = np.empty((3, 3))
     _inv3(S, Sinv)
     K = PHt @ Sinv                                           # K = P H^T (H P H^T + R_d)^-1
@@ -144,14 +153,11 @@ def _fol_correction(P, Hx, innov, Rd, dx):
     IKH = -K @ Hx
     for k in range(3):
         IKH[k, k] += 1.0
-    KR = K.copy()
-    for k in range(3):
-        KR[:, k] *= Rd[k]
-    P[:, :] = IKH @ P @ IKH.T + KR @ K.T                     # Joseph form of P+ = (I - KH) P-
+    P[:, :] = IKH @ P @ IKH.T + K @ R @ K.T                  # Joseph form of P+ = (I - KH) P-
 
 
 @kernel
-def _ut_correction(P, w, a, p, theta, theta_dot, theta_ddot, d, meas, Rd, Wm, Wc, gamma, dx):
+def _ut_correction(P, w, a, p, theta, theta_dot, theta_ddot, d, meas, R, Wm, Wc, gamma, dx):
     """Correction with the unscented transform (Wan & van der Merwe 2000) in place of the
     first-order linearisation; the prediction is unchanged."""
     L = np.empty((3, 3))
@@ -177,8 +183,7 @@ def _ut_correction(P, w, a, p, theta, theta_dot, theta_ddot, d, meas, Rd, Wm, Wc
             for c in range(3):
                 S[r, c] += Wc[j] * dy_r * (Y[j, c] - y_mean[c])
                 Pxy[c, r] += Wc[j] * E[j, c] * dy_r
-    for k in range(3):
-        S[k, k] += Rd[k]
+    S += R
     Sinv = np.empty((3, 3))
     _inv3(S, Sinv)
     K = Pxy @ Sinv
@@ -190,13 +195,15 @@ def _ut_correction(P, w, a, p, theta, theta_dot, theta_ddot, d, meas, Rd, Wm, Wc
 
 
 @kernel
-def cascade_step(R_JF, p_JF_J, g0, D, dt, Qd, Rd, gyro, accel, propagate, trapezoid, use_ut,
-                 Wm, Wc, gamma, theta, theta_dot, theta_ddot, beta, cov, skipped):
+def cascade_step(R_JF, p_JF_J, g0, D, dt, Qd, Rd, Rw, gyro, accel, propagate, trapezoid,
+                 use_ut, Wm, Wc, gamma, theta, theta_dot, theta_ddot, beta, cov, skipped):
     """One sample of Table 1 for all joints; updates the state arrays in place.
 
     ``theta`` .. ``cov`` hold the a-posteriori estimate of the previous sample on entry (or
     the initial a-priori one when ``propagate`` is False) and of this sample on return.
     ``skipped[i]`` is 1 when joint i's correction was skipped for a non-finite sample.
+    ``Rw`` (n,): the gyro's per-sample variance; with the upstream joints' covariances it
+    enters joint i's accelerometer noise (estimators/imu_upstream.py add_upstream_noise).
     """
     n = theta.shape[0]
     w = np.zeros(3)
@@ -207,6 +214,9 @@ def cascade_step(R_JF, p_JF_J, g0, D, dt, Qd, Rd, gyro, accel, propagate, trapez
     y = np.empty(3)
     innov = np.empty(3)
     dx = np.empty(3)
+    R = np.empty((3, 3))
+    x_i = np.empty(3)
+    C_up = np.zeros((n, 3, 3))
     for i in range(n):
         _unpack(cov, i, P)
         th, thd_prev, thdd, b = theta[i], theta_dot[i], theta_ddot[i], beta[i]
@@ -228,8 +238,17 @@ def cascade_step(R_JF, p_JF_J, g0, D, dt, Qd, Rd, gyro, accel, propagate, trapez
         if gyro_ok and math.isfinite(meas[0]) and math.isfinite(meas[1]) \
                 and math.isfinite(meas[2]):
             dx[:] = 0.0
+            R[:, :] = 0.0
+            for k in range(3):
+                R[k, k] = Rd[i, k]                                   # eq. (17): R_d = R / dt
+            x_i[0] = th
+            x_i[1] = thd
+            x_i[2] = thdd
+            # the upstream estimates' uncertainty (their velocity is the gyro's, eq. 7-8)
+            add_upstream_noise(R_JF, p_JF_J, g0, theta, theta_dot, theta_ddot, C_up, i, x_i,
+                               D[i], 1.0, 0.0, False, True, _Z_AXIS, R)
             if use_ut:
-                _ut_correction(P, w, a, p, th, thd, thdd, D[i], meas, Rd[i], Wm, Wc, gamma, dx)
+                _ut_correction(P, w, a, p, th, thd, thdd, D[i], meas, R, Wm, Wc, gamma, dx)
             else:
                 measurement_into(w, a, p, th, thd, thdd, D[i], y)          # eq. (15)
                 measurement_jacobian_into(w, a, p, th, thd, thdd, D[i], H)  # eq. (16), (A.2)
@@ -237,7 +256,7 @@ def cascade_step(R_JF, p_JF_J, g0, D, dt, Qd, Rd, gyro, accel, propagate, trapez
                     H[:, c] *= STATE_FROM_JOINT[c]
                 for r in range(3):
                     innov[r] = meas[r] - y[r]
-                _fol_correction(P, H, innov, Rd[i], dx)
+                _fol_correction(P, H, innov, R, dx)
             th = th - dx[0]          # theta+ = theta- + delta_theta- - delta_theta+  (Table 1)
             b = b + dx[1]
             thdd = thdd + dx[2]
@@ -247,13 +266,20 @@ def cascade_step(R_JF, p_JF_J, g0, D, dt, Qd, Rd, gyro, accel, propagate, trapez
             skipped[i] = 1.0
         theta[i], theta_dot[i], theta_ddot[i], beta[i] = th, thd, thdd, b
         _pack(P, cov, i)
+        # joint i's [theta, theta_dot, theta_ddot] covariance for the joints after it: the
+        # filter's [delta_theta, beta, theta_ddot] times STATE_FROM_JOINT, plus the gyro's
+        # white noise on the velocity omega_i - omega_{i-1,z} - beta
+        for r in range(3):
+            for c in range(3):
+                C_up[i, r, c] = STATE_FROM_JOINT[r] * P[r, c] * STATE_FROM_JOINT[c]
+        C_up[i, 1, 1] += Rw[i]
         # the a-posteriori estimate of joint i feeds joint i+1 (cascade, eq. 4-6)
         propagate_link(R_JF[i], p_JF_J[i], w, a, p, th, thd, thdd, w, a, p)
 
 
 @kernel
-def cascade_run(R_JF, p_JF_J, g0, D, dt, Qd, Rd, gyro, accel, trapezoid, use_ut, Wm, Wc, gamma,
-                theta, theta_dot, theta_ddot, beta, cov, skipped):
+def cascade_run(R_JF, p_JF_J, g0, D, dt, Qd, Rd, Rw, gyro, accel, trapezoid, use_ut, Wm, Wc,
+                gamma, theta, theta_dot, theta_ddot, beta, cov, skipped):
     """:func:`cascade_step` over the rows of ``gyro`` (N, n) and ``accel`` (N, 3n); the state
     arguments are (N, .) outputs whose row 0 holds the initial (a-priori) values on entry."""
     N = gyro.shape[0]
@@ -264,8 +290,9 @@ def cascade_run(R_JF, p_JF_J, g0, D, dt, Qd, Rd, gyro, accel, trapezoid, use_ut,
             theta_ddot[k] = theta_ddot[k - 1]
             beta[k] = beta[k - 1]
             cov[k] = cov[k - 1]
-        cascade_step(R_JF, p_JF_J, g0, D, dt, Qd, Rd, gyro[k], accel[k], k > 0, trapezoid, use_ut,
-                     Wm, Wc, gamma, theta[k], theta_dot[k], theta_ddot[k], beta[k], cov[k], skipped[k])
+        cascade_step(R_JF, p_JF_J, g0, D, dt, Qd, Rd, Rw, gyro[k], accel[k], k > 0, trapezoid,
+                     use_ut, Wm, Wc, gamma, theta[k], theta_dot[k], theta_ddot[k], beta[k],
+                     cov[k], skipped[k])
 
 
 # ------------------------------------------------------------------------------ configuration
@@ -356,6 +383,7 @@ class _FilterData:
     dt: float
     Qd: np.ndarray
     Rd: np.ndarray
+    Rw: np.ndarray      # (n,) gyro variance per sample
     trapezoid: bool
     use_ut: bool
     Wm: np.ndarray
@@ -381,13 +409,14 @@ class _FilterData:
         Wm, Wc, gamma = unscented_weights(config.ut_alpha, config.ut_beta, config.ut_kappa)
         return _FilterData(chain=chain, D=D, dt=dt, Qd=discrete_process_noise(dt, sw, sb, sg),
                            Rd=np.ascontiguousarray(sa ** 2 / dt),     # eq. (17)
+                           Rw=np.ascontiguousarray(sw ** 2 / dt),
                            trapezoid=config.integration == "trapezoid",
                            use_ut=config.approximation == "ut", Wm=Wm, Wc=Wc, gamma=gamma,
                            x0=np.vstack([th0, np.zeros(n), thdd0, b0]), cov0=cov0.ravel())
 
     def kernel_args(self):
         c = self.chain
-        return (c.R_JF, c.p_JF_J, c.g_F0, self.D, self.dt, self.Qd, self.Rd)
+        return (c.R_JF, c.p_JF_J, c.g_F0, self.D, self.dt, self.Qd, self.Rd, self.Rw)
 
 
 def sensor_offsets_from_imus(chain: SerialChain, imus: list[ImuConfig]) -> np.ndarray:

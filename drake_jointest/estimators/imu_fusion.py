@@ -1,10 +1,11 @@
 """Link IMUs fused with the motor encoders: the cascade of Wang, Chen & Tomizuka (2013) with
 the motor-side angle of Chen & Tomizuka (2014) eq. (3) as an extra measurement per joint.
 
-Per joint i the filter holds x = [theta, theta_dot, theta_ddot, beta, delta_m, psi] (load-side
-angle, velocity, acceleration, gyro bias, error of the motor-side angle, and the IMU's mount
-error about the joint axis) and runs at the encoder rate, so the motor-side measurement is used on every tick and the IMU samples at their
-own rate (75 Hz in the paper) on the tick where each was taken:
+Per joint i the filter holds x = [theta, theta_dot, theta_ddot, beta, delta_m, psi, eps_x,
+eps_y] (load-side angle, velocity, acceleration, gyro bias, error of the motor-side angle, the
+IMU's mount error about the joint axis and its tilts about the joint frame's x and y axes) and
+runs at the encoder rate, so the motor-side measurement is used on every tick and the IMU
+samples at their own rate (75 Hz in the paper) on the tick where each was taken:
 
 - prediction: constant acceleration driven by white jerk of density sigma_gamma (eq. 13's
   model, here with theta_dot in the state), random-walk gyro bias (eq. 11) and a random-walk
@@ -15,15 +16,20 @@ own rate (75 Hz in the paper) on the tick where each was taken:
 - psi: a hand-mounted IMU turned by psi about the joint axis reads gravity as if the joint
   were turned by psi, which no IMU-only filter can tell from theta; the motor-side angle can
   (delta_m's prior is far tighter than a mount's), so it is a state: the accelerometer rows
-  are Rz(psi)^T h;
+  are Rz(psi)^T h; the tilts likewise (a reading f - eps x f, a gyro along z + eps x z), with
+  the mount tolerance as their prior;
 - IMU sample of joint i (cascade order, eq. 4-6): gyro omega_i - omega_{i-1,z} = theta_dot +
   beta (eq. 7-8) and the three accelerometer rows h (eq. 10 / 15) rotated into J_i, where
   (omega, alpha, p) of F_{i-1} come from the *fused* a-posteriori estimates of joints 1..i-1.
+  A gyro along any axis s of J_i up to :data:`FUSED_GYRO_AXIS_TOL` off the joint axis reads
+  s . omega_i / s_z = theta_dot + beta + omega_{i-1,z} + (s_x omega_x + s_y omega_y) / s_z, the
+  last part from the same upstream estimates;
+- optionally (:class:`EndEffectorAccel`) an accelerometer on the last link at its own rate
+  and mount as three more rows of the last joint's stage (:func:`ee_update`).
 
-Honest covariances: the upstream joints' uncertainty enters joint i's measurement noise. The
-measurement's sensitivity to joint j < i's [theta, theta_dot, theta_ddot] is taken by finite
-differences of the forward recursion, and J_j P_j J_j^T (P_j: joint j's a-posteriori block)
-is added to R for every j (the cross-joint correlation is neglected).
+Honest covariances: the upstream joints' uncertainty enters joint i's measurement noise
+(:func:`~drake_jointest.estimators.imu_upstream.add_upstream_noise`, shared with Wang's
+filter), and so does the lever arm's tolerance (``add_mount_noise``).
 
 Without the motor-side measurement (``use_motor=False``) the same kernel is an IMU-only
 filter (gyro as a measurement rather than Wang's input); the Wang EKF/UKF themselves are
@@ -37,6 +43,12 @@ import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.framework import DiagramBuilder, LeafSystem, OutputPort
 
+from drake_jointest.estimators.imu_upstream import (
+    add_mount_noise,
+    add_tilt_noise,
+    add_upstream_noise,
+    up_state,
+)
 from drake_jointest.jit import kernel
 from drake_jointest.kinematics.chain import SerialChain
 from drake_jointest.kinematics.recursion import (
@@ -53,15 +65,22 @@ from drake_jointest.validation import (
     require_positive,
 )
 
-#: State size per joint: theta, theta_dot, theta_ddot, beta, delta_m, psi.
-NX = 6
-#: Largest angle between an IMU's z axis (its uniaxial gyro) and +-joint axis (rad) accepted as
-#: "along the axis"; mount tolerances are far below it.
+_Z_AXIS = np.array([0.0, 0.0, 1.0])
+
+#: State size per joint: theta, theta_dot, theta_ddot, beta, delta_m, psi, and the mount's
+#: tilts eps_x, eps_y about the sensor's x and y axes.
+NX = 8
+#: Largest angle between an IMU's z axis (its uniaxial gyro) and +-joint axis (rad) that the
+#: IMU-only methods accept as "along the axis" (Wang's filter takes the gyro as the joint
+#: rate); mount tolerances are far below it.
 GYRO_AXIS_TOL = math.radians(5.0)
+#: Largest angle the fused cascade accepts: a gyro along s (in J_i) reads s.omega_i =
+#: s_z theta_dot + s.(omega_i - theta_dot z), the second part from the upstream estimates, so
+#: it measures theta_dot with its noise scaled by 1 / |s_z| (<= 5.8 here); nearer the
+#: perpendicular it says next to nothing about the joint.
+FUSED_GYRO_AXIS_TOL = math.radians(80.0)
 #: A joint axis or a lever arm within this angle of gravity is reported as unobservable.
 GRAVITY_ALIGNED_TOL = math.radians(10.0)
-#: Finite-difference steps for the upstream sensitivities [rad, rad/s, rad/s^2].
-_FD_STEP = np.array([1e-6, 1e-6, 1e-4])
 
 
 # ------------------------------------------------------------------------------ mounts
@@ -74,6 +93,11 @@ class JointFrameMounts:
     R_JS: np.ndarray
     gyro_sign: np.ndarray
 
+    @property
+    def gyro_axis(self) -> np.ndarray:
+        """s_i (n, 3): each gyro's axis (the sensor's z) in J_i."""
+        return np.ascontiguousarray(self.R_JS[:, :, 2])
+
     def accel_in_joint_frames(self, link_accel: np.ndarray) -> np.ndarray:
         """``link_accel`` (N, 3n) in S_i rotated into J_i."""
         a = np.asarray(link_accel, dtype=float)
@@ -84,15 +108,19 @@ class JointFrameMounts:
         return out
 
     def gyro_in_joint_frames(self, link_gyro: np.ndarray) -> np.ndarray:
-        return np.asarray(link_gyro, dtype=float) * self.gyro_sign
+        """``link_gyro`` (N, n) over s_z: in units of the joint rate (the sign for a gyro
+        along -z; the fused cascade removes the part of the other axes)."""
+        return np.asarray(link_gyro, dtype=float) / self.R_JS[:, 2, 2]
 
 
-def joint_frame_mounts(chain: SerialChain, imus: list[ImuConfig]) -> JointFrameMounts:
+def joint_frame_mounts(chain: SerialChain, imus: list[ImuConfig], *,
+                       axis_tol: float = GYRO_AXIS_TOL) -> JointFrameMounts:
     """The mounts of ``imus`` (one per joint, IMU i on link i) in the joint frames. Any
     rotation of the sensor about the joint axis, and a gyro pointing along -z, is accepted
-    (the accelerometer is rotated into J_i); ConfigError names the joint when the IMU is on
-    another body or its gyro axis is not along the joint axis (a uniaxial gyro then does not
-    measure the joint rate)."""
+    (the accelerometer is rotated into J_i), and a gyro up to ``axis_tol`` off the axis
+    (:data:`GYRO_AXIS_TOL` for the IMU-only methods, :data:`FUSED_GYRO_AXIS_TOL` for the
+    fused cascade); ConfigError names the joint when the IMU is on another body or its gyro
+    axis is further off (a uniaxial gyro then does not measure the joint rate)."""
     n = chain.num_joints
     if len(imus) != n:
         raise ConfigError(f"link_imus.imus must have {n} entries (one per joint, in joint "
@@ -107,11 +135,12 @@ def joint_frame_mounts(chain: SerialChain, imus: list[ImuConfig]) -> JointFrameM
         X_JS = chain.X_BJ[i].inverse() @ X_BS
         R_JS = X_JS.rotation().matrix()
         cos_axis = float(R_JS[2, 2])            # z_S . z_J
-        if abs(cos_axis) < math.cos(GYRO_AXIS_TOL):
+        if abs(cos_axis) < math.cos(axis_tol):
             raise ConfigError(
                 f"link_imus.imus[{i}] (joint {i + 1}): the gyro axis z of the IMU is "
                 f"{math.degrees(math.acos(min(1.0, abs(cos_axis)))):.1f} deg from the joint "
-                f"axis; mount it with z along the axis (any rotation about it is accepted)")
+                f"axis (at most {math.degrees(axis_tol):.0f} accepted here); mount it with z "
+                f"nearer the axis (any rotation about it is accepted)")
         D[i] = X_JS.translation()
         R[i] = R_JS
         sign[i] = 1.0 if cos_axis > 0 else -1.0
@@ -172,21 +201,37 @@ class ImuFusionConfig:
     #: plus the stiffness error times the static deflection.
     motor_offset_std: list[float] = dc.field(default_factory=lambda: [5e-4])
     #: Random-walk density of delta_m [rad/sqrt(s)]: the deflection model's error changes with
-    #: the load, slowly. Chosen on the realistic arm (docs/imu_arm.md), not derived: 3e-5 and
-    #: more let the IMUs' model errors pull a wrist joint off over a 10-minute run.
+    #: the load, slowly. Still a chosen value (no rule derived yet, docs/imu_arm.md); the
+    #: results do not depend on it: 1e-8 and 3e-6 give the same RMS to 4 digits over 60 s.
     motor_offset_walk: list[float] = dc.field(default_factory=lambda: [3e-6])
-    #: Extra accelerometer noise [m/s^2] per axis, for what the rigid chain lacks: a mount
-    #: tilt of 1 deg about x or y moves gravity by 0.17 m/s^2, and the base and link modes
-    #: (30-35 Hz) alias at 75 Hz. 0 keeps the data-sheet density only. Chosen on the
-    #: realistic arm (docs/imu_arm.md).
+    #: Tolerance (std) of each IMU's mount angles [rad], a documented value of the mounting
+    #: (not the installed IMU's error): a bracket aligned by hand to the link's edges, 1 deg
+    #: per axis as for the gimbal's IMUs (sensors.errors.draw_link_imu_errors' distribution).
+    #: Rule: it is the prior std of the mount's tilts about the joint frame's x and y axes,
+    #: states of the filter (a constant tilt is a bias, not white noise: as noise the filter
+    #: would average it away over a hold), and of psi about the axis with
+    #: ``mount_yaw_std`` null.
+    mount_angle_std: float = math.radians(1.0)
+    #: Tolerance (std) of each IMU's lever arm per axis [m] (2 mm: a bracket placed by hand).
+    #: Rule: lever_std^2 A A^T on the accelerometer, A = [alpha]x + [omega]x [omega]x.
+    mount_offset_std: float = 2e-3
+    #: Prior std of each IMU's mount angle about its joint axis [rad]; null: the rule,
+    #: ``mount_angle_std``. Default 0.1 rad, chosen on the realistic arm (docs/imu_arm.md):
+    #: with the rule's 1 deg and the accelerometer noise below, J2 is 7 % worse than
+    #: KKF-Online on the square path (the prior holds psi back while the motor-side angle
+    #: finds it).
+    mount_yaw_std: list[float] | None = dc.field(default_factory=lambda: [0.1])
+    #: Extra accelerometer noise [m/s^2] per axis beyond the rule's (data sheet or the static
+    #: start's measured variance, whichever is larger, plus the lever arm's tolerance). Still
+    #: chosen on the realistic arm (docs/imu_arm.md), not derived: with 0 (the rule alone) the
+    #: covariance is nearer calibrated and J2 is 40-78 % better, but the cascade, which
+    #: neglects the correlation between joints and takes constant model errors as white,
+    #: drifts during a 10-minute hold (J3 3.4x, J4 10.8x KKF-Online, NEES of J4 inside its
+    #: band 29 % of the time); 0.05 keeps the covariance honest but J4 drifts (3.9x).
     accel_model_std: float = 0.5
-    #: Extra gyro noise [rad/s] per sample, the same for the gyro (base and link vibration
-    #: the rigid chain lacks).
-    gyro_model_std: float = 0.005
-    #: Prior std of each IMU's mount angle about its joint axis [rad]: a hand-made mount is
-    #: within a few degrees (1 deg std per angle); 0.1 rad leaves the motor-side angle to
-    #: find it.
-    mount_yaw_std: list[float] = dc.field(default_factory=lambda: [0.1])
+    #: Extra gyro noise [rad/s] per sample beyond the rule's; 0: the tilt states carry what a
+    #: gyro axis off the joint axis reads (the rule).
+    gyro_model_std: float = 0.0
     #: Use the motor-side measurement (False: IMU only).
     use_motor: bool = True
     #: Initial std of the bias (None: sigma_w over the static window's length).
@@ -197,7 +242,7 @@ class ImuFusionConfig:
     def validate(self, prefix: str = "") -> None:
         pre = f"{prefix}." if prefix else ""
         for name in ("sigma_w", "sigma_beta", "sigma_a", "sigma_motor", "motor_offset_std",
-                     "motor_offset_walk", "initial_std", "mount_yaw_std"):
+                     "motor_offset_walk", "initial_std"):
             value = getattr(self, name)
             if len(value) == 0:
                 raise ConfigError(f"{pre}{name} must not be empty")
@@ -205,12 +250,14 @@ class ImuFusionConfig:
         if len(self.initial_std) != 3:
             raise ConfigError(f"{pre}initial_std must have 3 entries (theta, theta_dot, "
                               f"theta_ddot), got {self.initial_std!r}")
-        for name in ("sigma_gamma", "initial_bias_std"):
+        for name in ("sigma_gamma", "initial_bias_std", "mount_yaw_std"):
             value = getattr(self, name)
             if value is not None:
                 if len(value) == 0:
                     raise ConfigError(f"{pre}{name} must not be empty (or null for the rule)")
                 require_positive(f"{pre}{name}", value)
+        require_nonnegative(f"{pre}mount_angle_std", self.mount_angle_std)
+        require_nonnegative(f"{pre}mount_offset_std", self.mount_offset_std)
         require_nonnegative(f"{pre}accel_model_std", self.accel_model_std)
         require_nonnegative(f"{pre}gyro_model_std", self.gyro_model_std)
 
@@ -232,18 +279,20 @@ def jerk_noise_from_trajectory(a_desired: np.ndarray, *, dt: float, rate_hz: flo
     return np.full(a.shape[1], max(q, 1e-3))
 
 
+def static_noise_variances(link_gyro: np.ndarray, link_accel: np.ndarray
+                           ) -> tuple[np.ndarray, np.ndarray]:
+    """The variance of each gyro (n,) and accelerometer axis (3n,) over IMU samples taken at
+    rest (the log's static start, sensor frames): at rest the reading is constant but for
+    the sensor's own noise, so this measures what the data sheet states, quantization and
+    any vibration at rest included. DataError for fewer than 3 samples."""
+    g = np.asarray(link_gyro, dtype=float)
+    a = np.asarray(link_accel, dtype=float)
+    if g.shape[0] < 3 or a.shape[0] != g.shape[0]:
+        raise DataError(f"the static start holds {g.shape[0]} IMU samples; its noise needs >= 3")
+    return np.var(g, axis=0, ddof=1), np.var(a, axis=0, ddof=1)
+
+
 # ------------------------------------------------------------------------------ kernels
-@kernel
-def _up_state(R_JF, p_JF_J, g0, theta, theta_dot, theta_ddot, i, w, a, p):
-    """(w, a, p) of F_{i-1} from joints 0..i-1 of the given joint variables."""
-    w[:] = 0.0
-    a[:] = 0.0
-    p[:] = -g0
-    for j in range(i):
-        propagate_link(R_JF[j], p_JF_J[j], w, a, p, theta[j], theta_dot[j], theta_ddot[j],
-                       w, a, p)
-
-
 @kernel
 def _predict(P, x, dt, Qj, sb2, sd2):
     """x <- F x, P <- F P F^T + Q for one joint (constant acceleration + random walks)."""
@@ -275,23 +324,21 @@ def _update(P, x, H, innov, R, nis):
 
 
 @kernel
-def fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, z_k, Rm_k, use_motor, predict, has_imu,
-                gyro_m, accel_m, Rg, Ra, x, P, nis_imu_m, nis_motor_k):
+def fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, z_k, Rm_k, use_motor,
+                predict, has_imu, gyro_m, accel_m, Rg, Ra, x, P, nis_imu_m, nis_motor_k):
     """One encoder tick of the fused cascade (module docstring), in place on ``x`` (n, NX) and
     ``P`` (n, NX, NX): prediction (when ``predict``), the motor-side angles ``z_k`` (n,; NaN:
     none) with variances ``Rm_k``, and with ``has_imu`` the IMU sample ``gyro_m`` (n),
-    ``accel_m`` (3n) in the joint frames, per-sample noise ``Rg`` (n,), ``Ra`` (n, 3, 3).
+    ``accel_m`` (3n) in the joint frames, per-sample noise ``Rg`` (n,), ``Ra`` (n, 3, 3), and
+    ``lever_var`` (n,) the variance of the lever arm's tolerance per axis [m^2], ``S_ax``
+    (n, 3) each gyro's axis s in J_i (``gyro_m`` is its reading over s_z).
     Writes the NIS of each update into ``nis_imu_m`` (4 dof) and ``nis_motor_k`` (NaN where
     skipped)."""
     n = x.shape[0]
     w = np.zeros(3)
     a = np.zeros(3)
     p = np.zeros(3)
-    wp = np.zeros(3)
-    ap = np.zeros(3)
-    pp = np.zeros(3)
     y = np.empty(3)
-    yp = np.empty(3)
     Hacc = np.empty((3, 3))
     H1 = np.zeros((1, NX))
     H1[0, 0] = 1.0
@@ -305,7 +352,7 @@ def fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, z_k, Rm_k, use_motor, pre
     th = np.empty(n)
     thd = np.empty(n)
     thdd = np.empty(n)
-    Jup = np.empty((4, 3))
+    C_up = np.empty((n, 3, 3))
     for i in range(n):
         if predict:
             _predict(P[i], x[i], dt, Qj[i], sb2[i], sd2[i])
@@ -345,40 +392,51 @@ def fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, z_k, Rm_k, use_motor, pre
                     H4[3, c] = Hacc[2, c]
                 H4[1, 5] = ys1
                 H4[2, 5] = -ys0
-                innov4[0] = gyro_m[i] - w[2] - xi[1] - xi[3]
-                innov4[1] = accel_m[3 * i] - ys0
-                innov4[2] = accel_m[3 * i + 1] - ys1
-                innov4[3] = accel_m[3 * i + 2] - y[2]
+                # mount tilt eps = (x[6], x[7]) about the (psi-turned) joint frame x, y: reading
+                # f - eps x f, the gyro omega_z + eps_y omega_x - eps_x omega_y
+                ex = xi[6]
+                ey = xi[7]
+                f2 = y[2]
+                ct = math.cos(xi[0])
+                st = math.sin(xi[0])
+                wj0 = ct * w[0] + st * w[1]
+                wj1 = -st * w[0] + ct * w[1]
+                # the gyro along s reads s.omega_i over s_z: theta_dot + omega_{i-1,z} + the
+                # other axes' part (upstream estimates) + the mount error delta . (s x omega)
+                sx = S_ax[i, 0]
+                sy = S_ax[i, 1]
+                sz = S_ax[i, 2]
+                cross = (sx * wj0 + sy * wj1) / sz
+                H4[0, 0] = (sx * wj1 - sy * wj0) / sz
+                om2 = w[2] + xi[1]
+                v0 = sy * om2 - sz * wj1
+                v1 = sz * wj0 - sx * om2
+                v2 = sx * wj1 - sy * wj0
+                vx = (cp * v0 + sp * v1) / sz
+                vy = (-sp * v0 + cp * v1) / sz
+                H4[0, 5] = v2 / sz
+                H4[0, 6] = vx
+                H4[0, 7] = vy
+                H4[1, 7] = -f2
+                H4[2, 6] = f2
+                H4[3, 6] = -ys1
+                H4[3, 7] = ys0
+                innov4[0] = (gyro_m[i] - w[2] - xi[1] - xi[3] - cross - ex * vx - ey * vy
+                             - xi[5] * v2 / sz)
+                innov4[1] = accel_m[3 * i] - (ys0 - ey * f2)
+                innov4[2] = accel_m[3 * i + 1] - (ys1 + ex * f2)
+                innov4[3] = accel_m[3 * i + 2] - (f2 - ex * ys1 + ey * ys0)
                 R4[:, :] = 0.0
                 R4[0, 0] = Rg[i]
                 for r in range(3):
                     for c in range(3):
                         R4[1 + r, 1 + c] = Ra[i, r, c]
+                add_mount_noise(w, a, p, xi, D[i], cp, sp, lever_var[i], 1, R4)
                 # upstream joints' uncertainty into this joint's measurement noise
                 for j in range(i):
-                    for c in range(3):
-                        eps = _FD_STEP[c]
-                        if c == 0:
-                            th[j] += eps
-                        elif c == 1:
-                            thd[j] += eps
-                        else:
-                            thdd[j] += eps
-                        _up_state(R_JF, p_JF_J, g0, th, thd, thdd, i, wp, ap, pp)
-                        measurement_into(wp, ap, pp, xi[0], xi[1], xi[2], D[i], yp)
-                        Jup[0, c] = (wp[2] - w[2]) / eps
-                        d0 = (yp[0] - y[0]) / eps
-                        d1 = (yp[1] - y[1]) / eps
-                        Jup[1, c] = cp * d0 + sp * d1
-                        Jup[2, c] = -sp * d0 + cp * d1
-                        Jup[3, c] = (yp[2] - y[2]) / eps
-                        if c == 0:
-                            th[j] -= eps
-                        elif c == 1:
-                            thd[j] -= eps
-                        else:
-                            thdd[j] -= eps
-                    R4 += Jup @ np.ascontiguousarray(P[j, :3, :3]) @ Jup.T
+                    C_up[j] = P[j, :3, :3]
+                add_upstream_noise(R_JF, p_JF_J, g0, th, thd, thdd, C_up, i, xi, D[i], cp, sp,
+                                   True, False, S_ax[i], R4)
                 _update(P[i], xi, H4, innov4, R4, nis)
                 nis_imu_m[i] = nis[0]
             th[i] = x[i, 0]
@@ -389,22 +447,77 @@ def fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, z_k, Rm_k, use_motor, pre
 
 
 @kernel
-def fusion_run(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, z_motor, Rm, use_motor, imu_tick,
-               gyro, accel, Rg, Ra, x, P, out_x, out_var, nis_imu, nis_motor):
+def ee_update(R_JF, p_JF_J, g0, x, P, f_m, d_ee, R_ee, tilt_var, lever_var, nis):
+    """The end-effector accelerometer's sample ``f_m`` (3,; in the last joint's frame J_n,
+    bias removed) as a measurement of the last joint's stage (eq. 10 with its own lever arm
+    ``d_ee``), after the IMUs: (w, a, p) of F_{n-1} from the estimates of joints 1..n-1,
+    whose uncertainty enters the noise as for an IMU, and so do the mount's tolerances
+    (``tilt_var`` about each axis: its angles are not states; ``lever_var``). ``R_ee`` (3, 3):
+    the white noise per sample. Writes the NIS (3 dof) into ``nis[0]``; a non-finite sample
+    is skipped (NaN)."""
+    n = x.shape[0]
+    i = n - 1
+    nis[0] = np.nan
+    if not (math.isfinite(f_m[0]) and math.isfinite(f_m[1]) and math.isfinite(f_m[2])):
+        return
+    th = np.empty(n)
+    thd = np.empty(n)
+    thdd = np.empty(n)
+    for j in range(n):
+        th[j] = x[j, 0]
+        thd[j] = x[j, 1]
+        thdd[j] = x[j, 2]
+    w = np.zeros(3)
+    a = np.zeros(3)
+    p = np.zeros(3)
+    up_state(R_JF, p_JF_J, g0, th, thd, thdd, i, w, a, p)
+    xi = x[i]
+    y = np.empty(3)
+    Hacc = np.empty((3, 3))
+    measurement_into(w, a, p, xi[0], xi[1], xi[2], d_ee, y)                  # eq. (10)
+    measurement_jacobian_into(w, a, p, xi[0], xi[1], xi[2], d_ee, Hacc)
+    H3 = np.zeros((3, NX))
+    H3[:, :3] = Hacc
+    innov = np.empty(3)
+    for r in range(3):
+        innov[r] = f_m[r] - y[r]
+    R3 = R_ee.copy()
+    add_tilt_noise(y, tilt_var, R3)
+    add_mount_noise(w, a, p, xi, d_ee, 1.0, 0.0, lever_var, 0, R3)
+    C_up = np.empty((n, 3, 3))
+    for j in range(i):
+        C_up[j] = P[j, :3, :3]
+    add_upstream_noise(R_JF, p_JF_J, g0, th, thd, thdd, C_up, i, xi, d_ee, 1.0, 0.0, False,
+                       False, _Z_AXIS, R3)
+    _update(P[i], x[i], H3, innov, R3, nis)
+
+
+@kernel
+def fusion_run(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, z_motor, Rm, use_motor,
+               imu_tick, gyro, accel, Rg, Ra, ee_tick, ee, d_ee, R_ee, ee_var, x, P, out_x,
+               out_var, nis_imu, nis_motor, nis_ee):
     """:func:`fusion_tick` over T encoder ticks: ``z_motor``, ``Rm`` (T, n); ``imu_tick`` (T,)
-    the index of the IMU sample taken at that tick or -1; ``gyro`` (M, n), ``accel`` (M, 3n).
+    the index of the IMU sample taken at that tick or -1; ``gyro`` (M, n), ``accel`` (M, 3n);
+    ``ee_tick`` (T,) likewise for the end-effector accelerometer's samples ``ee`` (E, 3)
+    (:func:`ee_update` with ``d_ee``, ``R_ee`` and ``ee_var`` = [tilt, lever] variances).
     Writes out_x (T, n, NX), out_var (T, n, NX) (diagonal of P), nis_imu (M, n), nis_motor
-    (T, n)."""
+    (T, n), nis_ee (E,)."""
     T, n = z_motor.shape
     scratch = np.full(n, np.nan)
     for k in range(T):
         m = imu_tick[k]
         if m >= 0:
-            fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, z_motor[k], Rm[k], use_motor,
-                        k > 0, True, gyro[m], accel[m], Rg, Ra, x, P, nis_imu[m], nis_motor[k])
+            fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, z_motor[k],
+                        Rm[k], use_motor, k > 0, True, gyro[m], accel[m], Rg, Ra, x, P, nis_imu[m],
+                        nis_motor[k])
         else:
-            fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, z_motor[k], Rm[k], use_motor,
-                        k > 0, False, gyro[0], accel[0], Rg, Ra, x, P, scratch, nis_motor[k])
+            fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, z_motor[k],
+                        Rm[k], use_motor, k > 0, False, gyro[0], accel[0], Rg, Ra, x, P, scratch,
+                        nis_motor[k])
+        e = ee_tick[k]
+        if e >= 0:
+            ee_update(R_JF, p_JF_J, g0, x, P, ee[e], d_ee, R_ee, ee_var[0], ee_var[1],
+                      nis_ee[e:e + 1])
         for i in range(n):
             for s in range(NX):
                 out_x[k, i, s] = x[i, s]
@@ -425,8 +538,9 @@ def jerk_process_noise(dt: float, sigma_gamma: np.ndarray) -> np.ndarray:
 @dc.dataclass
 class ImuFusionResult:
     """Per encoder tick: ``theta``, ``theta_dot``, ``theta_ddot``, ``gyro_bias``,
-    ``motor_offset``, ``mount_yaw`` (T, n) and their variances ``variance`` (T, n, 6); ``nis_imu`` (M, n)
-    per IMU sample (4 dof) and ``nis_motor`` (T, n) (1 dof); the config used."""
+    ``motor_offset``, ``mount_yaw`` (T, n) and their variances ``variance`` (T, n, NX) (the
+    diagonal of P, tilts included); ``nis_imu`` (M, n) per IMU sample (4 dof) and
+    ``nis_motor`` (T, n) (1 dof); the jerk density used."""
 
     theta: np.ndarray
     theta_dot: np.ndarray
@@ -438,16 +552,70 @@ class ImuFusionResult:
     nis_imu: np.ndarray
     nis_motor: np.ndarray
     sigma_gamma: np.ndarray
+    #: NIS of each end-effector accelerometer sample (3 dof; None: not used).
+    nis_ee: np.ndarray | None = None
 
     def theta_std(self) -> np.ndarray:
         return np.sqrt(self.variance[:, :, 0])
 
 
 @dc.dataclass(frozen=True)
+class EndEffectorAccel:
+    """The end-effector accelerometer as a measurement of the last joint's stage
+    (:func:`ee_update`): ``rows`` (E,) the ticks of its samples ``samples`` (E, 3, sensor
+    frame S), its nominal pose in the last joint's frame (``offset`` p_JS_J, ``R_JS``), the
+    per-sample white-noise ``variance`` (3,, in S) and the ``bias`` (3,, in J_n) removed
+    from each sample (:func:`end_effector_accel`)."""
+
+    rows: np.ndarray
+    samples: np.ndarray
+    offset: np.ndarray
+    R_JS: np.ndarray
+    variance: np.ndarray
+    bias: np.ndarray
+
+    def in_joint_frame(self) -> np.ndarray:
+        return np.asarray(self.samples, dtype=float) @ self.R_JS.T - self.bias
+
+
+def end_effector_accel(*, chain: SerialChain, body: str, X_BS: RigidTransform,
+                       rows: np.ndarray, samples: np.ndarray, rate_hz: float,
+                       noise_density: float, static: np.ndarray,
+                       initial_theta: np.ndarray) -> EndEffectorAccel:
+    """The accelerometer mounted at ``X_BS`` on ``body`` (the last joint's child; any
+    orientation) as :class:`EndEffectorAccel`, by rule: its white noise per sample is the
+    larger of the data sheet's (``noise_density``^2 ``rate_hz``) and the variance of the
+    samples ``static`` (a boolean mask of ``rows``: taken at rest); its bias is the mean
+    reading at rest less the specific force the nominal chain predicts at ``initial_theta``
+    (gravity only), i.e. the sensor's offset plus what its mount error shows at the start."""
+    n = chain.num_joints
+    if chain.body_names and body != chain.body_names[-1]:
+        raise ConfigError(f"the end-effector accelerometer must be on {chain.body_names[-1]!r} "
+                          f"(the child of joint {n}) to join the cascade, got {body!r}")
+    X_JS = chain.X_BJ[n - 1].inverse() @ X_BS
+    R_JS = X_JS.rotation().matrix()
+    d = X_JS.translation()
+    f = np.asarray(samples, dtype=float)
+    static = np.asarray(static, dtype=bool)
+    if static.sum() < 3:
+        raise DataError(f"the static start holds {int(static.sum())} end-effector "
+                        f"accelerometer samples; its noise and bias need >= 3")
+    var = np.maximum(noise_density ** 2 * rate_hz, np.var(f[static], axis=0, ddof=1))
+    D = np.zeros((n, 3))
+    D[n - 1] = d
+    zero = np.zeros((1, n))
+    _, h = chain.imu_signals(np.asarray(initial_theta, dtype=float)[None], zero, zero, D)
+    bias = (f[static] @ R_JS.T).mean(axis=0) - h[0, 3 * (n - 1):]
+    return EndEffectorAccel(rows=np.asarray(rows, dtype=np.int64), samples=f,
+                            offset=np.asarray(d, dtype=float), R_JS=R_JS,
+                            variance=var, bias=bias)
+
+
+@dc.dataclass(frozen=True)
 class _FusionData:
     """Everything :func:`fusion_tick` needs besides the state and the samples."""
 
-    args: tuple          # (R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2)
+    args: tuple          # (R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax)
     Rm: np.ndarray       # (n,) motor-side variance per tick
     Rg: np.ndarray       # (n,)
     Ra: np.ndarray       # (n, 3, 3)
@@ -459,7 +627,8 @@ class _FusionData:
     @staticmethod
     def Make(*, chain: SerialChain, mounts: JointFrameMounts, config: ImuFusionConfig,
              dt: float, imu_rate_hz: float, initial_theta, initial_bias,
-             static_window_s: float, sigma_gamma=None) -> "_FusionData":
+             static_window_s: float, sigma_gamma=None, static_gyro_var=None,
+             static_accel_var=None) -> "_FusionData":
         config.validate("config")
         require_positive("dt", dt)
         require_positive("imu_rate_hz", imu_rate_hz)
@@ -477,12 +646,24 @@ class _FusionData:
         sm = per_joint("config.sigma_motor", config.sigma_motor, n)[:, 0]
         s0 = per_joint("config.motor_offset_std", config.motor_offset_std, n)[:, 0]
         sd = per_joint("config.motor_offset_walk", config.motor_offset_walk, n)[:, 0]
-        # per-sample noise of the IMU: density * sqrt(rate) (sensors.noise's convention)
-        Rg = sw ** 2 * imu_rate_hz + config.gyro_model_std ** 2
+        # per-sample noise of the IMU: density * sqrt(rate) (sensors.noise's convention), or
+        # the static start's measured variance where larger (quantization, vibration at rest)
+        Rg = sw ** 2 * imu_rate_hz
+        va = sa ** 2 * imu_rate_hz
+        if static_gyro_var is not None:
+            Rg = np.maximum(Rg, np.broadcast_to(np.asarray(static_gyro_var, float), (n,)))
+        if static_accel_var is not None:
+            va = np.maximum(va, np.reshape(np.asarray(static_accel_var, float), (n, 3)))
+        # the reading over s_z (gyro_in_joint_frames) has its noise over s_z
+        Rg = (Rg + config.gyro_model_std ** 2) / mounts.R_JS[:, 2, 2] ** 2
         Ra = np.zeros((n, 3, 3))
         for i in range(n):
-            Ra[i] = mounts.R_JS[i] @ np.diag(sa[i] ** 2 * imu_rate_hz
-                                             + config.accel_model_std ** 2) @ mounts.R_JS[i].T
+            Ra[i] = mounts.R_JS[i] @ np.diag(va[i] + config.accel_model_std ** 2) \
+                @ mounts.R_JS[i].T
+        yaw_std = (per_joint("config.mount_yaw_std", config.mount_yaw_std, n)[:, 0]
+                   if config.mount_yaw_std is not None
+                   else np.full(n, max(config.mount_angle_std, 1e-6)))
+        lever_var = np.full(n, config.mount_offset_std ** 2)
         std0 = np.asarray(config.initial_std, dtype=float)
         b_std = (np.asarray(config.initial_bias_std, dtype=float) if config.initial_bias_std
                  is not None else sw / math.sqrt(max(static_window_s, dt)))
@@ -495,12 +676,14 @@ class _FusionData:
         P[:, 2, 2] = std0[2] ** 2
         P[:, 3, 3] = np.broadcast_to(b_std, (n,)) ** 2
         P[:, 4, 4] = s0 ** 2
-        P[:, 5, 5] = per_joint("config.mount_yaw_std", config.mount_yaw_std, n)[:, 0] ** 2
+        P[:, 5, 5] = yaw_std ** 2
+        P[:, 6, 6] = P[:, 7, 7] = config.mount_angle_std ** 2
         if config.use_motor:
             # theta starts at the motor-side angle, so its error and delta_m's are opposite
             P[:, 0, 4] = P[:, 4, 0] = -s0 ** 2
         args = (chain.R_JF, chain.p_JF_J, chain.g_F0, np.ascontiguousarray(mounts.offsets),
-                float(dt), jerk_process_noise(dt, sg), sb ** 2, sd ** 2)
+                float(dt), jerk_process_noise(dt, sg), sb ** 2, sd ** 2, lever_var,
+                mounts.gyro_axis)
         return _FusionData(args=args, Rm=sm ** 2, Rg=Rg, Ra=Ra, x0=x, P0=P, sigma_gamma=sg,
                            use_motor=bool(config.use_motor))
 
@@ -510,14 +693,21 @@ def run_imu_fusion(*, chain: SerialChain, mounts: JointFrameMounts, config: ImuF
                    link_gyro: np.ndarray, link_accel: np.ndarray,
                    motor_angle: np.ndarray | None, initial_theta: np.ndarray,
                    initial_bias: np.ndarray, static_window_s: float,
-                   sigma_gamma: np.ndarray | None = None) -> ImuFusionResult:
+                   sigma_gamma: np.ndarray | None = None,
+                   static_gyro_var: np.ndarray | None = None,
+                   static_accel_var: np.ndarray | None = None,
+                   ee_accel: EndEffectorAccel | None = None) -> ImuFusionResult:
     """The fused cascade over a log's encoder grid ``t`` (T,).
 
     ``imu_rows`` (M,): the tick at which IMU sample m is used; ``link_gyro`` (M, n),
     ``link_accel`` (M, 3n) those samples in the sensor frames (rotated here). ``motor_angle``
     (T, n): q_l° of eq. (3) (None with ``config.use_motor`` False).
     ``initial_theta``, ``initial_bias`` (n,): the static start; ``sigma_gamma`` overrides the
-    config (the rule's value, see :func:`jerk_noise_from_trajectory`). The same numbers as
+    config (the rule's value, see :func:`jerk_noise_from_trajectory`); ``static_gyro_var``
+    (n,), ``static_accel_var`` (3n,, sensor frames): the IMU samples' variance over the static
+    start (:func:`static_noise_variances`), a floor on the data sheet's white noise;
+    ``ee_accel``: the end-effector accelerometer as a measurement of the last joint
+    (:func:`end_effector_accel`; None: not used). The same numbers as
     :class:`ImuEncoderFusion` fed the same samples on the same ticks."""
     n = chain.num_joints
     t = np.asarray(t, dtype=float)
@@ -528,7 +718,8 @@ def run_imu_fusion(*, chain: SerialChain, mounts: JointFrameMounts, config: ImuF
     data = _FusionData.Make(chain=chain, mounts=mounts, config=config, dt=dt,
                             imu_rate_hz=imu_rate_hz, initial_theta=initial_theta,
                             initial_bias=initial_bias, static_window_s=static_window_s,
-                            sigma_gamma=sigma_gamma)
+                            sigma_gamma=sigma_gamma, static_gyro_var=static_gyro_var,
+                            static_accel_var=static_accel_var)
     gyro = np.ascontiguousarray(mounts.gyro_in_joint_frames(link_gyro))
     accel = np.ascontiguousarray(mounts.accel_in_joint_frames(link_accel))
     M = gyro.shape[0]
@@ -555,13 +746,31 @@ def run_imu_fusion(*, chain: SerialChain, mounts: JointFrameMounts, config: ImuF
     out_var = np.empty((T, n, NX))
     nis_imu = np.full((M, n), np.nan)
     nis_motor = np.empty((T, n))
-    fusion_run(*data.args, z, Rm, data.use_motor, imu_tick, gyro, accel, Rg, Ra, x, P, out_x,
-               out_var, nis_imu, nis_motor)
+    ee_tick = np.full(T, -1, dtype=np.int64)
+    if ee_accel is not None:
+        ee = np.ascontiguousarray(ee_accel.in_joint_frame())
+        E = ee.shape[0]
+        er = np.asarray(ee_accel.rows, dtype=np.int64)
+        if ee.shape != (E, 3) or er.shape != (E,) or (E and (er.min() < 0 or er.max() >= T
+                                                             or np.any(np.diff(er) <= 0))):
+            raise DataError("ee_accel: samples must be (E, 3) on strictly increasing ticks of "
+                            "the log")
+        ee_tick[er] = np.arange(E)
+        d_ee = np.ascontiguousarray(ee_accel.offset, dtype=float)
+        R_ee = np.ascontiguousarray(ee_accel.R_JS @ np.diag(ee_accel.variance)
+                                    @ ee_accel.R_JS.T)
+    else:
+        ee, d_ee, R_ee = np.zeros((1, 3)), np.zeros(3), np.eye(3)
+    ee_var = np.array([config.mount_angle_std ** 2, config.mount_offset_std ** 2])
+    nis_ee = np.full(ee.shape[0], np.nan)
+    fusion_run(*data.args, z, Rm, data.use_motor, imu_tick, gyro, accel, Rg, Ra, ee_tick, ee,
+               d_ee, R_ee, ee_var, x, P, out_x, out_var, nis_imu, nis_motor, nis_ee)
     return ImuFusionResult(theta=out_x[:, :, 0].copy(), theta_dot=out_x[:, :, 1].copy(),
                            theta_ddot=out_x[:, :, 2].copy(), gyro_bias=out_x[:, :, 3].copy(),
                            motor_offset=out_x[:, :, 4].copy(),
                            mount_yaw=out_x[:, :, 5].copy(), variance=out_var,
-                           nis_imu=nis_imu, nis_motor=nis_motor, sigma_gamma=sg)
+                           nis_imu=nis_imu, nis_motor=nis_motor, sigma_gamma=sg,
+                           nis_ee=nis_ee if ee_accel is not None else None)
 
 
 # ------------------------------------------------------------------------------ the system
@@ -589,8 +798,8 @@ class ImuEncoderFusion(LeafSystem):
       (the instant sample j was taken; at the same instant the held value may be the previous
       one), the rule of :meth:`drake_jointest.logs.format.Log.sample_rows`.
     - ``theta`` .. ``gyro_bias`` (n): the a-posteriori estimate of the last tick;
-      ``variance`` (6n): per joint the diagonal of P over [theta, theta_dot, theta_ddot, beta,
-      delta_m, psi].
+      ``variance`` (8n): per joint the diagonal of P over [theta, theta_dot, theta_ddot, beta,
+      delta_m, psi, eps_x, eps_y].
 
     A periodic discrete update every ``time_step`` (first at t = 0); outputs are state.
     """
@@ -598,12 +807,13 @@ class ImuEncoderFusion(LeafSystem):
     def __init__(self, *, chain: SerialChain, mounts: JointFrameMounts,
                  config: ImuFusionConfig, time_step: float, imu_rate_hz: float,
                  initial_theta, initial_bias, static_window_s: float,
-                 sigma_gamma=None) -> None:
+                 sigma_gamma=None, static_gyro_var=None, static_accel_var=None) -> None:
         LeafSystem.__init__(self)
         self._data = data = _FusionData.Make(
             chain=chain, mounts=mounts, config=config, dt=time_step, imu_rate_hz=imu_rate_hz,
             initial_theta=initial_theta, initial_bias=initial_bias,
-            static_window_s=static_window_s, sigma_gamma=sigma_gamma)
+            static_window_s=static_window_s, sigma_gamma=sigma_gamma,
+            static_gyro_var=static_gyro_var, static_accel_var=static_accel_var)
         self._mounts = mounts
         self._rate = float(imu_rate_hz)
         self._dt = float(time_step)

@@ -34,12 +34,16 @@ from drake_jointest.estimators.imu_ekf import (
     run_cascade_imu_ekf,
 )
 from drake_jointest.estimators.imu_fusion import (
+    FUSED_GYRO_AXIS_TOL,
+    EndEffectorAccel,
     ImuFusionConfig,
     ImuFusionResult,
+    end_effector_accel,
     jerk_noise_from_trajectory,
     joint_frame_mounts,
     observability_warnings,
     run_imu_fusion,
+    static_noise_variances,
 )
 from drake_jointest.kinematics.chain import SerialChain
 from drake_jointest.logs.format import Log
@@ -47,10 +51,11 @@ from drake_jointest.plant.rigid import MakeRigidRobot
 from drake_jointest.sensors.config import ImuConfig, LinkImusConfig
 from drake_jointest.validation import ConfigError, DataError
 
-#: The IMU methods, in report order.
-IMU_METHODS = ("EKF", "UKF", "GYRO", "ACC", "EKF+Motor")
+#: The IMU methods, in report order. ``EKF+Motor+EE``: EKF+Motor with the end-effector
+#: accelerometer (``ee_accel``) as a measurement of the last joint's stage: every sensor.
+IMU_METHODS = ("EKF", "UKF", "GYRO", "ACC", "EKF+Motor", "EKF+Motor+EE")
 #: The methods that need the motor-side angle as well.
-MOTOR_FUSED_METHODS = ("EKF+Motor",)
+MOTOR_FUSED_METHODS = ("EKF+Motor", "EKF+Motor+EE")
 #: IMU channels of the sensor bus.
 IMU_CHANNELS = ("link_gyro", "link_accel")
 
@@ -117,7 +122,9 @@ class ImuArmEstimates:
 
     q: dict[str, np.ndarray]
     v: dict[str, np.ndarray]
+    #: EKF+Motor's run (None when not asked for); ``fusions`` holds every fused method's.
     fusion: Optional[ImuFusionResult] = None
+    fusions: dict[str, ImuFusionResult] = dc.field(default_factory=dict)
     ekf_std: Optional[np.ndarray] = None
     notes: list[str] = dc.field(default_factory=list)
 
@@ -144,7 +151,11 @@ def imu_estimates(log: Log, *, methods, gear_ratio: np.ndarray, q_rough: np.ndar
     imus = link_imus_of_log(log)
     model = log.meta.get("model", "fanuc_m16ib20")
     chain = SerialChain.FromPlant(MakeRigidRobot(model).plant)
-    mounts = joint_frame_mounts(chain, imus.imus)
+    # the fused cascade takes a gyro off the joint axis; Wang's filter and the baselines take
+    # the gyro as the joint rate, so they keep the narrow bound (ConfigError naming the joint)
+    mounts = joint_frame_mounts(chain, imus.imus, axis_tol=FUSED_GYRO_AXIS_TOL)
+    if any(m not in MOTOR_FUSED_METHODS for m in methods):
+        joint_frame_mounts(chain, imus.imus)
     n = chain.num_joints
     t = np.asarray(log.t, dtype=float)
     T = t.size
@@ -165,6 +176,9 @@ def imu_estimates(log: Log, *, methods, gear_ratio: np.ndarray, q_rough: np.ndar
         raise DataError("the static window holds fewer than 2 IMU samples")
     bias0 = mounts.gyro_in_joint_frames(gyro_s[in_static]).mean(axis=0)   # at rest omega = beta
     window_s = float(in_static.sum()) / rate
+    # the IMUs' noise as measured at rest (a floor on the data sheet's)
+    static_gyro_var, static_accel_var = static_noise_variances(gyro_s[in_static],
+                                                               accel_s[in_static])
     notes = observability_warnings(chain, mounts.offsets, theta0)
     for line in notes:
         say(line)
@@ -203,18 +217,55 @@ def imu_estimates(log: Log, *, methods, gear_ratio: np.ndarray, q_rough: np.ndar
     if "ACC" in methods:
         th = acc_angles(chain, link_accel=a_J)
         out.q["ACC"], out.v["ACC"] = _carry(t, ticks, th, np.zeros_like(th), T)
-    if "EKF+Motor" in methods:
+    for name in MOTOR_FUSED_METHODS:
+        if name not in methods:
+            continue
         if q_rough is None:
-            raise ConfigError("EKF+Motor needs the motor-side angle of eq. (3) (q_rough)")
+            raise ConfigError(f"{name} needs the motor-side angle of eq. (3) (q_rough)")
+        ee = (end_effector_accel_of_log(log, chain=chain, initial_theta=theta0,
+                                        last_static_row=int(static[-1]))
+              if name == "EKF+Motor+EE" else None)
         cfg = fusion or ImuFusionConfig()
         res = run_imu_fusion(chain=chain, mounts=mounts, config=cfg, t=t, imu_rows=ticks,
                              imu_rate_hz=rate, link_gyro=gyro_s, link_accel=accel_s,
                              motor_angle=q_rough, initial_theta=theta0, initial_bias=bias0,
                              static_window_s=window_s,
-                             sigma_gamma=None if cfg.sigma_gamma is not None else sigma_gamma)
-        out.fusion = res
-        out.q["EKF+Motor"], out.v["EKF+Motor"] = res.theta, res.theta_dot
+                             sigma_gamma=None if cfg.sigma_gamma is not None else sigma_gamma,
+                             static_gyro_var=static_gyro_var,
+                             static_accel_var=static_accel_var, ee_accel=ee)
+        out.fusions[name] = res
+        if name == "EKF+Motor":
+            out.fusion = res
+        out.q[name], out.v[name] = res.theta, res.theta_dot
     return out
+
+
+def end_effector_accel_of_log(log: Log, *, chain: SerialChain, initial_theta: np.ndarray,
+                              last_static_row: int) -> EndEffectorAccel:
+    """The log's ``ee_accel`` for the fused cascade at its own rate (``Log.sample_rows``, each
+    sample on the row nearest the instant it was taken) and its nominal mount
+    (``meta["accel_mount"]``, else the scenario's ``sensors.ee_accel``), the noise density of
+    the scenario's accelerometer (its data sheet) and the rule of
+    :func:`~drake_jointest.estimators.imu_fusion.end_effector_accel` for noise and bias."""
+    from drake_jointest.estimators.idk import SensorMount
+    from drake_jointest.sensors.config import AccelerometerConfig
+    log.channel("ee_accel")
+    sensor = AccelerometerConfig()
+    text = log.meta.get("config")
+    if isinstance(text, str):
+        from drake_jointest.station.scenario import Scenario
+        sensor = load_config(Scenario, data=text).sensors.ee_accel
+    record = log.meta.get("accel_mount")
+    mount = (SensorMount.from_meta(record) if isinstance(record, dict)
+             else SensorMount(body=sensor.body, xyz=list(sensor.xyz), rpy=list(sensor.rpy)))
+    rows, ticks = imu_sample_ticks(log, "ee_accel")
+    keep = np.concatenate([[True], np.diff(ticks) > 0])   # one sample per tick
+    rows, ticks = rows[keep], ticks[keep]
+    rate = float((log.meta.get("rates") or {}).get("ee_accel") or sensor.rate_hz)
+    return end_effector_accel(chain=chain, body=mount.body, X_BS=mount.X_BS(), rows=ticks,
+                              samples=log.channel("ee_accel")[rows], rate_hz=rate,
+                              noise_density=float(sensor.noise_density),
+                              static=ticks <= last_static_row, initial_theta=initial_theta)
 
 
 # ------------------------------------------------------------------------------ the study
@@ -257,7 +308,7 @@ def joint_errors_deg(estimate: np.ndarray, truth: np.ndarray, mask: np.ndarray |
 
 
 #: The methods of the study table (docs/imu_arm.md).
-STUDY_METHODS = ("Motor", "KKF-Online", "KKF-Offline", "EKF", "EKF+Motor")
+STUDY_METHODS = ("Motor", "KKF-Online", "KKF-Offline", "EKF", "EKF+Motor", "EKF+Motor+EE")
 
 
 def run_study(scenario, *, duration: float | None, methods=STUDY_METHODS,
@@ -283,6 +334,18 @@ def run_study(scenario, *, duration: float | None, methods=STUDY_METHODS,
         nees = (imu.fusion.theta - q) ** 2 / imu.fusion.variance[:, :, 0]
         out["ekf_motor_nees_inside_95"] = np.mean(nees < 5.024, axis=0).tolist()
         out["notes"] = imu.notes
+    if imu is not None:
+        # per fused method: NEES of the angle inside chi^2(1)'s 95 % band, mean NIS of the
+        # IMU (4 dof), motor-side (1 dof) and end-effector accelerometer (3 dof) updates
+        out["fused"] = {}
+        for name, res in imu.fusions.items():
+            nees = (res.theta - q) ** 2 / res.variance[:, :, 0]
+            out["fused"][name] = {
+                "nees_inside_95": np.mean(nees < 5.024, axis=0).tolist(),
+                "mean_nis_imu": np.nanmean(res.nis_imu, axis=0).tolist(),
+                "mean_nis_motor": np.nanmean(res.nis_motor, axis=0).tolist(),
+                "mean_nis_ee": (float(np.nanmean(res.nis_ee)) if res.nis_ee is not None
+                                else None)}
     return out
 
 

@@ -86,7 +86,12 @@ def _check_nodes(node: yaml.Node, where: str, depth: int = 0) -> None:
             _check_nodes(item, where, depth + 1)
 
 
-class _Loader(yaml.SafeLoader):
+# libyaml's parser where PyYAML was built with it: the pure-Python one took 0.1-0.15 s of a
+# fresh `simulate` composing the scenario's four documents.
+_SafeLoaderBase = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
+class _Loader(_SafeLoaderBase):
     """SafeLoader that reads a local tag ``!Name`` on a mapping as ``yaml_load_typed`` does
     (the mapping plus ``_tag``); other tags never get here (:func:`_check_nodes`)."""
 

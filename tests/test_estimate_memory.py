@@ -79,6 +79,24 @@ def test_replay_heap_per_sample_is_its_outputs_and_the_playback(config, outputs,
     assert per_sample < 1024
 
 
+@needs_mallinfo2
+def test_nothing_of_a_replay_stays_behind_but_its_outputs(config):
+    """After ``estimate_from_log`` returns and its outputs are dropped, the heap retained
+    does not grow with the log: the diagram outlives the run (drake #22515), but the
+    playback's samples (~160 B per sample) and the sink's storage are freed."""
+    def retained(num_samples: int) -> int:
+        log = smooth_log(num_samples)
+        before = heap_in_use()
+        run = estimate_from_log(log, config, outputs=("q_rough",))
+        del run
+        return heap_in_use() - before
+
+    retained(500)  # one-off allocations (kernels, model parsing)
+    short, long = retained(2000), retained(12000)
+    per_sample = (long - short) / 10000
+    assert per_sample < 0.1 * playback_bytes_per_sample(sum(WIDTHS.values())), per_sample
+
+
 @pytest.mark.parametrize("chunk", [7, 1000, 10 ** 9])
 def test_chunked_outputs_equal_the_fused_update_stepped_alone(config, chunk, monkeypatch):
     """Row k of every output is the core's state after stepping sensor sample k (after the

@@ -89,3 +89,26 @@ def test_replayed_values_of_a_long_log_are_the_log():
     simulator.AdvanceTo(playback.end_time)
     data = sink.FindLog(simulator.get_context()).data().T
     np.testing.assert_array_equal(data, log.channels["ee_accel"])
+
+
+@needs_mallinfo2
+def test_release_frees_the_samples_and_holds_the_last_one():
+    """pydrake keeps a diagram holding Python systems for the whole process (drake #22515):
+    ``release`` must give the samples back (at least their values, from the heap count) and
+    leave every port at the last sample."""
+    log = make_log(20000)
+    width = sum(WIDTHS.values())
+    builder = DiagramBuilder()
+    playback = builder.AddSystem(LogPlayback(log=log))
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    before = heap_in_use()
+    playback.release()
+    freed = before - heap_in_use()
+    assert freed >= 8 * width * log.t.size, freed
+    for time in (0.0, 0.5 * playback.end_time, 2.0 * playback.end_time):
+        context.SetTime(time)
+        sub = playback.GetMyContextFromRoot(context)
+        for name in WIDTHS:
+            np.testing.assert_array_equal(playback.GetOutputPort(name).Eval(sub),
+                                          log.channels[name][-1], err_msg=name)

@@ -5,7 +5,9 @@ Each command runs once as a warm-up (it fills the compiled-kernel cache of this 
 :mod:`drake_jointest.jit`), then again timed: the second run is what every later command of a
 user costs. ``estimate`` also runs on a long log (120 s; 30 s with ``quick``) in a process that
 reports its own peak resident memory, and on the 5.5 s log, so the growth per sample is the
-difference over the extra samples.
+difference over the extra samples. The peak is the process's own high-water mark (``VmHWM``):
+``getrusage``'s ``ru_maxrss``, read before, survives ``exec`` on Linux and so reported the
+bench process's own size (770 MB after the in-process benches, on every log length) instead.
 Run: ``python -m drake_jointest.benchmarks.bench_cold [--quick]``.
 """
 
@@ -20,7 +22,9 @@ import tempfile
 import time
 from pathlib import Path
 
-#: Runs the CLI in this process and prints its peak resident memory (MB) on the last line.
+#: Runs the CLI in this process and prints its peak resident memory (MB) on the last line:
+#: the high-water mark of this process's own memory map (``ru_maxrss`` keeps the parent's
+#: across ``exec``; elsewhere than Linux it is the only figure).
 _WITH_PEAK_RSS = (
     "import resource, sys\n"
     "from drake_jointest.cli import main\n"
@@ -28,7 +32,12 @@ _WITH_PEAK_RSS = (
     "    code = main(sys.argv[1:])\n"
     "except SystemExit as e:\n"
     "    code = e.code or 0\n"
-    "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0)\n"
+    "try:\n"
+    "    with open('/proc/self/status') as f:\n"
+    "        peak = next(float(l.split()[1]) for l in f if l.startswith('VmHWM:')) / 1024.0\n"
+    "except (OSError, StopIteration):\n"
+    "    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0\n"
+    "print(peak)\n"
     "sys.exit(code)\n")
 
 
@@ -64,7 +73,9 @@ def run(quick: bool = False) -> dict:
     return {"cold_simulate_seconds": simulate_s, "cold_estimate_seconds": estimate_s,
             "cold_demo_seconds": demo_s, "estimate_peak_rss_mb": long_mb,
             "estimate_peak_rss_mb_short_log": short_mb, "long_log_s": long_s,
-            "estimate_rss_kb_per_sample": 1024.0 * (long_mb - short_mb) / extra_samples}
+            "estimate_rss_kb_per_sample": 1024.0 * (long_mb - short_mb) / extra_samples,
+            "peak_rss_source": "VmHWM of the command's own process (before: ru_maxrss, which "
+                               "reported the bench process's size)"}
 
 
 def main() -> None:

@@ -75,8 +75,8 @@ TARGETS = (
     ("cold_simulate_seconds", "fresh `simulate` (5.5 s path), wall", "s", "max", 2.0),
     ("cold_estimate_seconds", "fresh `estimate` (5.5 s log), wall", "s", "max", 3.0),
     ("cold_demo_seconds", "fresh `demo`, wall", "s", "max", 10.0),
-    ("estimate_peak_rss_mb", "`estimate` peak memory, 120 s log (quick: 30 s)", "MB",
-     "max", 600.0),
+    ("estimate_peak_rss_mb", "`estimate` peak memory (own VmHWM), 120 s log (quick: 30 s)",
+     "MB", "max", 600.0),
     ("estimate_rss_kb_per_sample", "`estimate` memory growth per sample", "KB", "max", 1.0),
 )
 
@@ -144,6 +144,7 @@ def run(args: argparse.Namespace) -> int:
         "machine": machine(),
         "quick": quick,
         "notes": notes + [em.get("pykalman_scaling_note", ""),
+                          "estimate's peak memory: " + cold.get("peak_rss_source", ""),
                           "paper 1 (MATLAB, 2.53 GHz dual core): 1.787 s for 5.512 s of data "
                           "= 3.1x real time; EKF of [9], [11]: 4.9 s per second of data"],
         "details": {"simulation": sim, "estimator": est, "em": em, "imu_ekf": imu,

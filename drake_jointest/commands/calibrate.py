@@ -12,6 +12,7 @@ import json
 import sys
 from pathlib import Path
 
+from drake_jointest.commands.blas_threads import limit_scipy_blas_threads
 from drake_jointest.commands.common import (
     check_out_file,
     load_config_or_default,
@@ -49,6 +50,7 @@ def run(args: argparse.Namespace) -> int:
     config = load_config_or_default(EstimatorConfig, filename=args.config)
     log = load_log(args.log, required=estimator_input_ports(config))
     say = make_say("calibrate", quiet=args.quiet)
+    limit_scipy_blas_threads()  # the fit's SVDs: one thread of SciPy's BLAS, same bits (demo)
     cal = calibrate_from_log(log, config, adopt_model=not args.config, progress=say)
     record = cal.result.as_json()
     record["log"] = str(args.log)

@@ -13,6 +13,7 @@ import sys
 import time
 from pathlib import Path
 
+from drake_jointest.commands.blas_threads import limit_scipy_blas_threads
 from drake_jointest.commands.common import (
     add_scenario_arguments,
     load_config_or_default,
@@ -66,6 +67,8 @@ def run(args: argparse.Namespace) -> int:
     scenario, name = scenario_from_arguments(args)
     config = configure_for_scenario(
         load_config_or_default(EstimatorConfig, filename=args.config), scenario)
+    # The two calibrations' SVDs: one thread of SciPy's BLAS is ~4x less CPU here, same bits.
+    limit_scipy_blas_threads()
     with staged_output_dir(args.out, force=args.force) as stage:
         report = _run_study(args, scenario, name, config, stage, say)
     _summary(args, report, say)

@@ -21,7 +21,12 @@ from drake_jointest.commands.common import (
     load_config_or_default,
     make_say,
 )
-from drake_jointest.estimators.load_side import EstimatorConfig, estimator_input_ports
+from drake_jointest.estimators.load_side import (
+    SENSOR_PORTS,
+    EstimatorConfig,
+    estimator_input_ports,
+)
+from drake_jointest.experiments.imu_arm import IMU_METHODS
 from drake_jointest.experiments.methods import (
     NOMINAL_METHODS,
     estimate_methods,
@@ -64,7 +69,8 @@ def run(args: argparse.Namespace) -> int:
     log = read_sensor_log(args.log, columns=args.columns, topics=args.topics,
                           required=estimator_input_ports(config), expected_rate_hz=args.rate,
                           allow_gaps=args.allow_gaps, allow_nonfinite=args.allow_nonfinite,
-                          sanity_checks=not args.no_sanity_checks, say=say)
+                          sanity_checks=not args.no_sanity_checks,
+                          channels=log_channels(methods, config), say=say)
     check_log_budget(args, num_samples=log.num_samples, methods=methods)
     # An explicit config must name the log's model; without one the log's model is used.
     result = estimate_methods(log, config, methods=methods, adopt_model=not args.config,
@@ -82,6 +88,14 @@ def run(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(f"wrote {args.out}: {', '.join(result.estimates.names)}", file=sys.stderr)
     return 0
+
+
+def log_channels(methods, config: EstimatorConfig) -> tuple[str, ...] | None:
+    """The log channels ``methods`` read (None: every channel, for the link-IMU methods).
+    The rest of a simulated log (ground truth, link IMUs) is ~85 % of its bytes."""
+    if any(m in IMU_METHODS for m in methods):
+        return None
+    return tuple(dict.fromkeys(SENSOR_PORTS + estimator_input_ports(config)))
 
 
 def kkf_diagnostics(result) -> dict:

@@ -664,6 +664,7 @@ def em_fit(y, u, dt, *, x1=None, P1=None, Q=None, R=None, max_iterations: int = 
         uu = np.where(uok, ut, np.nan).T
         sx1, sP1, sQ, sR = initial_conditions_from_static(yy, uu, dt, static_samples=ns,
                                                           floor=covariance_floor)
+        del yy, uu
         x1 = sx1 if x1 is None else x1
         P1 = sP1 if P1 is None else P1
         Q = sQ if Q is None else Q
@@ -706,6 +707,7 @@ def em_fit(y, u, dt, *, x1=None, P1=None, Q=None, R=None, max_iterations: int = 
     if status in ("non_finite", "likelihood_decreased"):
         e_step(good)  # restore the smoothed states of the last good iterate
     x1s, P1s, Qs, Rs = good
+    work = Cs = None  # the filter's and cross arrays (~0.8 KB/sample) before packing
     y_masked = ~yok
     first = np.flatnonzero(y_masked.any(axis=0))
     return EmResult(

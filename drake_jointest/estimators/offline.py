@@ -57,8 +57,12 @@ def run_idk_on_arrays(*, t: np.ndarray, q_rough: np.ndarray, v_rough: np.ndarray
     simulator.Initialize()
     T = log.t.shape[0]
     simulator.AdvanceTo(T * h + 1e-9 * h)
-    data = sink.FindLog(simulator.get_context()).data().T
-    return data[1:T + 1].copy()
+    a = sink.FindLog(simulator.get_context()).data().T[1:T + 1].copy()
+    # pydrake keeps a diagram that holds Python systems until the process ends: free the
+    # playback's samples and the sink's log by hand.
+    playback.release()
+    sink.FindMutableLog(simulator.get_mutable_context()).Clear()
+    return a
 
 
 def interpolate_missing(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -107,6 +111,7 @@ def kkf_offline(log: Log, config: EstimatorConfig, *, q_rough: np.ndarray,
     # On the nominal grid: the samples are equally spaced for the filter and the KKF model.
     u = run_idk_on_arrays(t=log.t[0] + h * np.arange(log.t.shape[0]), q_rough=y, v_rough=v,
                           ee_accel=accel, config=config)
+    del q_rough, accel_filled, accel, v  # EM's work arrays are the peak of `estimate`
     u_em = u.copy()
     u_em[accel_missing] = np.nan  # a missing input: em_fit predicts with inflated covariance
     static_samples = max(10, int(round(config.kkf.static_duration_s / h)))

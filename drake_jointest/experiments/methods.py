@@ -25,7 +25,11 @@ from drake_jointest.estimators.baselines import motor_baseline
 from drake_jointest.estimators.calibration.correction import corrected_accel_log
 from drake_jointest.estimators.load_side import SENSOR_PORTS, EstimatorConfig
 from drake_jointest.estimators.offline import OfflineResult, kkf_offline
-from drake_jointest.experiments.imu_arm import IMU_METHODS, imu_estimates
+from drake_jointest.experiments.imu_arm import (
+    IMU_METHODS,
+    MOTOR_FUSED_METHODS,
+    imu_estimates,
+)
 from drake_jointest.experiments.metrics import MethodEstimates
 from drake_jointest.logs.format import Log
 from drake_jointest.station.estimation_diagram import (
@@ -139,7 +143,7 @@ def estimate_methods(log: Log, config: EstimatorConfig | None = None, *,
     for note in notes:
         say(note)
     imu_methods = [m for m in methods if m in IMU_METHODS]
-    if len(imu_methods) < len(methods) or "EKF+Motor" in imu_methods:
+    if len(imu_methods) < len(methods) or set(imu_methods) & set(MOTOR_FUSED_METHODS):
         for name in SENSOR_PORTS:
             log.channel(name)
     if log.t.shape[0] < 3:
@@ -185,6 +189,16 @@ def estimate_methods(log: Log, config: EstimatorConfig | None = None, *,
             cfg = calibrated_config[start]
         else:
             cfg = config.uncertain() if suffix else config
+        if "KKF-Offline" in wanted:
+            # Before the online run: EM's work arrays are estimate's memory peak, best reached
+            # before the online outputs exist (the estimates are still added in row order).
+            say(f"offline smoother + EM{suffix}")
+            log_offline = corrected_accel_log(log, cfg.idk, delay=True)
+            raw = estimate_from_log(log_offline, cfg, prefilter=False, outputs=_OFFLINE_INPUTS)
+            offline = kkf_offline(log_offline, cfg, q_rough=raw.outputs["q_rough"],
+                                  rough_valid=raw.outputs["rough_valid"], grid=raw.grid)
+            del raw, log_offline  # a corrected copy of the log is not needed past this point
+            result.offline[suffix] = offline
         if "InvKine" in wanted or "KKF-Online" in wanted:
             o = online(cfg, suffix, f"online estimator{suffix}")
             if "InvKine" in wanted:
@@ -194,13 +208,7 @@ def estimate_methods(log: Log, config: EstimatorConfig | None = None, *,
                 estimates.add("KKF-Online" + suffix, q=o["q_estimate"], v=o["v_estimate"],
                               a=o["a_estimate"])
         if "KKF-Offline" in wanted:
-            say(f"offline smoother + EM{suffix}")
-            log_offline = corrected_accel_log(log, cfg.idk, delay=True)
-            raw = estimate_from_log(log_offline, cfg, prefilter=False, outputs=_OFFLINE_INPUTS)
-            offline = kkf_offline(log_offline, cfg, q_rough=raw.outputs["q_rough"],
-                                  rough_valid=raw.outputs["rough_valid"], grid=raw.grid)
-            del raw, log_offline  # a corrected copy of the log is not needed past this point
-            result.offline[suffix] = offline
+            offline = result.offline[suffix]
             xs = offline.em.x_smooth
             estimates.add("KKF-Offline" + suffix, q=xs[:, :, 0], v=xs[:, :, 1], a=offline.u)
     if PAPER_PREFILTER_METHOD in methods:
@@ -211,13 +219,13 @@ def estimate_methods(log: Log, config: EstimatorConfig | None = None, *,
                       a=o["a_estimate"])
     if imu_methods:
         q_rough = None
-        if "EKF+Motor" in imu_methods:
+        if set(imu_methods) & set(MOTOR_FUSED_METHODS):
             q_rough = online(config, "", "online estimator (eq. 3 for EKF+Motor)")["q_rough"]
         say(", ".join(imu_methods))
         imu = imu_estimates(log, methods=imu_methods, q_rough=q_rough, say=say,
                             gear_ratio=np.asarray(config.nominal_drives().gear_ratio, float))
         for name in imu_methods:
-            a = imu.fusion.theta_ddot if name == "EKF+Motor" else None
+            a = imu.fusions[name].theta_ddot if name in imu.fusions else None
             estimates.add(name, q=imu.q[name], v=imu.v[name], a=a)
         result.imu = imu
     return result

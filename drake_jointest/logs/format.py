@@ -12,6 +12,8 @@ Members of the archive:
 directory) before reading any data, so a corrupt, truncated or hostile file is refused with a
 :class:`~drake_jointest.validation.DataError` naming the file and the member instead of hanging
 or exhausting memory. docs/log_format.md describes the format and the validation rules.
+``load_log(..., channels=[...])`` reads only the named channels (an ``.npz`` member is read on
+demand): the estimator reads 3-4 of a simulated log's ~15 channels, ~0.12 of its bytes.
 """
 
 from __future__ import annotations
@@ -97,6 +99,9 @@ class LogReport:
     nonfinite: dict[str, np.ndarray] = dc.field(default_factory=dict)
     #: Channels present that are neither sensor bus nor ground truth (kept, never dropped).
     extra_channels: list[str] = dc.field(default_factory=list)
+    #: Channels in the file that the caller did not ask for (``load_log(channels=...)``):
+    #: their headers were checked, their samples neither read nor validated.
+    unread_channels: list[str] = dc.field(default_factory=list)
 
     def summary(self) -> str:
         """One line for the CLI."""
@@ -385,6 +390,13 @@ def _parse_meta(meta_array: np.ndarray, where: str) -> dict:
 
 
 def _read_arrays(path: Path) -> dict[str, np.ndarray]:
+    """Every member of the archive (headers checked first)."""
+    return _read_some_arrays(path, None)[0]
+
+
+def _read_some_arrays(path: Path, wanted) -> tuple[dict[str, np.ndarray], list[str]]:
+    """The members named in ``wanted`` (every member when None) and the names of the
+    others; every member's header is checked either way."""
     where = str(path)
     if not zipfile.is_zipfile(path):  # np.load would read a bare .npy whole
         raise DataError(f"{where}: not an .npz archive (no zip directory; truncated?)")
@@ -400,28 +412,37 @@ def _read_arrays(path: Path) -> dict[str, np.ndarray]:
         names = [info.filename[:-4] for info in infos]
         if len(set(names)) != len(names):
             raise DataError(f"{where}: duplicate members in the archive")
-        return {name: npz[name] for name in names}
+        read = [name for name in names if wanted is None or name in wanted]
+        return {name: npz[name] for name in read}, [n for n in names if n not in read]
 
 
 def load_log(path: str | os.PathLike, *, required: Sequence[str] = (),
              expected_rate_hz: float | None = None, rate_tolerance: float = 0.01,
              allow_gaps: bool = False, allow_nonfinite: bool = False,
-             sanity_checks: bool = False) -> Log:
+             sanity_checks: bool = False, channels: Sequence[str] | None = None) -> Log:
     """Reads and validates a version-1 log; raises DataError naming the file and what is wrong.
 
     ``required`` channels must be present; ``expected_rate_hz`` (if given) must match the median
     rate within ``rate_tolerance`` (relative). Gaps (dt > 1.5 x median) and NaN/inf samples are
     refused unless allowed; what was tolerated is in ``log.report``. Unknown channels are kept.
-    ``sanity_checks`` runs :func:`drake_jointest.logs.sanity.check_log` (units against
-    physics and the nominal model) after the validation.
+    ``channels``: read only these (and ``required``; a name the file lacks is skipped), the
+    others are listed in ``log.report.unread_channels`` and their samples are not validated
+    (default: read every channel). ``sanity_checks`` runs
+    :func:`drake_jointest.logs.sanity.check_log` (units against physics and the nominal
+    model) after the validation, on the channels read.
     """
     path = Path(path)
     if not path.exists():
         raise DataError(f"log file {path} does not exist")
     if not path.is_file():
         raise DataError(f"log file {path} is not a file")
+    wanted = None
+    if channels is not None:
+        # A renamed channel is read under either name (it is renamed below).
+        wanted = {"t", "meta", *channels, *required}
+        wanted |= {old for old, name in RENAMED_CHANNELS.items() if name in wanted}
     try:
-        arrays = _read_arrays(path)
+        arrays, unread = _read_some_arrays(path, wanted)
     except DataError:
         raise
     except MemoryError:
@@ -429,18 +450,24 @@ def load_log(path: str | os.PathLike, *, required: Sequence[str] = (),
     except _READ_ERRORS as e:
         raise DataError(f"{path}: not a readable .npz log ({type(e).__name__}: {e})") from None
     if "t" not in arrays:
-        raise DataError(f"{path}: no 't' array (members: {sorted(arrays)})")
+        raise DataError(f"{path}: no 't' array (members: {sorted([*arrays, *unread])})")
     if "meta" not in arrays:
-        raise DataError(f"{path}: no 'meta' array (members: {sorted(arrays)})")
+        raise DataError(f"{path}: no 'meta' array (members: {sorted([*arrays, *unread])})")
     meta = _parse_meta(arrays.pop("meta"), str(path))
     t = arrays.pop("t")
     for old_name, name in RENAMED_CHANNELS.items():
         if old_name in arrays and name not in arrays:
             arrays[name] = arrays.pop(old_name)
+    unread = [RENAMED_CHANNELS.get(name, name) for name in unread]
+    missing = [name for name in required if name not in arrays]
+    if missing and unread:  # name every channel of the file, not only those read
+        raise DataError(f"{path}: missing required channels {missing}; channels present: "
+                        f"{sorted([*arrays, *unread])}")
     log = Log(t=t, channels=arrays, meta=meta)
     validate_log(log, required=required, expected_rate_hz=expected_rate_hz,
                  rate_tolerance=rate_tolerance, allow_gaps=allow_gaps,
                  allow_nonfinite=allow_nonfinite, source=str(path))
+    log.report.unread_channels = unread
     if sanity_checks:  # the unit checks of logs/sanity.py (the commands' default)
         from drake_jointest.logs.sanity import check_log
 

@@ -19,9 +19,11 @@ held. Nothing runs in Python per tick (a Python LeafSystem would cost ~14 µs a 
 three channels). Memory: the spline stores each sample as one dense column (8 bytes per
 value plus ~40 bytes of bookkeeping per sample, :func:`playback_bytes_per_sample`); a
 ``PiecewisePolynomial.ZeroOrderHold`` of the same samples kept one ``Polynomial`` object per
-value, ~2.8 KB per sample of a 15-value log. pydrake 1.51 never frees a Python subclass of a
-system (drake issue #22515), so every playback built in a process keeps its samples until the
-process ends (~0.2 KB per sample of the estimator's 15 inputs).
+value, ~2.8 KB per sample of a 15-value log. pydrake 1.51 never frees a diagram that holds a
+Python system (drake issue #22515; the estimator is one, and so is this Diagram subclass), so
+a playback would keep its samples until the process ends (~0.16 KB per sample of the
+estimator's 15 inputs, 19 MB per replay of a 120 s log): :meth:`LogPlayback.release` swaps
+the spline for a one-sample one (``TrajectorySource.UpdateTrajectory``), which frees them.
 
 :func:`sample_grid` finds the tick grid of a log whose stamps are jittered or have gaps: the
 period (given, or a least-squares fit of the stamps to integer tick indices), the log time of
@@ -223,6 +225,9 @@ class LogPlayback(Diagram):
         # last sample closes its interval (the spline holds its last value beyond it).
         knots = np.append(t - t0 - tolerance, t[-1] - t0 - tolerance + self._period)
         source = _zero_order_hold_source(knots, values)
+        self._source = source
+        self._last_knot = float(knots[-2])
+        self._last_sample = np.concatenate([y[-1] for y in values])
         builder = DiagramBuilder()
         builder.AddNamedSystem("samples", source)
         split = builder.AddNamedSystem("split", Demultiplexer([y.shape[1] for y in values]))
@@ -243,6 +248,14 @@ class LogPlayback(Diagram):
     @property
     def channel_names(self) -> list[str]:
         return list(self._names)
+
+    def release(self) -> None:
+        """Frees the samples once the replay is over: from then on every port holds the last
+        sample at all times (the diagram that holds this playback is never freed, see the
+        module docstring)."""
+        self._source.UpdateTrajectory(BsplineTrajectory(
+            BsplineBasis(1, np.array([self._last_knot, self._last_knot + self._period])),
+            [self._last_sample[:, None]]))
 
 
 def _zero_order_hold_source(knots: np.ndarray, values: list[np.ndarray]) -> TrajectorySource:

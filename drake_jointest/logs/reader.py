@@ -24,10 +24,16 @@ def read_sensor_log(path: str | os.PathLike, *, columns: Optional[str] = None,
                     topics: Optional[str] = None, required: Sequence[str] = (),
                     expected_rate_hz: float | None = None, allow_gaps: bool = False,
                     allow_nonfinite: bool = False, sanity_checks: bool = True,
+                    channels: Optional[Sequence[str]] = None,
                     say: Callable[[str], None] = lambda message: None) -> Log:
     """A sensor log from an ``.npz`` log, a CSV file with its column map ``columns`` or a bag
     with its topic map ``topics``; validated, and sanity-checked unless ``sanity_checks`` is
-    False. ConfigError when a CSV comes without a map (or a map without a CSV)."""
+    False. ConfigError when a CSV comes without a map (or a map without a CSV).
+
+    ``channels``: the channels the caller uses (with ``required``; default every channel).
+    An ``.npz`` log reads only those (:func:`~drake_jointest.logs.format.load_log`); a CSV or
+    bag is imported and validated whole, then the others are dropped. Either way the log holds
+    the same channels and ``log.report.unread_channels`` names the others."""
     path = str(path)
     if path.endswith(".csv"):
         if not columns:
@@ -57,7 +63,16 @@ def read_sensor_log(path: str | os.PathLike, *, columns: Optional[str] = None,
     else:
         if columns:
             raise ConfigError(f"--columns is for a CSV log; {path} is not a .csv file")
-        log = load_log(path, required=required, expected_rate_hz=expected_rate_hz,
-                       allow_gaps=allow_gaps, allow_nonfinite=allow_nonfinite,
-                       sanity_checks=sanity_checks)
+        return load_log(path, required=required, expected_rate_hz=expected_rate_hz,
+                        allow_gaps=allow_gaps, allow_nonfinite=allow_nonfinite,
+                        sanity_checks=sanity_checks, channels=channels)
+    if channels is not None:
+        keep = {*channels, *required}
+        dropped = [name for name in log.channels if name not in keep]
+        for name in dropped:
+            del log.channels[name]
+        if log.report is not None:
+            log.report.unread_channels = dropped
+            log.report.extra_channels = [n for n in log.report.extra_channels if n in keep]
+            log.report.nonfinite = {n: r for n, r in log.report.nonfinite.items() if n in keep}
     return log

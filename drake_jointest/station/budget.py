@@ -18,11 +18,12 @@ not wall time; the figures are rounded up):
 * trajectory: 882 B per sample of the joint trajectory (sampled on the control clock over
   the whole path, whatever ``duration`` is), 13 µs of CPU per sample (inverse kinematics);
 * simulation: 0.11 ms of CPU per plant step;
-* estimation (``estimate`` on a 120 s log, before the streamed playback and outputs): 2.9 KB
-  and 0.1 ms per sample for the nominal methods; ``demo`` runs them twice (with the -Unc
-  variants). The bench now measures 0.46-0.48 KB per sample of growth above a higher fixed
-  cost than :data:`BASE_BYTES` (777 MB on 120 s), so the figure is kept: an estimate on the
-  safe side for logs up to hours.
+* estimation (``estimate`` of the nominal methods on 5.5, 30 and 120 s logs: peak RSS 326,
+  372 and 520-563 MB, CPU 2.5, 5.4 and 12.9 s): 1.7-1.9 KB and 0.09 ms per sample, rounded up
+  to 2 KB and 0.1 ms; ``demo`` runs them twice (with the -Unc variants). The per-sample
+  memory is the EM's work arrays (~1 KB) beside the outputs (Motor, the online run's ~0.7 KB)
+  and the channels read (0.12 KB): the log's other channels are not read, and each replay's
+  samples are freed after it (``LogPlayback.release``).
 * ``imu-demo`` (the 2-DOF gimbal, :func:`imu_run_budget`): 10 s against 60 s simulated, peak
   RSS 473 and 486 MB, CPU 18.8 and 19.9 s: 0.26 MB and 22 ms per simulated second.
 """
@@ -46,7 +47,7 @@ TRAJECTORY_SECONDS_PER_SAMPLE = 13e-6
 #: CPU seconds per plant step of the simulated cell (all sensors, the controller).
 SIMULATION_SECONDS_PER_STEP = 0.11e-3
 #: Bytes and CPU seconds per log sample of one pass of the nominal estimation methods.
-ESTIMATION_BYTES_PER_SAMPLE = 2.9e3
+ESTIMATION_BYTES_PER_SAMPLE = 2.0e3
 ESTIMATION_SECONDS_PER_SAMPLE = 0.1e-3
 
 #: Bytes and CPU seconds per simulated second of the gimbal experiment (``imu-demo``), and

@@ -336,7 +336,8 @@ def run_estimation(diagram: Diagram, handles: EstimationHandles, *, num_samples:
         estimator.copy_published(data, first_tick=consumed, into=values)
         consumed += m
         sink.Clear()
-        sink.Reserve(capacity)
+        if stop < stops[-1]:  # the diagram outlives the run (see estimate_from_log)
+            sink.Reserve(capacity)
         if progress is not None:
             percent = int(100 * min(stop, t_end) / t_end)
             if not chunked or percent // 5 > reported:
@@ -365,7 +366,10 @@ def estimate_from_log(log: Log, config: EstimatorConfig, *, prefilter: bool = Tr
     grid = handles.grid
     run = run_estimation(diagram, handles, num_samples=grid.num_ticks, progress=progress,
                          outputs=outputs)
-    del diagram, handles  # the playback's copy of the log and the sink, before any reindexing
+    # The playback's copy of the log, before any reindexing: pydrake keeps the diagram (it
+    # holds Python systems) until the process ends, so its samples are freed by hand.
+    handles.playback.release()
+    del diagram, handles
     if grid.skipped:
         run.outputs = {name: value[grid.ticks] for name, value in run.outputs.items()}
     run.t = log.t.copy()

@@ -148,3 +148,31 @@ def test_em_stops_at_last_good_iterate(monkeypatch, what, status):
 def test_em_refuses_mismatched_data():
     with pytest.raises(DataError, match="must match"):
         em_fit(np.zeros((100, 2)), np.zeros((99, 2)), 0.01)
+
+
+def test_em_working_memory_is_one_joints_filter_plus_every_joints_smoothed_states():
+    """EM keeps the smoothed states of every joint (the M-step reads them all) but filters one
+    joint at a time into one joint's arrays: its traced peak per sample is the data, the
+    smoothed (2 + 3 + 4 values per joint) and one joint's filter (2 + 3 + 2 + 3 + 2 values
+    and a flag), far below the 21 values per joint of filtering every joint first. Counted
+    with tracemalloc, so a layout that keeps every joint's filter arrays fails it."""
+    import tracemalloc
+
+    rng = np.random.default_rng(3)
+    T, n = 4000, 6
+    y = rng.normal(size=(T, n)) * 1e-3
+    u = rng.normal(size=(T, n))
+    em_fit(y, u, 1e-3, max_iterations=1)  # compiled outside the count
+    tracemalloc.start()
+    try:
+        em_fit(y, u, 1e-3, max_iterations=2)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    data = n * (8 + 8 + 1 + 1)                   # y, u transposed and their flags
+    smoothed = n * 9 * 8
+    one_filter = 12 * 8 + 1
+    every_filter = n * one_filter
+    per_sample = peak / T
+    assert per_sample <= 1.1 * (data + smoothed + one_filter) + 16, per_sample
+    assert per_sample < data + smoothed + every_filter, per_sample

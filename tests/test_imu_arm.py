@@ -371,3 +371,57 @@ def test_fused_cascade_takes_a_gyro_off_the_joint_axis(chain):
                         .tolist())
     with pytest.raises(ConfigError, match=r"joint 3\): the gyro axis z of the IMU is 85.0 deg"):
         joint_frame_mounts(chain, far, axis_tol=FUSED_GYRO_AXIS_TOL)
+
+
+def test_the_system_with_the_end_effector_accelerometer_equals_the_batch_run(sim_log, chain):
+    # EKF+Motor+EE in a diagram: the end-effector accelerometer's held bus value taken on the
+    # first tick strictly after each sample instant j / rate (computed here independently),
+    # against the batch run fed those rows: the same numbers, and not those without it
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
+    from pydrake.trajectories import PiecewisePolynomial
+
+    from drake_jointest.estimators.imu_fusion import AddImuEncoderFusion
+    from drake_jointest.experiments.imu_arm import (
+        end_effector_accel_of_log,
+        link_imus_of_log,
+    )
+
+    log = sim_log.window(0.0, 0.3)
+    n, T, dt = 6, log.num_samples, 1e-3
+    mounts = joint_frame_mounts(chain, link_imus_of_log(log).imus)
+    N = np.asarray(log.meta["nominal_drives"]["gear_ratio"], dtype=float)
+    z = log.channel("motor_position") / N
+    ee_rate = 819.2
+    k = np.arange(T)
+    visible = np.where(k > 0, 1 + np.maximum(0, np.ceil(k * dt * ee_rate - 1e-9) - 1), 1)
+    ee_rows = np.flatnonzero(np.diff(np.concatenate([[0], visible])) > 0)
+    assert 0 < ee_rows.size < T
+    f = log.channel("ee_accel")
+    ee = dc.replace(end_effector_accel_of_log(log, chain=chain, initial_theta=z[0],
+                                              last_static_row=200),
+                    rows=ee_rows, samples=f[ee_rows])
+    kw = dict(chain=chain, mounts=mounts, config=ImuFusionConfig(sigma_gamma=[50.0]),
+              imu_rate_hz=RATE, initial_theta=z[0], initial_bias=np.zeros(n),
+              static_window_s=0.3)
+    rows = log.sample_rows("link_gyro")
+    imu = dict(t=log.t, imu_rows=rows, link_gyro=log.channel("link_gyro")[rows],
+               link_accel=log.channel("link_accel")[rows], motor_angle=z, **kw)
+    batch = run_imu_fusion(**imu, ee_accel=ee)
+    without = run_imu_fusion(**imu)
+    builder = DiagramBuilder()
+    sources = {name: builder.AddSystem(TrajectorySource(PiecewisePolynomial.ZeroOrderHold(
+        np.append(log.t, log.t[-1] + dt), np.vstack([y, y[-1:]]).T)))
+        for name, y in (("motor_angle", z), ("link_gyro", log.channel("link_gyro")),
+                        ("link_accel", log.channel("link_accel")), ("ee_accel_port", f))}
+    system = AddImuEncoderFusion(builder, time_step=dt, ee_accel=ee, ee_rate_hz=ee_rate, **kw,
+                                 **{k: s.get_output_port() for k, s in sources.items()})
+    sink = LogVectorOutput(system.GetOutputPort("theta"), builder, publish_period=dt)
+    sim = Simulator(builder.Build())
+    sim.AdvanceTo(log.t[-1])
+    data = sink.FindLog(sim.get_context()).data().T
+    np.testing.assert_allclose(data[1:T], batch.theta[:T - 1], rtol=0, atol=1e-12)
+    assert np.max(np.abs(batch.theta[:, -1] - without.theta[:, -1])) > 1e-9
+    with pytest.raises(ConfigError, match="together"):
+        AddImuEncoderFusion(DiagramBuilder(), time_step=dt, ee_accel=ee, **kw)

@@ -756,12 +756,10 @@ def run_imu_fusion(*, chain: SerialChain, mounts: JointFrameMounts, config: ImuF
             raise DataError("ee_accel: samples must be (E, 3) on strictly increasing ticks of "
                             "the log")
         ee_tick[er] = np.arange(E)
-        d_ee = np.ascontiguousarray(ee_accel.offset, dtype=float)
-        R_ee = np.ascontiguousarray(ee_accel.R_JS @ np.diag(ee_accel.variance)
-                                    @ ee_accel.R_JS.T)
+        d_ee, R_ee, tilt_var, lever_var = _ee_arguments(ee_accel, config)
+        ee_var = np.array([tilt_var, lever_var])
     else:
-        ee, d_ee, R_ee = np.zeros((1, 3)), np.zeros(3), np.eye(3)
-    ee_var = np.array([config.mount_angle_std ** 2, config.mount_offset_std ** 2])
+        ee, d_ee, R_ee, ee_var = np.zeros((1, 3)), np.zeros(3), np.eye(3), np.zeros(2)
     nis_ee = np.full(ee.shape[0], np.nan)
     fusion_run(*data.args, z, Rm, data.use_motor, imu_tick, gyro, accel, Rg, Ra, ee_tick, ee,
                d_ee, R_ee, ee_var, x, P, out_x, out_var, nis_imu, nis_motor, nis_ee)
@@ -784,6 +782,7 @@ class ImuEncoderFusion(LeafSystem):
         - motor_angle
         - link_gyro
         - link_accel
+        - ee_accel (only with ``ee_accel=``)
         output_ports:
         - theta
         - theta_dot
@@ -797,6 +796,11 @@ class ImuEncoderFusion(LeafSystem):
       samples). A new IMU sample is taken on the first tick strictly after j / imu_rate_hz
       (the instant sample j was taken; at the same instant the held value may be the previous
       one), the rule of :meth:`drake_jointest.logs.format.Log.sample_rows`.
+    - ``ee_accel`` (3): with ``ee_accel`` (an :class:`EndEffectorAccel`: its mount, noise and
+      bias; its batch ``rows``/``samples`` are not used) and ``ee_rate_hz``, the end-effector
+      accelerometer as on the sensor bus, its samples taken by the same rule at
+      ``ee_rate_hz`` and fused after the IMUs (:func:`ee_update`), as in
+      :func:`run_imu_fusion`.
     - ``theta`` .. ``gyro_bias`` (n): the a-posteriori estimate of the last tick;
       ``variance`` (8n): per joint the diagonal of P over [theta, theta_dot, theta_ddot, beta,
       delta_m, psi, eps_x, eps_y].
@@ -807,8 +811,14 @@ class ImuEncoderFusion(LeafSystem):
     def __init__(self, *, chain: SerialChain, mounts: JointFrameMounts,
                  config: ImuFusionConfig, time_step: float, imu_rate_hz: float,
                  initial_theta, initial_bias, static_window_s: float,
-                 sigma_gamma=None, static_gyro_var=None, static_accel_var=None) -> None:
+                 sigma_gamma=None, static_gyro_var=None, static_accel_var=None,
+                 ee_accel: "EndEffectorAccel | None" = None,
+                 ee_rate_hz: float | None = None) -> None:
         LeafSystem.__init__(self)
+        if (ee_accel is None) != (ee_rate_hz is None):
+            raise ConfigError("ImuEncoderFusion: give ee_accel and ee_rate_hz together")
+        if ee_rate_hz is not None:
+            require_positive("ee_rate_hz", ee_rate_hz)
         self._data = data = _FusionData.Make(
             chain=chain, mounts=mounts, config=config, dt=time_step, imu_rate_hz=imu_rate_hz,
             initial_theta=initial_theta, initial_bias=initial_bias,
@@ -825,10 +835,17 @@ class ImuEncoderFusion(LeafSystem):
         self._motor = self.DeclareVectorInputPort("motor_angle", n)
         self._gyro = self.DeclareVectorInputPort("link_gyro", n)
         self._accel = self.DeclareVectorInputPort("link_accel", 3 * n)
+        self._ee = None
+        if ee_accel is not None:
+            self._ee = self.DeclareVectorInputPort("ee_accel", 3)
+            self._ee_rate = float(ee_rate_hz)
+            self._ee_mount = ee_accel
+            self._ee_args = _ee_arguments(ee_accel, config)
+            self._nis_ee = np.empty(1)
         self._x = self.DeclareDiscreteState(data.x0.ravel())
         self._P = self.DeclareDiscreteState(data.P0.ravel())
-        # ticks done and IMU samples taken so far
-        self._count = self.DeclareDiscreteState(np.zeros(2))
+        # ticks done, IMU and end-effector accelerometer samples taken so far
+        self._count = self.DeclareDiscreteState(np.zeros(3))
         for name, k in (("theta", 0), ("theta_dot", 1), ("theta_ddot", 2), ("gyro_bias", 3)):
             self.DeclareVectorOutputPort(
                 name, n, lambda context, out, k=k: out.SetFromVector(
@@ -844,10 +861,9 @@ class ImuEncoderFusion(LeafSystem):
 
     def _update(self, context, discrete_state) -> None:
         n = self._n
-        k, taken = discrete_state.get_vector(self._count).get_value()
+        k, taken, taken_ee = discrete_state.get_vector(self._count).get_value()
         t = k * self._dt
-        # samples visible at this tick: sample 0 at t = 0, sample j >= 1 once t > j / rate
-        visible = 1 + max(0, math.ceil(t * self._rate - 1e-9) - 1) if k > 0 else 1
+        visible = _visible_samples(k, t, self._rate)
         has_imu = visible > taken
         x = discrete_state.get_mutable_vector(self._x).get_mutable_value().reshape(n, NX)
         P = discrete_state.get_mutable_vector(self._P).get_mutable_value().reshape(n, NX, NX)
@@ -859,20 +875,50 @@ class ImuEncoderFusion(LeafSystem):
         fusion_tick(*d.args, z, d.Rm, d.use_motor, k > 0, has_imu,
                     np.ascontiguousarray(gyro), np.ascontiguousarray(accel), d.Rg, d.Ra, x, P,
                     self._nis[0], self._nis[1])
+        if self._ee is not None:
+            visible_ee = _visible_samples(k, t, self._ee_rate)
+            if visible_ee > taken_ee:
+                m = self._ee_mount
+                f = np.asarray(self._ee.Eval(context), dtype=float) @ m.R_JS.T - m.bias
+                ee_update(*d.args[:3], x, P, f, *self._ee_args, self._nis_ee)
+                taken_ee = visible_ee
         discrete_state.get_mutable_vector(self._count).SetFromVector(
-            [k + 1, visible if has_imu else taken])
+            [k + 1, visible if has_imu else taken, taken_ee])
+
+
+def _visible_samples(k: float, t: float, rate: float) -> float:
+    """Samples of a sensor clocked from t = 0 at ``rate`` visible at tick ``k`` (time ``t``):
+    sample 0 at t = 0, sample j >= 1 once t > j / rate (Log.sample_rows' rule)."""
+    return 1 + max(0, math.ceil(t * rate - 1e-9) - 1) if k > 0 else 1
+
+
+def _ee_arguments(ee: "EndEffectorAccel", config: ImuFusionConfig) -> tuple:
+    """:func:`ee_update`'s constant arguments after the sample: lever arm, white noise in
+    J_n, and the mount's tilt and lever variances (shared by the batch run and the system)."""
+    return (np.ascontiguousarray(ee.offset, dtype=float),
+            np.ascontiguousarray(ee.R_JS @ np.diag(ee.variance) @ ee.R_JS.T),
+            float(config.mount_angle_std ** 2), float(config.mount_offset_std ** 2))
 
 
 def AddImuEncoderFusion(builder: DiagramBuilder, *, name: str = "imu_encoder_fusion",
                         motor_angle: OutputPort | None = None,
                         link_gyro: OutputPort | None = None,
-                        link_accel: OutputPort | None = None, **kwargs) -> ImuEncoderFusion:
+                        link_accel: OutputPort | None = None,
+                        ee_accel_port: OutputPort | None = None,
+                        **kwargs) -> ImuEncoderFusion:
     """Adds an :class:`ImuEncoderFusion` (``kwargs``: its constructor's) named ``name`` and
-    connects the given ports; ConfigError for a port of the wrong size."""
+    connects the given ports (``ee_accel_port`` to its ``ee_accel`` input, which exists when
+    ``kwargs`` has ``ee_accel``); ConfigError for a port of the wrong size."""
     system = builder.AddNamedSystem(name, ImuEncoderFusion(**kwargs))
-    for port, source in ((system.get_input_port(0), motor_angle),
-                         (system.get_input_port(1), link_gyro),
-                         (system.get_input_port(2), link_accel)):
+    pairs = [(system.GetInputPort("motor_angle"), motor_angle),
+             (system.GetInputPort("link_gyro"), link_gyro),
+             (system.GetInputPort("link_accel"), link_accel)]
+    if ee_accel_port is not None:
+        if not system.HasInputPort("ee_accel"):
+            raise ConfigError(f"{name}: ee_accel_port given but the system has no ee_accel "
+                              "input (pass ee_accel= and ee_rate_hz=)")
+        pairs.append((system.GetInputPort("ee_accel"), ee_accel_port))
+    for port, source in pairs:
         if source is None:
             continue
         if source.size() != port.size():

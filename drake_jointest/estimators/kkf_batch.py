@@ -671,14 +671,22 @@ def em_fit(y, u, dt, *, x1=None, P1=None, Q=None, R=None, max_iterations: int = 
         R = sR if R is None else R
     x1s, P1s = as_states("x1", x1, n), as_covariances("P1", P1, n, scalar=False)
     Qs, Rs = as_covariances("Q", Q, n, scalar=False), as_covariances("R", R, n, scalar=True)
-    work = _alloc_work(n, T, filtered_cross=False)
-    xs, Ps, Cs = work[8:]
+    # The joints' filters are independent, so one joint's filter arrays serve each joint in
+    # turn (the smoother reads them right after): ~0.5 KB/sample less at 6 joints than
+    # filtering all joints first, and the same numbers. The smoothed arrays, which the
+    # M-step reads for every joint, are kept for all.
+    work = _alloc_work(1, T, filtered_cross=False)[:8]  # its smoothed arrays: not these
+    xs, Ps, Cs = np.empty((n, T, 2)), np.empty((n, T, 3)), np.empty((n, T, 4))
 
     def e_step(params):
-        _, _, ll = _run_filter(yt, yok, ut, uok, dt, *params, 0.0, input_missing_variance,
-                               work=work)
-        _smoother_kernel(float(dt), work[0], work[1], work[2], work[3], xs, Ps, Cs, params[2],
-                         uok, float(input_missing_variance))
+        ll = np.empty(n)
+        for j in range(n):
+            one = slice(j, j + 1)
+            _, _, ll[one] = _run_filter(yt[one], yok[one], ut[one], uok[one], dt,
+                                        *(p[one] for p in params), 0.0,
+                                        input_missing_variance, work=work)
+            _smoother_kernel(float(dt), work[0], work[1], work[2], work[3], xs[one], Ps[one],
+                             Cs[one], params[2][one], uok[one], float(input_missing_variance))
         return float(ll.sum())
 
     params = (x1s, P1s, Qs, Rs)
@@ -707,7 +715,7 @@ def em_fit(y, u, dt, *, x1=None, P1=None, Q=None, R=None, max_iterations: int = 
     if status in ("non_finite", "likelihood_decreased"):
         e_step(good)  # restore the smoothed states of the last good iterate
     x1s, P1s, Qs, Rs = good
-    work = Cs = None  # the filter's and cross arrays (~0.8 KB/sample) before packing
+    work = Cs = None  # the filter's and cross arrays before packing
     y_masked = ~yok
     first = np.flatnonzero(y_masked.any(axis=0))
     return EmResult(

@@ -515,10 +515,7 @@ def AddElasticRobot(builder: DiagramBuilder, *, config: RobotConfig, scene_graph
         base = (k, 2.0 * zeta * np.sqrt(k * I_axis), axes)
     plant = MultibodyPlant(config.time_step)
     plant.set_name(f"{name}_plant")
-    # No contact: every SAP-family approximation solves the same implicit-damping step
-    # (positions bit-identical to kSap's over 2 s, measured), and kLagged's costs 30-40 %
-    # less per step than kSap's (47 against 66-78 us of CPU on this 2-core machine).
-    plant.set_discrete_contact_approximation(DiscreteContactApproximation.kLagged)
+    plant.set_discrete_contact_approximation(DiscreteContactApproximation.kSap)
     builder.AddSystem(plant)
     if scene_graph is not None:
         plant.RegisterAsSourceForSceneGraph(scene_graph)

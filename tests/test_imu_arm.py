@@ -241,15 +241,33 @@ def test_estimate_and_evaluate_score_imu_methods(tmp_path, sim_log):
         np.testing.assert_allclose(report["joint_rms"][name]["pos_rad"], rms, rtol=1e-9)
 
 
-def test_the_system_equals_the_batch_run(sim_log, chain):
-    # the LeafSystem in a diagram fed the log rows by zero-order holds, against the batch
-    # function fed the rows Log.sample_rows names: the same numbers
+def _fusion_system_theta(log, signals, **kw):
+    """theta of an ImuEncoderFusion in a diagram fed the log rows ``signals`` (port keyword of
+    AddImuEncoderFusion -> rows) by zero-order holds; the sink publishes the state before
+    each tick's update, so row k+1 holds tick k's result."""
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
     from pydrake.trajectories import PiecewisePolynomial
 
     from drake_jointest.estimators.imu_fusion import AddImuEncoderFusion
+
+    dt = 1e-3
+    builder = DiagramBuilder()
+    sources = {name: builder.AddSystem(TrajectorySource(PiecewisePolynomial.ZeroOrderHold(
+        np.append(log.t, log.t[-1] + dt), np.vstack([y, y[-1:]]).T)))
+        for name, y in signals.items()}
+    system = AddImuEncoderFusion(builder, time_step=dt, **kw,
+                                 **{k: s.get_output_port() for k, s in sources.items()})
+    sink = LogVectorOutput(system.GetOutputPort("theta"), builder, publish_period=dt)
+    sim = Simulator(builder.Build())
+    sim.AdvanceTo(log.t[-1])
+    return sink.FindLog(sim.get_context()).data().T
+
+
+def test_the_system_equals_the_batch_run(sim_log, chain):
+    # the LeafSystem in a diagram fed the log rows by zero-order holds, against the batch
+    # function fed the rows Log.sample_rows names: the same numbers
     from drake_jointest.experiments.imu_arm import link_imus_of_log
 
     log = sim_log.window(0.0, 0.3)
@@ -263,18 +281,8 @@ def test_the_system_equals_the_batch_run(sim_log, chain):
     rows = log.sample_rows("link_gyro")
     batch = run_imu_fusion(t=log.t, imu_rows=rows, link_gyro=log.channel("link_gyro")[rows],
                            link_accel=log.channel("link_accel")[rows], motor_angle=z, **kw)
-    builder = DiagramBuilder()
-    sources = {name: builder.AddSystem(TrajectorySource(PiecewisePolynomial.ZeroOrderHold(
-        np.append(log.t, log.t[-1] + 1e-3), np.vstack([y, y[-1:]]).T)))
-        for name, y in (("motor_angle", z), ("link_gyro", log.channel("link_gyro")),
-                        ("link_accel", log.channel("link_accel")))}
-    system = AddImuEncoderFusion(builder, time_step=1e-3, **kw,
-                                 **{k: s.get_output_port() for k, s in sources.items()})
-    sink = LogVectorOutput(system.GetOutputPort("theta"), builder, publish_period=1e-3)
-    diagram = builder.Build()
-    sim = Simulator(diagram)
-    sim.AdvanceTo(log.t[-1])
-    data = sink.FindLog(sim.get_context()).data().T
+    data = _fusion_system_theta(log, {"motor_angle": z, "link_gyro": log.channel("link_gyro"),
+                                      "link_accel": log.channel("link_accel")}, **kw)
     # the sink publishes the state before each tick's update: row k+1 holds tick k's result
     np.testing.assert_allclose(data[1:T], batch.theta[:T - 1], rtol=0, atol=1e-12)
 
@@ -377,10 +385,7 @@ def test_the_system_with_the_end_effector_accelerometer_equals_the_batch_run(sim
     # EKF+Motor+EE in a diagram: the end-effector accelerometer's held bus value taken on the
     # first tick strictly after each sample instant j / rate (computed here independently),
     # against the batch run fed those rows: the same numbers, and not those without it
-    from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
-    from pydrake.trajectories import PiecewisePolynomial
 
     from drake_jointest.estimators.imu_fusion import AddImuEncoderFusion
     from drake_jointest.experiments.imu_arm import (
@@ -410,17 +415,10 @@ def test_the_system_with_the_end_effector_accelerometer_equals_the_batch_run(sim
                link_accel=log.channel("link_accel")[rows], motor_angle=z, **kw)
     batch = run_imu_fusion(**imu, ee_accel=ee)
     without = run_imu_fusion(**imu)
-    builder = DiagramBuilder()
-    sources = {name: builder.AddSystem(TrajectorySource(PiecewisePolynomial.ZeroOrderHold(
-        np.append(log.t, log.t[-1] + dt), np.vstack([y, y[-1:]]).T)))
-        for name, y in (("motor_angle", z), ("link_gyro", log.channel("link_gyro")),
-                        ("link_accel", log.channel("link_accel")), ("ee_accel_port", f))}
-    system = AddImuEncoderFusion(builder, time_step=dt, ee_accel=ee, ee_rate_hz=ee_rate, **kw,
-                                 **{k: s.get_output_port() for k, s in sources.items()})
-    sink = LogVectorOutput(system.GetOutputPort("theta"), builder, publish_period=dt)
-    sim = Simulator(builder.Build())
-    sim.AdvanceTo(log.t[-1])
-    data = sink.FindLog(sim.get_context()).data().T
+    data = _fusion_system_theta(log, {"motor_angle": z, "link_gyro": log.channel("link_gyro"),
+                                      "link_accel": log.channel("link_accel"),
+                                      "ee_accel_port": f},
+                                ee_accel=ee, ee_rate_hz=ee_rate, **kw)
     np.testing.assert_allclose(data[1:T], batch.theta[:T - 1], rtol=0, atol=1e-12)
     assert np.max(np.abs(batch.theta[:, -1] - without.theta[:, -1])) > 1e-9
     with pytest.raises(ConfigError, match="together"):

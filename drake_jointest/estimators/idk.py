@@ -302,6 +302,25 @@ def _idk_kernel(R_JF, p_JF_J, g_F0, link, d_J, R_JS, q, v, f_S, v_int_prev, inv_
 
 
 @kernel
+def _started_gated_constraint(q, v, f_S, a_out, hidden, saturated, v_int, gated_out, R_JF,
+                              p_JF_J, g_F0, link, d_J, R_JS, gate_threshold, gate_inv_sigma2,
+                              gate_max_rejections, rail):
+    """The gated constraint of a valid sample (:func:`_gated_constraint`, ``gated_out`` 1 when
+    the gate replaced the reading); the first valid sample starts eq. (12) at q̂̇_l,−1 =
+    q̂̇_l° (``v_int``) and passes the gate."""
+    if hidden[0] == 0.0:
+        v_int[:] = v
+        hidden[0] = 1.0
+        hidden[1] = gate_max_rejections
+    A, b, accept, nu = _gated_constraint(q, v, f_S, a_out, hidden, saturated, R_JF, p_JF_J,
+                                         g_F0, link, d_J, R_JS, gate_threshold,
+                                         gate_inv_sigma2, gate_max_rejections, rail)
+    if not accept:
+        gated_out[0] = 1.0
+    return A, b, accept, nu
+
+
+@kernel
 def idk_stage_step(q, v, f_S, inputs_ok, a_out, residual_out, singular_out, gated_out,
                    saturated_out, v_int, hidden, valid_out, R_JF, p_JF_J, g_F0, link, d_J,
                    R_JS, dt, eps2, lam2_max, drop, gate_threshold, gate_inv_sigma2,
@@ -326,15 +345,9 @@ def idk_stage_step(q, v, f_S, inputs_ok, a_out, residual_out, singular_out, gate
         valid_out[0] = 0.0
         hidden[1] = gate_max_rejections
         return
-    if hidden[0] == 0.0:
-        v_int[:] = v
-        hidden[0] = 1.0
-        hidden[1] = gate_max_rejections
-    A, b, accept, nu = _gated_constraint(q, v, f_S, a_out, hidden, saturated, R_JF, p_JF_J,
-                                         g_F0, link, d_J, R_JS, gate_threshold,
-                                         gate_inv_sigma2, gate_max_rejections, rail)
-    if not accept:
-        gated_out[0] = 1.0
+    A, b, accept, nu = _started_gated_constraint(
+        q, v, f_S, a_out, hidden, saturated, v_int, gated_out, R_JF, p_JF_J, g_F0, link, d_J,
+        R_JS, gate_threshold, gate_inv_sigma2, gate_max_rejections, rail)
     a, residual, s2 = _idk_solve(A, b, v, v_int, 1.0 / dt, eps2, lam2_max, drop)
     a_out[:] = a
     residual_out[0] = residual if accept else np.sqrt(nu @ nu)
@@ -483,15 +496,10 @@ def idk_motor_prior_step(q, v, v_m, f_S, inputs_ok, reading_new, leverage_max, a
         hidden[1] = gate_max_rejections
         return
     if hidden[0] == 0.0:
-        v_int[:] = v
         v_int_m[:] = v_m
-        hidden[0] = 1.0
-        hidden[1] = gate_max_rejections
-    A, b, accept, nu = _gated_constraint(q, v, f_S, a_out, hidden, saturated, R_JF, p_JF_J,
-                                         g_F0, link, d_J, R_JS, gate_threshold,
-                                         gate_inv_sigma2, gate_max_rejections, rail)
-    if not accept:
-        gated_out[0] = 1.0
+    A, b, accept, nu = _started_gated_constraint(
+        q, v, f_S, a_out, hidden, saturated, v_int, gated_out, R_JF, p_JF_J, g_F0, link, d_J,
+        R_JS, gate_threshold, gate_inv_sigma2, gate_max_rejections, rail)
     inv_dt = 1.0 / dt
     # The q̂_l°-prior solution exactly as idk_stage_step computes it (published unchanged).
     a, residual, s2 = _idk_solve(A, b, v, v_int, inv_dt, eps2, lam2_max, drop)

@@ -210,14 +210,22 @@ def _sym3_min_eigenvalue(M):
 
 
 @kernel
-def _spd3_solve(M, lam2, r):
-    """(M + lam2 I)⁻¹ r for a symmetric positive definite 3×3 M, by Cholesky."""
+def _cholesky3(M, lam2):
+    """The Cholesky factor (l00, l10, l20, l11, l21, l22) of M + lam2 I for a symmetric
+    positive definite 3×3 M."""
     l00 = np.sqrt(M[0, 0] + lam2)
     l10 = M[1, 0] / l00
     l20 = M[2, 0] / l00
     l11 = np.sqrt(M[1, 1] + lam2 - l10 * l10)
     l21 = (M[2, 1] - l20 * l10) / l11
     l22 = np.sqrt(M[2, 2] + lam2 - l20 * l20 - l21 * l21)
+    return l00, l10, l20, l11, l21, l22
+
+
+@kernel
+def _spd3_solve(M, lam2, r):
+    """(M + lam2 I)⁻¹ r for a symmetric positive definite 3×3 M, by Cholesky."""
+    l00, l10, l20, l11, l21, l22 = _cholesky3(M, lam2)
     z0 = r[0] / l00
     z1 = (r[1] - l10 * z0) / l11
     z2 = (r[2] - l20 * z0 - l21 * z1) / l22
@@ -390,13 +398,7 @@ def _damped_cholesky3(A, eps2, lam2_max):
     M = A @ A.T
     s_min = _sym3_min_eigenvalue(M)
     lam2 = 0.0 if s_min >= eps2 else lam2_max * (1.0 - max(s_min, 0.0) / eps2)
-    l00 = np.sqrt(M[0, 0] + lam2)
-    l10 = M[1, 0] / l00
-    l20 = M[2, 0] / l00
-    l11 = np.sqrt(M[1, 1] + lam2 - l10 * l10)
-    l21 = (M[2, 1] - l20 * l10) / l11
-    l22 = np.sqrt(M[2, 2] + lam2 - l20 * l20 - l21 * l21)
-    return l00, l10, l20, l11, l21, l22
+    return _cholesky3(M, lam2)
 
 
 @kernel

@@ -300,10 +300,13 @@ def test_the_shipped_imu_scenario_is_the_realistic_one_with_link_imus():
 def test_wang_cascade_covariance_covers_the_error_with_the_upstream_part(chain):
     # Wang's cascade (EKF and UKF) on the same synthetic arm as the fused filter's test, IMU
     # samples only: the NEES of every joint's angle inside chi^2(1)'s 95 % band at least 90 %
-    # of the time over 20 seeds. The truth is the synthetic motion, not the filter; sampled
-    # at exactly the IMU rate (the filter's own clock).
+    # of the time over 20 seeds, and the innovations covered: NIS (3 dof) at or below
+    # chi^2(3)'s 95 % point at least 95 % of the time (an overconfident S fails it). The
+    # truth is the synthetic motion, not the filter; sampled at exactly the IMU rate (the
+    # filter's own clock).
     from drake_jointest.estimators.imu_ekf import ImuEkfConfig, run_cascade_imu_ekf
     inside = {"fol": [], "ut": []}
+    covered = {"fol": [], "ut": []}
     for seed in range(20):
         _, ticks, D, gyro, accel, _, q, _, _ = _synthetic(chain, seed=seed, T=300,
                                                           dt=1.0 / RATE)
@@ -315,9 +318,12 @@ def test_wang_cascade_covariance_covers_the_error_with_the_upstream_part(chain):
                                     link_gyro=gyro, link_accel=accel)
             nees = (r.theta - qs) ** 2 / r.theta_std() ** 2
             inside[approx].append(np.mean(nees[15:] < 5.024, axis=0))
+            covered[approx].append(np.mean(r.nis[15:] <= 7.815, axis=0))
     for approx, values in inside.items():
         per_joint = np.mean(values, axis=0)
         assert np.all(per_joint >= 0.90), (approx, per_joint)
+        nis_covered = np.mean(covered[approx], axis=0)
+        assert np.all(nis_covered >= 0.95), (approx, nis_covered)
 
 
 def _link_rates_from_drake(q, v, body_names):

@@ -164,13 +164,13 @@ def test_two_minutes_through_the_leaf_system_bank_match_the_batch_math():
 
 @njit(cache=True)
 def _ekf_chunk(R_JF, p_JF_J, g0, D, dt, Qd, Rd, Rw, gyro, accel, started, trapezoid, use_ut,
-               Wm, Wc, gamma, theta, theta_dot, theta_ddot, beta, cov, skipped, theta_out,
+               Wm, Wc, gamma, theta, theta_dot, theta_ddot, beta, cov, skipped, nis, theta_out,
                cov_out):
     """cascade_step over a chunk, carrying the state arrays; records θ and P per step."""
     for k in range(gyro.shape[0]):
         cascade_step(R_JF, p_JF_J, g0, D, dt, Qd, Rd, Rw, gyro[k], accel[k], started or k > 0,
                      trapezoid, use_ut, Wm, Wc, gamma, theta, theta_dot, theta_ddot, beta, cov,
-                     skipped)
+                     skipped, nis)
         theta_out[k] = theta
         cov_out[k] = cov
 
@@ -188,7 +188,7 @@ def test_one_hour_of_the_cascade_imu_ekf_at_75hz():
     args = data.kernel_args()
     ut = (data.trapezoid, data.use_ut, data.Wm, data.Wc, data.gamma)
     state = [data.x0[0].copy(), data.x0[1].copy(), data.x0[2].copy(), data.x0[3].copy(),
-             data.cov0.copy(), np.zeros(2)]
+             data.cov0.copy(), np.zeros(2), np.zeros(2)]
     per_chunk = int(CHUNK * 10 * rate)   # 10-minute chunks
     errors, memory = [], []
     tracemalloc.start()

@@ -142,11 +142,13 @@ def _propagate_covariance(P, dt, Q):
 @kernel
 def _fol_correction(P, Hx, innov, R, dx):
     """EKF correction (Table 1, "Filter gain" and "Correction") with the Joseph form; ``R``
-    (3, 3): eq. (17)'s R_d = R / dt plus the upstream joints' part."""
+    (3, 3): eq. (17)'s R_d = R / dt plus the upstream joints' part. Returns the innovation's
+    normalized square ν^T S^-1 ν (NIS, 3 dof)."""
     PHt = P @ Hx.T
     S = Hx @ PHt + R
     Sinv = np.empty((3, 3))
     _inv3(S, Sinv)
+    nis = innov @ (Sinv @ innov)
     K = PHt @ Sinv                                           # K = P H^T (H P H^T + R_d)^-1
     for r in range(3):
         dx[r] = K[r, 0] * innov[0] + K[r, 1] * innov[1] + K[r, 2] * innov[2]
@@ -154,12 +156,13 @@ def _fol_correction(P, Hx, innov, R, dx):
     for k in range(3):
         IKH[k, k] += 1.0
     P[:, :] = IKH @ P @ IKH.T + K @ R @ K.T                  # Joseph form of P+ = (I - KH) P-
+    return nis
 
 
 @kernel
 def _ut_correction(P, w, a, p, theta, theta_dot, theta_ddot, d, meas, R, Wm, Wc, gamma, dx):
     """Correction with the unscented transform (Wan & van der Merwe 2000) in place of the
-    first-order linearisation; the prediction is unchanged."""
+    first-order linearisation; the prediction is unchanged. Returns the NIS (3 dof)."""
     L = np.empty((3, 3))
     _chol3(P, L)
     E = np.zeros((NUM_SIGMA, 3))   # sigma-point deviations of [delta_theta, beta, theta_ddot]
@@ -187,21 +190,25 @@ def _ut_correction(P, w, a, p, theta, theta_dot, theta_ddot, d, meas, R, Wm, Wc,
     Sinv = np.empty((3, 3))
     _inv3(S, Sinv)
     K = Pxy @ Sinv
+    nu = np.empty(3)
     for r in range(3):
         innov = meas[r] - y_mean[r]
+        nu[r] = innov
         for c in range(3):
             dx[c] += K[c, r] * innov
     P[:, :] = P - K @ S @ K.T
+    return nu @ (Sinv @ nu)
 
 
 @kernel
 def cascade_step(R_JF, p_JF_J, g0, D, dt, Qd, Rd, Rw, gyro, accel, propagate, trapezoid,
-                 use_ut, Wm, Wc, gamma, theta, theta_dot, theta_ddot, beta, cov, skipped):
+                 use_ut, Wm, Wc, gamma, theta, theta_dot, theta_ddot, beta, cov, skipped, nis):
     """One sample of Table 1 for all joints; updates the state arrays in place.
 
     ``theta`` .. ``cov`` hold the a-posteriori estimate of the previous sample on entry (or
     the initial a-priori one when ``propagate`` is False) and of this sample on return.
-    ``skipped[i]`` is 1 when joint i's correction was skipped for a non-finite sample.
+    ``skipped[i]`` is 1 when joint i's correction was skipped for a non-finite sample;
+    ``nis[i]`` its innovation's NIS (3 dof; NaN when skipped).
     ``Rw`` (n,): the gyro's per-sample variance; with the upstream joints' covariances it
     enters joint i's accelerometer noise (estimators/imu_upstream.py add_upstream_noise).
     """
@@ -248,7 +255,8 @@ def cascade_step(R_JF, p_JF_J, g0, D, dt, Qd, Rd, Rw, gyro, accel, propagate, tr
             add_upstream_noise(R_JF, p_JF_J, g0, theta, theta_dot, theta_ddot, C_up, i, x_i,
                                D[i], 1.0, 0.0, False, True, _Z_AXIS, R)
             if use_ut:
-                _ut_correction(P, w, a, p, th, thd, thdd, D[i], meas, R, Wm, Wc, gamma, dx)
+                nis[i] = _ut_correction(P, w, a, p, th, thd, thdd, D[i], meas, R, Wm, Wc,
+                                        gamma, dx)
             else:
                 measurement_into(w, a, p, th, thd, thdd, D[i], y)          # eq. (15)
                 measurement_jacobian_into(w, a, p, th, thd, thdd, D[i], H)  # eq. (16), (A.2)
@@ -256,7 +264,7 @@ def cascade_step(R_JF, p_JF_J, g0, D, dt, Qd, Rd, Rw, gyro, accel, propagate, tr
                     H[:, c] *= STATE_FROM_JOINT[c]
                 for r in range(3):
                     innov[r] = meas[r] - y[r]
-                _fol_correction(P, H, innov, R, dx)
+                nis[i] = _fol_correction(P, H, innov, R, dx)
             th = th - dx[0]          # theta+ = theta- + delta_theta- - delta_theta+  (Table 1)
             b = b + dx[1]
             thdd = thdd + dx[2]
@@ -264,6 +272,7 @@ def cascade_step(R_JF, p_JF_J, g0, D, dt, Qd, Rd, Rw, gyro, accel, propagate, tr
             skipped[i] = 0.0
         else:
             skipped[i] = 1.0
+            nis[i] = np.nan
         theta[i], theta_dot[i], theta_ddot[i], beta[i] = th, thd, thdd, b
         _pack(P, cov, i)
         # joint i's [theta, theta_dot, theta_ddot] covariance for the joints after it: the
@@ -279,7 +288,7 @@ def cascade_step(R_JF, p_JF_J, g0, D, dt, Qd, Rd, Rw, gyro, accel, propagate, tr
 
 @kernel
 def cascade_run(R_JF, p_JF_J, g0, D, dt, Qd, Rd, Rw, gyro, accel, trapezoid, use_ut, Wm, Wc,
-                gamma, theta, theta_dot, theta_ddot, beta, cov, skipped):
+                gamma, theta, theta_dot, theta_ddot, beta, cov, skipped, nis):
     """:func:`cascade_step` over the rows of ``gyro`` (N, n) and ``accel`` (N, 3n); the state
     arguments are (N, .) outputs whose row 0 holds the initial (a-priori) values on entry."""
     N = gyro.shape[0]
@@ -292,7 +301,7 @@ def cascade_run(R_JF, p_JF_J, g0, D, dt, Qd, Rd, Rw, gyro, accel, trapezoid, use
             cov[k] = cov[k - 1]
         cascade_step(R_JF, p_JF_J, g0, D, dt, Qd, Rd, Rw, gyro[k], accel[k], k > 0, trapezoid,
                      use_ut, Wm, Wc, gamma, theta[k], theta_dot[k], theta_ddot[k], beta[k],
-                     cov[k], skipped[k])
+                     cov[k], skipped[k], nis[k])
 
 
 # ------------------------------------------------------------------------------ configuration
@@ -456,6 +465,7 @@ class CascadeImuEkf(LeafSystem):
         - gyro_bias
         - covariance
         - correction_skipped
+        - nis
 
     - ``link_gyro`` (n): z-gyro of IMU i (rad/s); ``link_accel`` (3n): specific force of IMU i
       in its frame S_i (m/s^2), IMU i on link i with S_i's orientation = J_i (z along joint i).
@@ -465,6 +475,8 @@ class CascadeImuEkf(LeafSystem):
       3x3 covariance of [delta_theta, beta, theta_ddot]; P00 is the variance of theta.
     - ``correction_skipped`` (n): 1 where the last sample of that joint was not finite, so the
       correction was skipped and the estimate only propagated (0 otherwise).
+    - ``nis`` (n): the last sample's normalized innovation square ν^T S^-1 ν per joint (3
+      dof; NaN where skipped), for consistency tests.
 
     A periodic discrete update at ``config.rate_hz`` (first sample at t = 0) runs Table 1 once;
     all outputs are state, so the filter may sit in a feedback loop.
@@ -481,7 +493,7 @@ class CascadeImuEkf(LeafSystem):
         self._accel = self.DeclareVectorInputPort("link_accel", 3 * n)
         initial = {"theta": data.x0[0], "theta_dot": data.x0[1], "theta_ddot": data.x0[2],
                    "gyro_bias": data.x0[3], "covariance": data.cov0,
-                   "correction_skipped": np.zeros(n)}
+                   "correction_skipped": np.zeros(n), "nis": np.full(n, np.nan)}
         for name, value in initial.items():
             self.DeclareStateOutputPort(name, self.DeclareDiscreteState(value))
         self._started = self.DeclareDiscreteState(np.zeros(1))
@@ -494,10 +506,10 @@ class CascadeImuEkf(LeafSystem):
 
     def _update(self, context, discrete_state) -> None:
         # discrete_state arrives holding the current state; the kernel updates it in place.
-        x = [discrete_state.get_mutable_vector(k).get_mutable_value() for k in range(7)]
+        x = [discrete_state.get_mutable_vector(k).get_mutable_value() for k in range(8)]
         cascade_step(*self._args, self._gyro.Eval(context), self._accel.Eval(context),
-                     x[6][0] > 0.0, *self._ut_args, *x[:6])  # (trapezoid, use_ut, Wm, Wc, gamma)
-        x[6][0] = 1.0
+                     x[7][0] > 0.0, *self._ut_args, *x[:7])  # (trapezoid, use_ut, Wm, Wc, gamma)
+        x[7][0] = 1.0
 
 
 def AddCascadeImuEkf(builder: DiagramBuilder, *, config: ImuEkfConfig,
@@ -536,6 +548,8 @@ class ImuEkfResult:
     gyro_bias: np.ndarray
     covariance: np.ndarray
     correction_skipped: np.ndarray
+    #: The innovation's NIS per joint (3 dof; NaN where the correction was skipped).
+    nis: np.ndarray
 
     def theta_std(self) -> np.ndarray:
         """Standard deviation of theta (N, n)."""
@@ -555,7 +569,8 @@ def run_cascade_imu_ekf(*, chain: SerialChain, sensor_offsets: np.ndarray,
         raise ConfigError(f"link_gyro must be (N, {n}) and link_accel (N, {3 * n}), got "
                           f"{gyro.shape} and {accel.shape}")
     N = gyro.shape[0]
-    out = [np.empty((N, n)) for _ in range(4)] + [np.empty((N, 6 * n)), np.empty((N, n))]
+    out = [np.empty((N, n)) for _ in range(4)] + [np.empty((N, 6 * n)), np.empty((N, n)),
+                                                  np.empty((N, n))]
     for k in range(4):
         out[k][0] = data.x0[k]
     out[4][0] = data.cov0

@@ -241,6 +241,24 @@ def test_estimate_and_evaluate_score_imu_methods(tmp_path, sim_log):
         np.testing.assert_allclose(report["joint_rms"][name]["pos_rad"], rms, rtol=1e-9)
 
 
+def _fusion_setup(sim_log, chain):
+    """The first 0.3 s of the arm log, its motor-side angle z, the fusion's constructor
+    arguments ``kw`` and the batch run's IMU samples ``imu`` (Log.sample_rows)."""
+    from drake_jointest.experiments.imu_arm import link_imus_of_log
+
+    log = sim_log.window(0.0, 0.3)
+    mounts = joint_frame_mounts(chain, link_imus_of_log(log).imus)
+    N = np.asarray(log.meta["nominal_drives"]["gear_ratio"], dtype=float)
+    z = log.channel("motor_position") / N
+    kw = dict(chain=chain, mounts=mounts, config=ImuFusionConfig(sigma_gamma=[50.0]),
+              imu_rate_hz=RATE, initial_theta=z[0], initial_bias=np.zeros(z.shape[1]),
+              static_window_s=0.3)
+    rows = log.sample_rows("link_gyro")
+    imu = dict(t=log.t, imu_rows=rows, link_gyro=log.channel("link_gyro")[rows],
+               link_accel=log.channel("link_accel")[rows], motor_angle=z)
+    return log, z, kw, imu
+
+
 def _fusion_system_theta(log, signals, **kw):
     """theta of an ImuEncoderFusion in a diagram fed the log rows ``signals`` (port keyword of
     AddImuEncoderFusion -> rows) by zero-order holds; the sink publishes the state before
@@ -268,19 +286,10 @@ def _fusion_system_theta(log, signals, **kw):
 def test_the_system_equals_the_batch_run(sim_log, chain):
     # the LeafSystem in a diagram fed the log rows by zero-order holds, against the batch
     # function fed the rows Log.sample_rows names: the same numbers
-    from drake_jointest.experiments.imu_arm import link_imus_of_log
 
-    log = sim_log.window(0.0, 0.3)
-    n, T = 6, log.num_samples
-    mounts = joint_frame_mounts(chain, link_imus_of_log(log).imus)
-    N = np.asarray(log.meta["nominal_drives"]["gear_ratio"], dtype=float)
-    z = log.channel("motor_position") / N
-    kw = dict(chain=chain, mounts=mounts, config=ImuFusionConfig(sigma_gamma=[50.0]),
-              imu_rate_hz=RATE, initial_theta=z[0], initial_bias=np.zeros(n),
-              static_window_s=0.3)
-    rows = log.sample_rows("link_gyro")
-    batch = run_imu_fusion(t=log.t, imu_rows=rows, link_gyro=log.channel("link_gyro")[rows],
-                           link_accel=log.channel("link_accel")[rows], motor_angle=z, **kw)
+    log, z, kw, imu = _fusion_setup(sim_log, chain)
+    T = log.num_samples
+    batch = run_imu_fusion(**imu, **kw)
     data = _fusion_system_theta(log, {"motor_angle": z, "link_gyro": log.channel("link_gyro"),
                                       "link_accel": log.channel("link_accel")}, **kw)
     # the sink publishes the state before each tick's update: row k+1 holds tick k's result
@@ -396,14 +405,10 @@ def test_the_system_with_the_end_effector_accelerometer_equals_the_batch_run(sim
     from drake_jointest.estimators.imu_fusion import AddImuEncoderFusion
     from drake_jointest.experiments.imu_arm import (
         end_effector_accel_of_log,
-        link_imus_of_log,
     )
 
-    log = sim_log.window(0.0, 0.3)
-    n, T, dt = 6, log.num_samples, 1e-3
-    mounts = joint_frame_mounts(chain, link_imus_of_log(log).imus)
-    N = np.asarray(log.meta["nominal_drives"]["gear_ratio"], dtype=float)
-    z = log.channel("motor_position") / N
+    log, z, kw, imu = _fusion_setup(sim_log, chain)
+    T, dt = log.num_samples, 1e-3
     ee_rate = 819.2
     k = np.arange(T)
     visible = np.where(k > 0, 1 + np.maximum(0, np.ceil(k * dt * ee_rate - 1e-9) - 1), 1)
@@ -413,14 +418,8 @@ def test_the_system_with_the_end_effector_accelerometer_equals_the_batch_run(sim
     ee = dc.replace(end_effector_accel_of_log(log, chain=chain, initial_theta=z[0],
                                               last_static_row=200),
                     rows=ee_rows, samples=f[ee_rows])
-    kw = dict(chain=chain, mounts=mounts, config=ImuFusionConfig(sigma_gamma=[50.0]),
-              imu_rate_hz=RATE, initial_theta=z[0], initial_bias=np.zeros(n),
-              static_window_s=0.3)
-    rows = log.sample_rows("link_gyro")
-    imu = dict(t=log.t, imu_rows=rows, link_gyro=log.channel("link_gyro")[rows],
-               link_accel=log.channel("link_accel")[rows], motor_angle=z, **kw)
-    batch = run_imu_fusion(**imu, ee_accel=ee)
-    without = run_imu_fusion(**imu)
+    batch = run_imu_fusion(**imu, **kw, ee_accel=ee)
+    without = run_imu_fusion(**imu, **kw)
     data = _fusion_system_theta(log, {"motor_angle": z, "link_gyro": log.channel("link_gyro"),
                                       "link_accel": log.channel("link_accel"),
                                       "ee_accel_port": f},

@@ -1,6 +1,8 @@
 """ROS bag import: bags written with rosbags' own writers (rosbag2 sqlite3 and MCAP, ROS 1)
 import back to the arrays they were made from, on the stated grid with the stated latency."""
 
+import re
+
 import numpy as np
 import pytest
 from rosbags.rosbag1 import Writer as Writer1
@@ -294,3 +296,21 @@ def test_link_imu_map_refusals(tmp_path):
     path = write_link_bag(tmp_path / "run", "mcap")
     with pytest.raises(DataError, match=r"/link2/imu: frame_id 'imu2', the topic map expects"):
         import_bag(path, topic_map(LINK_MAP.replace("frame_id: imu2", "frame_id: wrist")))
+
+
+@pytest.mark.parametrize("field, unit, si, expected", [
+    ("joint_states.position", "deg/s", "rad/s", "rad"),
+    ("joint_states.effort", "m/s^2", "m/s^2", "N\\*m"),
+    ("imu.linear_acceleration", "deg", "rad", "m/s\\^2"),
+])
+def test_a_unit_of_the_wrong_dimension_is_named(field, unit, si, expected):
+    # the conversion's unit is checked against what the message field holds
+    from drake_jointest.logs.rosbag_import import ImuTopic, JointStateTopic
+    from drake_jointest.logs.units import AxisConversion
+
+    group, name = field.split(".")
+    topic = JointStateTopic() if group == "joint_states" else ImuTopic()
+    setattr(topic, name, AxisConversion(unit=unit))
+    with pytest.raises(ConfigError, match=rf"x\.{name}\.unit '{re.escape(unit)}' converts "
+                                          rf"to {re.escape(si)}, not {expected}"):
+        topic.validate("x")

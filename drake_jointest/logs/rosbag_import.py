@@ -82,13 +82,8 @@ class JointStateTopic:
         require_choice(f"{prefix}.side", self.side, SIDES)
         if len(set(self.joint_names)) != len(self.joint_names):
             raise ConfigError(f"{prefix}.joint_names has duplicates: {self.joint_names}")
-        self.position.validate(f"{prefix}.position")
-        self.effort.validate(f"{prefix}.effort")
-        for name, unit in (("position", "rad"), ("effort", "N*m")):
-            si = getattr(self, name).si_unit()
-            if si and si != unit:
-                raise ConfigError(f"{prefix}.{name}.unit {getattr(self, name).unit!r} converts "
-                                  f"to {si}, not {unit}")
+        self.position.validate_as(f"{prefix}.position", "rad")
+        self.effort.validate_as(f"{prefix}.effort", "N*m")
 
 
 @dc.dataclass
@@ -108,10 +103,7 @@ class ImuTopic:
             raise ConfigError(f"{prefix}.topic must name a topic, got ''")
         if self.mount is not None:
             self.mount.validate(f"{prefix}.mount")
-        self.linear_acceleration.validate(f"{prefix}.linear_acceleration")
-        si = self.linear_acceleration.si_unit()
-        if si and si != "m/s^2":
-            raise ConfigError(f"{prefix}.linear_acceleration.unit converts to {si}, not m/s^2")
+        self.linear_acceleration.validate_as(f"{prefix}.linear_acceleration", "m/s^2")
 
 
 @dc.dataclass
@@ -127,11 +119,7 @@ class LinkImuTopic(ImuTopic):
 
     def validate(self, prefix: str) -> None:
         super().validate(prefix)
-        self.angular_velocity.validate(f"{prefix}.angular_velocity")
-        si = self.angular_velocity.si_unit()
-        if si and si != "rad/s":
-            raise ConfigError(f"{prefix}.angular_velocity.unit {self.angular_velocity.unit!r} "
-                              f"converts to {si}, not rad/s")
+        self.angular_velocity.validate_as(f"{prefix}.angular_velocity", "rad/s")
 
 
 @dc.dataclass

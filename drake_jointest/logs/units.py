@@ -131,6 +131,14 @@ class AxisConversion:
     def si_unit(self) -> str:
         return INPUT_UNITS[canonical_unit(self.unit)][0]
 
+    def validate_as(self, prefix: str, si: str) -> None:
+        """:meth:`validate`, and ConfigError unless the unit converts to ``si`` (a unit with
+        no SI dimension, e.g. "si", is taken as it is)."""
+        self.validate(prefix)
+        got = self.si_unit()
+        if got and got != si:
+            raise ConfigError(f"{prefix}.unit {self.unit!r} converts to {got}, not {si}")
+
     def factors(self, width: int, prefix: str = "channel") -> tuple[np.ndarray, np.ndarray]:
         """(gain (width,), offset (width,)): SI = gain · (raw − offset)."""
         unit = canonical_unit(self.unit)

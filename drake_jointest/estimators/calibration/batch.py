@@ -1,7 +1,9 @@
 """Self-calibration of the accelerometer and the joint stiffness from an ordinary log.
 
-What is estimated (issue #15 part 1), from the static start and the motion of one log, with the
-nominal rigid model only (never ``meta["truth"]``):
+What is estimated (issue #15 part 1), from the static start and the motion of one log: the
+log's ``motor_position`` and ``ee_accel`` channels and the nominal rigid model are all it
+reads (tests/test_calibration.py and tests/test_truth_isolation.py check that nothing else
+reaches it):
 
     θ = [rpy_FS (3), p_FS (3), b (3), s − 1 (3), d (1), κ (n), λ (n)]
 
@@ -12,8 +14,8 @@ The measurement model is eq. (16) in the mount frame (:mod:`.motion`),
     f_S(t − d) = diag(s) R_SF f_F(q_l(t); p_FS) + b,
 
 along the load-side trajectory of eq. (3), q_l = N⁻¹q_m − δ: the rough estimator of the
-nominal model gives δ̂ (the drive's torque through (D̂_J s + K̂_J)⁻¹); the true deflection is
-δ = e^−κ (δ_s / (1 + τ s)) with δ_s = δ̂ + τ̂ δ̂̇ and τ = D_J / K_J, linearised in Δτ = τ − τ̂:
+nominal model gives δ̂ (the drive's torque through (D̂_J s + K̂_J)⁻¹); the model's deflection
+with the fitted K_J, D_J is δ = e^−κ (δ_s / (1 + τ s)) with δ_s = δ̂ + τ̂ δ̂̇ and τ = D_J / K_J, linearised in Δτ = τ − τ̂:
 δ ≈ e^−κ (δ̂ − Δτ δ̂̇). K_J scales the sag under the gravity and inertial torques (it turns
 the link, and the gravity direction the sensor sees, and it moves the point); D_J the phase
 of the deflection (where the log excites it).
@@ -38,10 +40,9 @@ Stages (each one's output is the next one's start):
 What stage 4's K_J is: the secant of the reducer's curve under the path's torques (the fit
 scales the rough deflection δ̂, which passes through zero at zero torque). A reducer that is
 softer at low torque (soft zone, lost motion, hysteresis) gives a secant below its stiff
-rate when the joint's torque crosses zero (measured on the realistic log: J2's true
-deflection against δ̂ gives 0.66x the true K_J through the origin, the fit 0.65x); the
-estimators' linear drive model is best served by that secant (TCP position 0.358 mm with it,
-0.402 mm with the true K_J).
+rate when the joint's torque crosses zero, and the estimators' linear drive model is best
+served by that secant (measured on the realistic simulated log in README.md's calibration
+section).
 
 Both sides are low-passed by the same zero-phase filter (the model is linear in the filtered
 per-sample terms, so the filter commutes with it: :meth:`.motion.MountFrameMotion.filtered`)
@@ -224,8 +225,10 @@ class CalibrationResult:
     diagnostics: dict
 
     def as_json(self) -> dict:
-        """``calibration.json``: the keys of a simulated log's ``meta["truth"]``, each with
-        ``value``, ``std`` and ``identifiable`` (all entries; per axis beside)."""
+        """``calibration.json``: one key per calibrated parameter (``accel_mount``,
+        ``accel_bias_m_s2``, ``accel_scale``, ``accel_delay_s``, ``stiffness_nm_rad``,
+        ``damping_nms_rad``), each with ``value``, ``std`` and ``identifiable`` (all entries;
+        per axis beside)."""
         def entry(value, block, std=None, scalar=False):
             ident, moved = self.identifiable[block], self.differs_from_start[block]
             std = self.std[block] if std is None else std

@@ -5,9 +5,9 @@ After each move of the path the link rings while the motors hold still. Per rest
 (:func:`rest_windows`, from the encoders alone) the accelerometer's vibration is decomposed into
 damped modes by a multichannel matrix pencil (Hua & Sarkar 1990; :func:`damped_modes`): for each
 mode a frequency ω, a decay α = ζω and an amplitude. The nominal rigid model predicts the modes
-of the link with the motors locked (the servo holds the motor angle; measured on the realistic
-log: J2's locked-motor mode with the true K_J is at 20.0 Hz, the true link rings at
-20.5-21.6 Hz, the free-motor mode would be at 25.4 Hz),
+of the link with the motors locked (the servo holds the motor angle: on the realistic
+simulated robot, J2's locked-motor mode at its drawn K_J is 20.0 Hz and the link rings at
+20.5-21.6 Hz, where a free-motor mode would be at 25.4 Hz),
 
     (K − ω² M(q)) φ = 0,   K = diag(K_J),   φᵀ M φ = 1,                       # locked motor
 

@@ -117,10 +117,12 @@ def test_em_masks_non_finite_samples_and_reports_them():
     assert np.all(np.isfinite(e.x_smooth)) and np.all(np.isfinite(e.Q))
 
 
-def _corrupting(kernel, what):
+def _corrupting(kernel, what, joints):
+    """The M-step kernel (called once per joint and pass), made to corrupt R from the third
+    M-step on."""
     def mstep(*args):
         kernel(*args)
-        if mstep.calls >= 2:
+        if mstep.calls >= 2 * joints:
             R = args[11]
             R[:] = np.nan if what == "nan" else R * 1e4  # 1e4 × R: far worse likelihood
         mstep.calls += 1
@@ -136,7 +138,7 @@ def test_em_stops_at_last_good_iterate(monkeypatch, what, status):
     kwargs = dict(x1=np.zeros(2), P1=np.eye(2) * 1e-2, Q=np.diag([3e-8, 3e-4]), R=3e-8,
                   tolerance=-np.inf)
     reference = em_fit(y, u, dt, max_iterations=2, **kwargs)
-    monkeypatch.setattr(kb, "_mstep_kernel", _corrupting(kb._mstep_kernel, what))
+    monkeypatch.setattr(kb, "_mstep_kernel", _corrupting(kb._mstep_kernel, what, joints=2))
     e = em_fit(y, u, dt, max_iterations=10, **kwargs)
     assert e.status == status and not e.converged and e.iterations == 2
     np.testing.assert_array_equal(e.R, reference.R)
@@ -150,12 +152,13 @@ def test_em_refuses_mismatched_data():
         em_fit(np.zeros((100, 2)), np.zeros((99, 2)), 0.01)
 
 
-def test_em_working_memory_is_one_joints_filter_plus_every_joints_smoothed_states():
-    """EM keeps the smoothed states of every joint (the M-step reads them all) but filters one
-    joint at a time into one joint's arrays: its traced peak per sample is the data, the
-    smoothed (2 + 3 + 4 values per joint) and one joint's filter (2 + 3 + 2 + 3 + 2 values
-    and a flag), far below the 21 values per joint of filtering every joint first. Counted
-    with tracemalloc, so a layout that keeps every joint's filter arrays fails it."""
+def test_em_working_memory_is_one_joints_filter_and_smoother_plus_the_output():
+    """EM runs each pass joint by joint (filter, smoother, that joint's M-step) in one joint's
+    arrays, so its traced peak per sample is the data, one joint's filter (2 + 3 + 2 + 3 + 2
+    values and a flag) and smoother (2 + 3 + 4 values), and the output: the smoothed states of
+    every joint (2 values each) and, unless ``smoothed_covariance=False``, their covariances
+    (3 packed values each, 4 once unpacked). Counted with tracemalloc, so a layout that keeps
+    every joint's smoothed arrays for the M-step (9 values per joint) fails it."""
     import tracemalloc
 
     rng = np.random.default_rng(3)
@@ -163,16 +166,21 @@ def test_em_working_memory_is_one_joints_filter_plus_every_joints_smoothed_state
     y = rng.normal(size=(T, n)) * 1e-3
     u = rng.normal(size=(T, n))
     em_fit(y, u, 1e-3, max_iterations=1)  # compiled outside the count
-    tracemalloc.start()
-    try:
-        em_fit(y, u, 1e-3, max_iterations=2)
-        peak = tracemalloc.get_traced_memory()[1]
-    finally:
-        tracemalloc.stop()
+
+    def traced_peak_per_sample(**kwargs):
+        tracemalloc.start()
+        try:
+            em_fit(y, u, 1e-3, max_iterations=2, **kwargs)
+            return tracemalloc.get_traced_memory()[1] / T
+        finally:
+            tracemalloc.stop()
+
     data = n * (8 + 8 + 1 + 1)                   # y, u transposed and their flags
-    smoothed = n * 9 * 8
-    one_filter = 12 * 8 + 1
-    every_filter = n * one_filter
-    per_sample = peak / T
-    assert per_sample <= 1.1 * (data + smoothed + one_filter) + 16, per_sample
-    assert per_sample < data + smoothed + every_filter, per_sample
+    one_joint = (12 + 9) * 8 + 1                 # one joint's filter and smoother arrays
+    states = n * 2 * 8
+    every_smoothed = n * 9 * 8
+    lean = traced_peak_per_sample(smoothed_covariance=False)
+    assert lean <= 1.1 * (data + one_joint + states) + 16, lean
+    assert lean < data + every_smoothed, lean
+    full = traced_peak_per_sample()
+    assert full <= 1.1 * (data + one_joint + states + n * 7 * 8) + 16, full

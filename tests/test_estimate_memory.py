@@ -127,3 +127,46 @@ def test_selected_outputs_are_the_full_runs_columns(config):
 def test_unknown_output_is_named(config):
     with pytest.raises(ConfigError, match="q_nonsense"):
         estimate_from_log(smooth_log(50), config, outputs=("q_rough", "q_nonsense"))
+
+
+def test_float32_outputs_are_the_float64_run_rounded(config):
+    """``float32_outputs`` (the diagnostics ``estimate`` keeps at half the memory) hold the
+    float64 run's values rounded to float32; the other outputs are unchanged."""
+    from drake_jointest.experiments.methods import DIAGNOSTIC_OUTPUTS
+
+    log = smooth_log(1200, seed=5)
+    full = estimate_from_log(log, config, outputs=ONLINE_OUTPUTS).outputs
+    some = estimate_from_log(log, config, outputs=ONLINE_OUTPUTS,
+                             float32_outputs=DIAGNOSTIC_OUTPUTS).outputs
+    for name in ONLINE_OUTPUTS:
+        if name in DIAGNOSTIC_OUTPUTS:
+            assert some[name].dtype == np.float32, name
+            np.testing.assert_array_equal(some[name], full[name].astype(np.float32),
+                                          err_msg=name)
+        else:
+            assert some[name].dtype == np.float64, name
+            np.testing.assert_array_equal(some[name], full[name], err_msg=name)
+
+
+def test_method_groups_partition_the_methods_and_each_groups_run_equals_the_whole(
+        square_path_log, square_path_estimates):
+    """``estimate`` runs one group at a time (and writes it before the next): every method in
+    exactly one group, EKF+Motor with the nominal online run whose rough estimate it fuses,
+    and each group's estimates bit-identical to those of one call for every method."""
+    from drake_jointest.experiments.methods import METHODS, estimate_methods, method_groups
+
+    groups = method_groups(list(METHODS))
+    assert sorted(m for g in groups for m in g) == sorted(METHODS)
+    assert ["InvKine", "KKF-Online"] in groups and ["KKF-Offline-Unc"] in groups
+    assert ["InvKine", "KKF-Online", "GYRO", "EKF+Motor"] in method_groups(
+        ["GYRO", "EKF+Motor", "KKF-Online", "Motor", "InvKine"])
+    assert method_groups(["EKF", "KKF-Offline"]) == [["KKF-Offline"], ["EKF"]]
+    whole = square_path_estimates.estimates
+    for group in groups:
+        part = estimate_methods(square_path_log, methods=group).estimates
+        assert sorted(part.names) == sorted(group)
+        for name in group:
+            for quantity in ("q", "v", "a"):
+                np.testing.assert_array_equal(getattr(part[name], quantity),
+                                              getattr(whole[name], quantity),
+                                              err_msg=f"{name}.{quantity}")

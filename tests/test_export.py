@@ -15,7 +15,9 @@ from drake_jointest.experiments.log_report import (
     normalized_innovations,
 )
 from drake_jointest.experiments.metrics import MethodEstimates
+from drake_jointest.fileio import OutputExistsError
 from drake_jointest.logs.estimates import (
+    EstimatesWriter,
     load_estimates,
     read_estimates_file,
     save_estimates,
@@ -60,6 +62,61 @@ def test_new_layout_is_keyed_by_method_name(tmp_path):
     np.testing.assert_array_equal(f.estimates["KKF-Offline"].a, a + 0.5)
     np.testing.assert_array_equal(f.diagnostics["KKF-Online"]["kkf_innovation"], q * 0.01)
     assert f.meta["layout"] == 2 and f.meta["units"]["v"] == "rad/s"
+
+
+def test_writer_method_by_method_equals_one_save_and_keeps_float32_diagnostics(tmp_path):
+    """Methods added one at a time read back as one ``save_estimates`` of them all; ``order``
+    sets the listed order; float32 diagnostics stay float32 on disk and read as float64."""
+    t, q, v, a = trajectory()
+    whole = make_estimates(t, q, v, a)
+    nu = (q * 0.01).astype(np.float32)
+    with EstimatesWriter(tmp_path / "parts.npz", t=t) as writer:
+        for name in reversed(whole.names):
+            part = MethodEstimates(t=t)
+            e = whole[name]
+            part.add(name, q=e.q, v=e.v, a=e.a)
+            writer.add(part, diagnostics={"KKF-Online": {"kkf_innovation": nu}}
+                       if name == "KKF-Online" else None)
+        writer.close(meta={"joints": ["joint_1", "joint_2"]}, order=whole.names)
+    f = read_estimates_file(tmp_path / "parts.npz")
+    assert f.estimates.names == whole.names
+    for name in whole.names:
+        for quantity in ("q", "v", "a"):
+            expected = getattr(whole[name], quantity)
+            got = getattr(f.estimates[name], quantity)
+            assert (got is None) == (expected is None)
+            if expected is not None:
+                np.testing.assert_array_equal(got, expected)
+    with np.load(tmp_path / "parts.npz") as npz:
+        assert npz["KKF-Online/kkf_innovation"].dtype == np.float32
+        assert npz["Motor/q"].dtype == np.float64
+    got = f.diagnostics["KKF-Online"]["kkf_innovation"]
+    assert got.dtype == np.float64
+    np.testing.assert_array_equal(got, nu.astype(np.float64))
+
+
+def test_writer_leaves_no_file_on_error_or_without_close_and_never_overwrites(tmp_path):
+    t, q, v, a = trajectory()
+    path = tmp_path / "est.npz"
+    with pytest.raises(ValueError, match="stop"):
+        with EstimatesWriter(path, t=t) as writer:
+            writer.add(make_estimates(t, q, v, a))
+            raise ValueError("stop")
+    with pytest.raises(RuntimeError, match="close"):
+        with EstimatesWriter(path, t=t) as writer:
+            writer.add(make_estimates(t, q, v, a))
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(DataError, match="written twice"):
+        with EstimatesWriter(path, t=t) as writer:
+            writer.add(make_estimates(t, q, v, a))
+            writer.add(make_estimates(t, q, v, a))
+    assert list(tmp_path.iterdir()) == []
+    save_estimates(path, make_estimates(t, q, v, a))
+    before = path.read_bytes()
+    with pytest.raises(OutputExistsError):
+        with EstimatesWriter(path, t=t) as writer:
+            writer.close()
+    assert path.read_bytes() == before
 
 
 def test_files_written_the_old_way_still_load(tmp_path):

@@ -28,11 +28,13 @@ from drake_jointest.estimators.load_side import (
 )
 from drake_jointest.experiments.imu_arm import IMU_METHODS
 from drake_jointest.experiments.methods import (
+    ALL_METHODS,
     NOMINAL_METHODS,
     estimate_methods,
+    method_groups,
     parse_methods,
 )
-from drake_jointest.logs.estimates import save_estimates
+from drake_jointest.logs.estimates import EstimatesWriter
 from drake_jointest.logs.reader import read_sensor_log
 
 
@@ -64,29 +66,43 @@ def run(args: argparse.Namespace) -> int:
     check_out_file(args.out, force=args.force, suffix=".npz",
                    inputs=(args.log, args.config, args.columns, args.topics))
     methods = parse_methods(args.methods)
-    config = load_config_or_default(EstimatorConfig, filename=args.config)
+    config_in = load_config_or_default(EstimatorConfig, filename=args.config)
     say = make_say("estimate", quiet=args.quiet)
     log = read_sensor_log(args.log, columns=args.columns, topics=args.topics,
-                          required=estimator_input_ports(config), expected_rate_hz=args.rate,
+                          required=estimator_input_ports(config_in),
+                          expected_rate_hz=args.rate,
                           allow_gaps=args.allow_gaps, allow_nonfinite=args.allow_nonfinite,
                           sanity_checks=not args.no_sanity_checks,
-                          channels=log_channels(methods, config), say=say)
+                          channels=log_channels(methods, config_in), say=say)
     check_log_budget(args, num_samples=log.num_samples, methods=methods)
-    # An explicit config must name the log's model; without one the log's model is used.
-    result = estimate_methods(log, config, methods=methods, adopt_model=not args.config,
-                              progress=say)
-    config = result.config
-    report = log.report.summary() if log.report is not None else ""
-    save_estimates(args.out, result.estimates, force=args.force,
-                   diagnostics=kkf_diagnostics(result),
-                   meta={"joints": log.meta.get("joints"), "model": config.model,
-                         "config": config, "log": str(args.log), "log_report": report,
-                         "em": {k or "nominal": {"iterations": r.em.iterations,
-                                                 "status": r.em.status,
-                                                 "masked_samples": r.em.num_masked}
-                                for k, r in result.offline.items()}})
+    say_once = _once(say)  # each group's configure_for_log says the same notes
+    em: dict = {}
+    written = []
+    # One group of methods at a time, each written before the next runs: a long log holds
+    # one group's estimates in memory, not every method's (the file is renamed into place at
+    # the end, so an error leaves no partial file).
+    with EstimatesWriter(args.out, t=log.t, force=args.force) as writer:
+        for group in method_groups(methods):
+            # An explicit config must name the log's model; without one the log's model is
+            # used.
+            result = estimate_methods(log, config_in, methods=group,
+                                      adopt_model=not args.config, progress=say_once)
+            writer.add(result.estimates, diagnostics=kkf_diagnostics(result))
+            written += result.estimates.names
+            em.update({k or "nominal": {"iterations": r.em.iterations, "status": r.em.status,
+                                        "masked_samples": r.em.num_masked}
+                       for k, r in result.offline.items()})
+            config = result.config
+            del result
+        log.channels.clear()  # the samples are not needed past here
+        report = log.report.summary() if log.report is not None else ""
+        writer.close(order=ALL_METHODS,
+                     meta={"joints": log.meta.get("joints"), "model": config.model,
+                           "config": config, "log": str(args.log), "log_report": report,
+                           "em": em})
     if not args.quiet:
-        print(f"wrote {args.out}: {', '.join(result.estimates.names)}", file=sys.stderr)
+        print(f"wrote {args.out}: {', '.join(sorted(written, key=ALL_METHODS.index))}",
+              file=sys.stderr)
     return 0
 
 
@@ -98,9 +114,20 @@ def log_channels(methods, config: EstimatorConfig) -> tuple[str, ...] | None:
     return tuple(dict.fromkeys(SENSOR_PORTS + estimator_input_ports(config)))
 
 
+def _once(say):
+    """``say`` that drops a line it has already said."""
+    said = set()
+
+    def say_once(message: str) -> None:
+        if message not in said:
+            said.add(message)
+            say(message)
+    return say_once
+
+
 def kkf_diagnostics(result) -> dict:
     """KKF-Online's innovation and covariances per sample (for evaluate's normalized
-    innovations), keyed by method name."""
+    innovations; float32, ``methods.DIAGNOSTIC_OUTPUTS``), keyed by method name."""
     out = {}
     for suffix, run in result.online.items():
         name = "KKF-Online" + suffix

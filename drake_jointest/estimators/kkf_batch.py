@@ -403,7 +403,7 @@ class EmResult:
     (an iterate produced non-finite values; the last finite one is returned).
     """
     x_smooth: np.ndarray        # (T, n, 2)
-    P_smooth: np.ndarray        # (T, n, 2, 2)
+    P_smooth: np.ndarray | None  # (T, n, 2, 2); None: em_fit(smoothed_covariance=False)
     x1: np.ndarray              # (n, 2)
     P1: np.ndarray              # (n, 2, 2)
     Q: np.ndarray               # (n, 2, 2)
@@ -639,7 +639,8 @@ def em_fit(y, u, dt, *, x1=None, P1=None, Q=None, R=None, max_iterations: int = 
            tolerance: float = 1e-6, diagonal_q: bool = False, fix_q: bool = False,
            fix_r: bool = False, mask=None, static_samples: int | None = None,
            input_missing_variance: float = DEFAULT_INPUT_MISSING_VARIANCE,
-           covariance_floor: float = DEFAULT_COVARIANCE_FLOOR) -> EmResult:
+           covariance_floor: float = DEFAULT_COVARIANCE_FLOOR,
+           smoothed_covariance: bool = True) -> EmResult:
     """EM for x̂_1, P_1, Q, R (§III-B, eq. 23): E-step = smoother (19)-(20), M-step (23a-c).
 
     Initial values not given come from :func:`initial_conditions_from_static` over the first
@@ -652,6 +653,9 @@ def em_fit(y, u, dt, *, x1=None, P1=None, Q=None, R=None, max_iterations: int = 
     autocovariances — so with a full Q, EM ends at one point of a ridge of equal likelihood
     that depends on the start (the paper's full-Q EM does the same). ``diagonal_q=True``
     leaves three identifiable parameters.
+
+    ``smoothed_covariance=False`` leaves ``P_smooth`` None (4 values per joint and sample
+    fewer for a caller that needs the smoothed states only).
     """
     yt, yok, ut, uok = _prepare_data(y, u, dt, mask)
     n, T = yt.shape
@@ -671,37 +675,61 @@ def em_fit(y, u, dt, *, x1=None, P1=None, Q=None, R=None, max_iterations: int = 
         R = sR if R is None else R
     x1s, P1s = as_states("x1", x1, n), as_covariances("P1", P1, n, scalar=False)
     Qs, Rs = as_covariances("Q", Q, n, scalar=False), as_covariances("R", R, n, scalar=True)
-    # The joints' filters are independent, so one joint's filter arrays serve each joint in
-    # turn (the smoother reads them right after): ~0.5 KB/sample less at 6 joints than
-    # filtering all joints first, and the same numbers. The smoothed arrays, which the
-    # M-step reads for every joint, are kept for all.
+    # The joints are independent (their Q, R, x1, P1 and their M-step), so each EM pass runs
+    # joint by joint: filter, smoother, then that joint's M-step from its smoothed states, in
+    # one joint's arrays. Only the output (the smoothed states of every joint, the last
+    # pass's) grows with the number of joints; the numbers are those of filtering every
+    # joint, then smoothing every joint, then the M-step of every joint.
     work = _alloc_work(1, T, filtered_cross=False)[:8]  # its smoothed arrays: not these
-    xs, Ps, Cs = np.empty((n, T, 2)), np.empty((n, T, 3)), np.empty((n, T, 4))
+    xs1, Ps1, Cs1 = np.empty((1, T, 2)), np.empty((1, T, 3)), np.empty((1, T, 4))
+    x_out = np.empty((T, n, 2))
+    P_out = np.empty((n, T, 3)) if smoothed_covariance else None
 
-    def e_step(params):
+    def em_pass(params, new):
+        """E-step of ``params`` (log-likelihood, whether every smoothed state is finite; the
+        smoothed states into x_out, P_out) and, unless ``new`` is None, the M-step (23a-c)
+        into ``new``, which holds copies of ``params``."""
         ll = np.empty(n)
+        finite = True
         for j in range(n):
             one = slice(j, j + 1)
             _, _, ll[one] = _run_filter(yt[one], yok[one], ut[one], uok[one], dt,
                                         *(p[one] for p in params), 0.0,
                                         input_missing_variance, work=work)
-            _smoother_kernel(float(dt), work[0], work[1], work[2], work[3], xs[one], Ps[one],
-                             Cs[one], params[2][one], uok[one], float(input_missing_variance))
-        return float(ll.sum())
+            _smoother_kernel(float(dt), work[0], work[1], work[2], work[3], xs1, Ps1, Cs1,
+                             params[2][one], uok[one], float(input_missing_variance))
+            finite = finite and bool(np.all(np.isfinite(xs1)))
+            x_out[:, j, :] = xs1[0]
+            if P_out is not None:
+                P_out[j] = Ps1[0]
+            if new is not None:
+                _mstep_kernel(yt[one], yok[one], ut[one], uok[one], float(dt), xs1, Ps1, Cs1,
+                              *(p[one] for p in new), diagonal_q, fix_q, fix_r,
+                              covariance_floor)
+        return float(ll.sum()), finite
+
+    def copies(params):
+        return tuple(p.copy() for p in params)
 
     params = (x1s, P1s, Qs, Rs)
-    lls = [e_step(params)]
+    new = copies(params) if max_iterations > 0 else None
+    ll, _ = em_pass(params, new)
+    lls = [ll]
     status = "max_iterations"
     good = params
+    states_are_good = True  # x_out holds the smoothed states of ``good``
     if not math.isfinite(lls[0]):
         raise DataError("the log-likelihood of the initial parameters is not finite; check "
                         "the data and the initial covariances")
-    for _ in range(max_iterations):
-        new = tuple(p.copy() for p in params)
-        _mstep_kernel(yt, yok, ut, uok, float(dt), xs, Ps, Cs, *new, diagonal_q, fix_q, fix_r,
-                      covariance_floor)
-        ll = e_step(new) if all(np.all(np.isfinite(p)) for p in new) else math.nan
-        if not math.isfinite(ll) or not np.all(np.isfinite(xs)):
+    for iteration in range(max_iterations):
+        if not all(np.all(np.isfinite(p)) for p in new):
+            status = "non_finite"
+            break
+        # The next M-step in the same pass (not after the last iteration).
+        following = copies(new) if iteration + 1 < max_iterations else None
+        ll, finite = em_pass(new, following)
+        states_are_good = False
+        if not math.isfinite(ll) or not finite:
             status = "non_finite"
             break
         if ll < lls[-1] - 1e-9 * abs(lls[-1]):
@@ -709,17 +737,19 @@ def em_fit(y, u, dt, *, x1=None, P1=None, Q=None, R=None, max_iterations: int = 
             break
         lls.append(ll)
         params = good = new
+        states_are_good = True
         if ll - lls[-2] < tolerance:
             status = "converged"
             break
-    if status in ("non_finite", "likelihood_decreased"):
-        e_step(good)  # restore the smoothed states of the last good iterate
+        new = following
+    if not states_are_good:
+        em_pass(good, None)  # restore the smoothed states of the last good iterate
     x1s, P1s, Qs, Rs = good
-    work = Cs = None  # the filter's and cross arrays before packing
+    work = xs1 = Ps1 = Cs1 = None
     y_masked = ~yok
     first = np.flatnonzero(y_masked.any(axis=0))
     return EmResult(
-        x_smooth=xs.transpose(1, 0, 2).copy(), P_smooth=_sym_to_mat(Ps), x1=x1s.copy(),
+        x_smooth=x_out, P_smooth=None if P_out is None else _sym_to_mat(P_out), x1=x1s.copy(),
         P1=_sym3_to_mat(P1s), Q=_sym3_to_mat(Qs), R=Rs.copy(), loglik=np.array(lls),
         iterations=len(lls) - 1, converged=status == "converged", status=status,
         num_masked=int(y_masked.sum()), first_masked_index=int(first[0]) if first.size else -1,

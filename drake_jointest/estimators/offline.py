@@ -31,7 +31,7 @@ class OfflineResult:
 
     y: np.ndarray           # (T, n) zero-phase filtered q̂_l°
     u: np.ndarray           # (T, n) q̂̈_l from the IDK on the filtered signals
-    em: EmResult
+    em: EmResult            # without the smoothed covariances (P_smooth None)
 
 
 def run_idk_on_arrays(*, t: np.ndarray, q_rough: np.ndarray, v_rough: np.ndarray,
@@ -112,13 +112,15 @@ def kkf_offline(log: Log, config: EstimatorConfig, *, q_rough: np.ndarray,
     u = run_idk_on_arrays(t=log.t[0] + h * np.arange(log.t.shape[0]), q_rough=y, v_rough=v,
                           ee_accel=accel, config=config)
     del q_rough, accel_filled, accel, v  # EM's work arrays are the peak of `estimate`
-    u_em = u.copy()
-    u_em[accel_missing] = np.nan  # a missing input: em_fit predicts with inflated covariance
+    u_em = u
+    if accel_missing.any():
+        u_em = u.copy()
+        u_em[accel_missing] = np.nan  # a missing input: em_fit predicts with inflated covariance
     static_samples = max(10, int(round(config.kkf.static_duration_s / h)))
     mask = np.repeat(y_missing[:, None], y.shape[1], axis=1) if y_missing.any() else None
     result = em_fit(y, u_em, h, mask=mask, max_iterations=config.em.max_iterations,
                     tolerance=config.em.tolerance, diagonal_q=config.em.diagonal_q,
-                    static_samples=min(static_samples, y.shape[0]))
+                    static_samples=min(static_samples, y.shape[0]), smoothed_covariance=False)
     if result.status in ("non_finite", "likelihood_decreased"):
         # em_fit returns the last good iterate; say so rather than hide it.
         warnings.warn(f"KKF-Offline EM stopped early ({result.status}) after "

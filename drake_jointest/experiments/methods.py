@@ -72,6 +72,12 @@ _ESTIMATOR_METHODS = ("InvKine", "KKF-Online", "KKF-Offline")
 ONLINE_OUTPUTS = ("q_rough", "v_rough", "a_estimate", "q_estimate", "v_estimate",
                   "kkf_covariance", "kkf_innovation", "kkf_noise_covariance",
                   "kkf_measurement_valid", "rough_valid")
+#: Of those, the diagnostics (covariances, innovations, flags) are kept in float32: they feed
+#: normalized-innovation tests, for which 7 significant digits are plenty, and are 54 of the
+#: online run's 85 values per sample. The estimates stay float64: float32 resolves 0.24 µrad
+#: at 3 rad, and KKF-Offline's errors on the ideal robot are a few µrad.
+DIAGNOSTIC_OUTPUTS = ("kkf_covariance", "kkf_innovation", "kkf_noise_covariance",
+                      "kkf_measurement_valid", "rough_valid")
 _OFFLINE_INPUTS = ("q_rough", "rough_valid")
 
 
@@ -96,6 +102,38 @@ def check_methods(methods: Sequence[str]) -> list[str]:
         raise ConfigError(f"unknown methods {unknown or methods}; "
                           f"choose from {list(ALL_METHODS)}")
     return methods
+
+
+def method_groups(methods: Sequence[str]) -> list[list[str]]:
+    """``methods`` split into the sets that share a run, in :func:`estimate_methods`' order:
+    Motor; per estimator (nominal, -Unc, -Cal, -Unc-Cal) its InvKine and KKF-Online (one
+    causal run), then its KKF-Offline (a run of its own); KKF-Online-Paper; the link-IMU
+    methods, with the nominal online group when they fuse its rough estimate (eq. 3). One
+    :func:`estimate_methods` call per group gives the estimates of one call for all, so a
+    caller that writes each group's estimates before the next holds one group's arrays at a
+    time (``estimate`` on a long log)."""
+    methods = check_methods(methods)
+    groups: list[list[str]] = []
+
+    def take(names) -> list[str]:
+        group = [m for m in names if m in methods]
+        if group:
+            groups.append(group)
+        return group
+
+    take(["Motor"])
+    imu = [m for m in methods if m in IMU_METHODS]
+    fused = [m for m in imu if m in MOTOR_FUSED_METHODS]
+    for suffix in ("", UNCERTAIN_SUFFIX, CALIBRATED_SUFFIX,
+                   UNCERTAIN_SUFFIX + CALIBRATED_SUFFIX):
+        online = take(["InvKine" + suffix, "KKF-Online" + suffix])
+        if online and not suffix and fused:
+            online += imu      # they reuse this run's rough estimate
+            imu = []
+        take(["KKF-Offline" + suffix])
+    take([PAPER_PREFILTER_METHOD])
+    take(imu)
+    return groups
 
 
 def parse_methods(text: str) -> list[str]:
@@ -169,7 +207,7 @@ def estimate_methods(log: Log, config: EstimatorConfig | None = None, *,
             say(label)
             result.online[key] = estimate_from_log(
                 corrected_accel_log(log, cfg.idk, delay=False), cfg, prefilter=True,
-                outputs=ONLINE_OUTPUTS)
+                outputs=ONLINE_OUTPUTS, float32_outputs=DIAGNOSTIC_OUTPUTS)
         return result.online[key].outputs
 
     if "Motor" in methods:

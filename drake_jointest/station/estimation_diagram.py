@@ -294,10 +294,12 @@ def _advance_points(t_end: float, *, time_step: float, chunked: bool,
 
 def run_estimation(diagram: Diagram, handles: EstimationHandles, *, num_samples: int,
                    progress: Optional[Callable[[float, float], None]] = None,
-                   outputs: Optional[Sequence[str]] = None) -> EstimationRun:
+                   outputs: Optional[Sequence[str]] = None,
+                   float32_outputs: Sequence[str] = ()) -> EstimationRun:
     """Runs ``diagram`` over ``num_samples`` sensor samples (plus the pipeline latency) and
     returns the ``outputs`` (names of the estimator's outputs; default
-    :data:`LOGGED_OUTPUTS`) aligned to the samples, each a float64 array allocated once."""
+    :data:`LOGGED_OUTPUTS`) aligned to the samples, each an array allocated once: float64,
+    float32 for the names in ``float32_outputs`` (diagnostics, at half the memory)."""
     estimator = handles.estimator
     names = LOGGED_OUTPUTS if outputs is None else tuple(outputs)
     unknown = [name for name in names if name not in estimator.output_slices]
@@ -322,7 +324,9 @@ def run_estimation(diagram: Diagram, handles: EstimationHandles, *, num_samples:
     sink.Reserve(capacity)
     lag = {name: estimator.latency_ticks[name] for name in names}
     values = {name: np.empty((num_samples, estimator.output_slices[name].stop
-                              - estimator.output_slices[name].start)) for name in names}
+                              - estimator.output_slices[name].start),
+                             dtype=np.float32 if name in float32_outputs else np.float64)
+              for name in names}
     t = np.empty(num_samples)
     consumed = 0  # sink samples (published ticks, from t = 0) moved into ``values`` so far
     reported = -1
@@ -356,16 +360,17 @@ def run_estimation(diagram: Diagram, handles: EstimationHandles, *, num_samples:
 def estimate_from_log(log: Log, config: EstimatorConfig, *, prefilter: bool = True,
                       rate_hz: Optional[float] = None,
                       progress: Optional[Callable[[float, float], None]] = None,
-                      outputs: Optional[Sequence[str]] = None) -> EstimationRun:
+                      outputs: Optional[Sequence[str]] = None,
+                      float32_outputs: Sequence[str] = ()) -> EstimationRun:
     """Replays ``log`` through the causal estimator at its nominal rate (module docstring;
     ``rate_hz`` overrides it); row k of each of ``outputs`` (default
-    :data:`LOGGED_OUTPUTS`) is the estimate for sample k, from the tick that first saw it.
-    ``run.grid`` says which tick that was."""
+    :data:`LOGGED_OUTPUTS`; ``float32_outputs`` of them in float32) is the estimate for
+    sample k, from the tick that first saw it. ``run.grid`` says which tick that was."""
     diagram, handles = MakeEstimationDiagram(config=config, source="log", log=log,
                                              prefilter=prefilter, rate_hz=rate_hz)
     grid = handles.grid
     run = run_estimation(diagram, handles, num_samples=grid.num_ticks, progress=progress,
-                         outputs=outputs)
+                         outputs=outputs, float32_outputs=float32_outputs)
     # The playback's copy of the log, before any reindexing: pydrake keeps the diagram (it
     # holds Python systems) until the process ends, so its samples are freed by hand.
     handles.playback.release()

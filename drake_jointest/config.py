@@ -14,6 +14,7 @@ ConfigError naming the file, the line and the dotted field.
 from __future__ import annotations
 
 import collections.abc
+import copy
 import dataclasses
 import os
 import re
@@ -24,6 +25,7 @@ from typing import Any, TypeVar
 
 import numpy as np
 import yaml
+from pydrake.common import yaml as _pydrake_yaml
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
 from drake_jointest.validation import ConfigError
@@ -323,11 +325,8 @@ def load_config(schema: type[T], *, filename: str | os.PathLike | None = None,
         raise ConfigError(f"{where}: {e}{_top_level_hint(schema, document, e)}") from None
     except ConfigError as e:
         raise ConfigError(f"{where}: {e}") from None
-    kwargs: dict[str, Any] = {"schema": schema}
-    if defaults is not None:
-        kwargs["defaults"] = defaults
     try:
-        config = yaml_load_typed(data=text, **kwargs)
+        config = _load_typed(schema, document=document, text=text, defaults=defaults)
     except (RuntimeError, ValueError, TypeError, AssertionError, NotImplementedError,
             yaml.YAMLError) as e:
         raise ConfigError(f"{where}: {e}") from None
@@ -339,6 +338,25 @@ def load_config(schema: type[T], *, filename: str | os.PathLike | None = None,
         # A validate() that trips over a value it did not expect (a ragged matrix, say).
         raise ConfigError(f"{where}: invalid value ({type(e).__name__}: {e})") from None
     return config
+
+
+def _load_typed(schema: type[T], *, document: Any, text: str, defaults: T | None) -> T:
+    """``yaml_load_typed(data=text, schema=schema, defaults=defaults)``, merging the document
+    already parsed (by libyaml) with the merge step yaml_load_typed itself ends with, where
+    this pydrake has it: its own parse is pure-Python PyYAML, 15-20 ms per document of a
+    fresh command's scenario. tests/test_sensors_config.py checks both give equal configs for
+    every shipped YAML file."""
+    merge = getattr(_pydrake_yaml, "_merge_yaml_dict_into_target", None)
+    options = getattr(_pydrake_yaml, "_LoadYamlOptions", None)
+    if merge is None or options is None or not isinstance(document, collections.abc.Mapping):
+        kwargs: dict[str, Any] = {} if defaults is None else {"defaults": defaults}
+        return yaml_load_typed(data=text, schema=schema, **kwargs)
+    result = copy.deepcopy(defaults) if defaults is not None else schema()
+    # yaml_load_typed's defaults (pydrake 1.51).
+    merge(options=options(allow_yaml_with_no_schema=False, allow_schema_with_no_yaml=True,
+                          retain_map_defaults=True),
+          yaml_dict=document, target=result, target_schema=schema)
+    return result
 
 
 def dump_config(config: Any) -> str:

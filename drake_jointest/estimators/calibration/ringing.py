@@ -35,8 +35,8 @@ from typing import Optional
 
 import numpy as np
 import scipy.linalg as sla
-from scipy.signal import detrend
 
+from drake_jointest.estimators.iir import linear_detrend
 from drake_jointest.plant.rigid import RigidRobot
 from drake_jointest.validation import DataError
 
@@ -101,7 +101,7 @@ def damped_modes(y: np.ndarray, *, sample_period: float, order: int) -> DampedMo
     """The ``order`` poles of the (L, m) signal ``y`` (linear trend removed) by the
     multichannel matrix pencil, and their amplitudes by least squares; only the poles of
     positive frequency that decay are returned (conjugates and trends dropped)."""
-    y = detrend(np.asarray(y, float), axis=0)
+    y = linear_detrend(np.asarray(y, float))
     L, m = y.shape
     P = L // 3   # the pencil width of least variance in noise (Hua & Sarkar: L/3 to L/2)
     if P <= order + 1:

@@ -56,6 +56,9 @@ def run_idk_on_arrays(*, t: np.ndarray, q_rough: np.ndarray, v_rough: np.ndarray
     simulator = Simulator(diagram)
     simulator.Initialize()
     T = log.t.shape[0]
+    # The sink at its final size up front: a growing VectorLog doubles its storage (and
+    # copies every sample at each doubling), 3x the samples at the worst moment.
+    sink.FindMutableLog(simulator.get_mutable_context()).Reserve(T + 2)
     simulator.AdvanceTo(T * h + 1e-9 * h)
     a = sink.FindLog(simulator.get_context()).data().T[1:T + 1].copy()
     # pydrake keeps a diagram that holds Python systems until the process ends: free the

@@ -120,11 +120,15 @@ def test_leverage_is_the_diagonal_of_the_row_space_projection():
         assert out.sum() == pytest.approx(3.0, abs=1e-12)
 
 
+def _align(on: bool) -> EstimatorConfig:
+    return EstimatorConfig(online_prefilter=PrefilterConfig(align_accelerometer_joints=on))
+
+
 def test_motor_side_prior_changes_only_the_kkf_input_of_low_leverage_joints(short_log):
     """The stage outputs (q̂_l°, q̂̇_l°, q̂̈_l) do not depend on the option; J1-J3 (leverage
-    0.9+ on this arm) keep their KKF input, so their estimates are identical; the wrist's
-    differ."""
-    on = estimate_from_log(short_log, EstimatorConfig(), prefilter=True).outputs
+    0.9+ on this arm) keep their KKF input when the accelerometer joints are not aligned, so
+    their estimates are identical; the wrist's differ."""
+    on = estimate_from_log(short_log, _align(False), prefilter=True).outputs
     off = estimate_from_log(short_log, EstimatorConfig(online_prefilter=PrefilterConfig(
         motor_side_prior_leverage=0.0)), prefilter=True).outputs
     for name in ("q_rough", "v_rough", "a_estimate"):
@@ -132,6 +136,132 @@ def test_motor_side_prior_changes_only_the_kkf_input_of_low_leverage_joints(shor
     for name in ("q_estimate", "v_estimate"):
         np.testing.assert_array_equal(on[name][:, :3], off[name][:, :3], err_msg=name)
         assert (np.abs(on[name][:, 3:] - off[name][:, 3:]).max(axis=0) > 0.0).all(), name
+
+
+# ------------------------------------------- the joints the accelerometer constrains (J1-J3)
+@pytest.fixture(scope="module")
+def aligned(short_log):
+    return (estimate_from_log(short_log, _align(True), prefilter=True).outputs,
+            estimate_from_log(short_log, _align(False), prefilter=True).outputs)
+
+
+def test_alignment_changes_only_the_kkf_of_the_accelerometer_joints(aligned):
+    """align_accelerometer_joints leaves every stage output and the wrist's KKF as they are;
+    J1-J3's estimates change."""
+    on, off = aligned
+    for name in ("q_rough", "v_rough", "a_estimate", "idk_residual"):
+        np.testing.assert_array_equal(on[name], off[name], err_msg=name)
+    for name in ("q_estimate", "v_estimate"):
+        np.testing.assert_array_equal(on[name][:, 3:], off[name][:, 3:], err_msg=name)
+        assert (np.abs(on[name][:, :3] - off[name][:, :3]).max(axis=0) > 0.0).all(), name
+
+
+def test_aligned_kkf_reads_the_rough_estimate_three_samples_late(short_log, aligned):
+    """The KKF of J1-J3 updates with y_{k−3} (⌈2.18⌉ samples: the 100 Hz prefilter's group
+    delay at 1 kHz), the wrist's with y_k, and J1-J3 publish x̂ brought to sample k: q̂̇ =
+    x̂_v + N⁻¹(q̇_m,k − q̇_m,k−3), q̂ = x̂_q + N⁻¹(q_m,k − q_m,k−3) − 3Δt (N⁻¹q̇_m,k−3 − x̂_v)
+    (the deflection extrapolated with its rate). Checked on the published outputs alone: in
+    the static period x̂ is the running mean of y with zero velocity; after it the update of
+    eq. (19d) leaves y − q̂_{k|k} = e (1 − k1) with the gain k1 = P_{k|k,11}/R (R of the tick
+    before: the published noise covariance is the one the next tick uses)."""
+    on, _ = aligned
+    config, _ = configure_for_log(EstimatorConfig(), short_log)
+    inv_N = 1.0 / np.asarray(config.nominal_drives().gear_ratio, float)
+    d, h = 3, short_log.sample_period
+    q_m = short_log.channels["motor_position"] * inv_N
+    v_m = np.diff(q_m, axis=0, prepend=q_m[:1]) / h
+    late = np.vstack([np.repeat(q_m[:1], d, 0), q_m[:-d]])
+    late_v = np.vstack([np.repeat(v_m[:1], d, 0), v_m[:-d]])
+    delayed = np.array([True, True, True, False, False, False])
+    dq = np.where(delayed, q_m - late, 0.0)
+    dv = np.where(delayed, v_m - late_v, 0.0)
+    y = on["q_rough"]
+    y_seen = np.where(delayed, np.vstack([np.repeat(y[:1], d, 0), y[:-d]]), y)
+    static = 500
+    k = np.arange(1, static + 1)[:, None]
+    mean = np.cumsum(y_seen[:static], axis=0) / k
+    lead = np.where(delayed, d * h * late_v, 0.0)
+    np.testing.assert_allclose(on["q_estimate"][:static - 1],
+                               (mean + dq[:static] - lead[:static])[:static - 1], rtol=0,
+                               atol=1e-12)
+    np.testing.assert_allclose(on["v_estimate"][:static - 1], dv[:static - 1], rtol=0,
+                               atol=1e-12)
+    x_v = on["v_estimate"][static + 1:] - dv[static + 1:]
+    x_q = (on["q_estimate"][static + 1:] - dq[static + 1:]
+           + np.where(delayed, d * h, 0.0) * (late_v[static + 1:] - x_v))
+    e = on["kkf_innovation"][static + 1:]
+    k1 = on["kkf_covariance"][static + 1:, 0::3] / on["kkf_noise_covariance"][static:-1, 3::4]
+    np.testing.assert_allclose(x_q, y_seen[static + 1:] - e * (1.0 - k1), rtol=0, atol=1e-12)
+    # Read y_k instead (no delay) and the identity fails on J1-J3 by the motion over 3 samples.
+    wrong = y[static + 1:] - e * (1.0 - k1)
+    assert (np.abs(x_q - wrong)[:, :3].max(axis=0) > 1e-6).all()
+
+
+def test_smoothed_prior_solve_against_numpy(short_log, aligned):
+    """The KKF input of J1-J3 (idk._smoothed_prior_solve inside idk_motor_prior_step) is
+    a + (I − P)(p_s − p): both solve eq. (15) on the same constraint, P = Aᵀ(AAᵀ)⁻¹A from the
+    plant's Jacobian, p = (q̂̇_l° − q̂̇_l,k−1)/Δt the prior of a (eq. 13) and p_s the same with
+    the wrist's entries through scipy's sosfilt of the prefilter (steady state at the first
+    prior). The kernel is driven here on the estimator's own stage outputs."""
+    from drake_jointest.estimators.idk import (
+        InverseDifferentialKinematics,
+        idk_motor_prior_step,
+    )
+
+    on, _ = aligned
+    config, _ = configure_for_log(EstimatorConfig(), short_log)
+    h = short_log.sample_period
+    idk = InverseDifferentialKinematics(config=config.idk, time_step=h, model=config.model)
+    args = idk.kernel_arguments()
+    f = config.online_prefilter
+    sos = signal.butter(f.order, f.cutoff_hz, fs=1.0 / h, output="sos")
+    zi = signal.sosfilt_zi(sos)
+    inv_N = 1.0 / np.asarray(config.nominal_drives().gear_ratio, float)
+    q_m = short_log.channels["motor_position"] * inv_N
+    v_m = np.diff(q_m, axis=0, prepend=q_m[:1]) / h
+    f_S = np.ascontiguousarray(_prefiltered(short_log).channels["ee_accel"])
+    kin = idk.kinematics
+    n, k0, k1 = 6, 500, 900   # the first motion
+    a_out, u_out, lev = np.zeros(n), np.zeros(n), np.zeros(n)
+    v_int, v_int_m, hidden = np.zeros(n), np.zeros(n), np.zeros(2)
+    z, y_f, started = np.zeros(2 * sos.shape[0] * n), np.zeros(n), np.zeros(1)
+    scratch = [np.zeros(1) for _ in range(5)]
+    a, u, p, P, L = [], [], [], [], []
+    for k in range(k0, k1):
+        q, v = on["q_rough"][k], on["v_rough"][k]
+        p.append((v - v_int) / h if hidden[0] else np.zeros(n))  # eq. (12) starts at q̂̇_l°
+        idk_motor_prior_step(q, v, v_m[k], f_S[k], True, True, f.motor_side_prior_leverage,
+                             a_out, scratch[0], scratch[1], scratch[2], scratch[3], v_int,
+                             hidden, scratch[4], u_out, v_int_m, lev, True,
+                             np.ascontiguousarray(sos), np.ascontiguousarray(zi), z, y_f,
+                             started, *args)
+        kin.set_state(q)
+        J = kin.Jv_v_WS()
+        P.append(J.T @ np.linalg.solve(J @ J.T, J))
+        a.append(a_out.copy())
+        u.append(u_out.copy())
+        L.append(lev.copy())
+    p, L = np.array(p), np.array(L)
+    high = L[0] >= f.motor_side_prior_leverage
+    assert high[:3].all() and not high[3:].any()  # J1-J3 on this arm
+    p_s = p.copy()
+    p_s[:, ~high] = signal.sosfilt(sos, p[:, ~high], axis=0, zi=zi[:, :, None] * p[0, ~high])[0]
+    expected = np.array([a_k + (np.eye(n) - P_k) @ (ps_k - p_k)
+                         for a_k, P_k, ps_k, p_k in zip(a, P, p_s, p)])
+    u = np.array(u)
+    np.testing.assert_allclose(u[:, high], expected[:, high], rtol=1e-9, atol=1e-9)
+    # The wrist's prior noise is what the second pass removes: J1-J3's input moves.
+    assert (np.abs(u[:, high] - np.array(a)[:, high]).max(axis=0) > 1e-3).all()
+
+
+def test_align_accelerometer_joints_is_validated():
+    assert load_config(EstimatorConfig, data="online_prefilter: {cutoff_hz: 100.0}\n"
+                       ).online_prefilter.align_accelerometer_joints is False
+    assert load_config(EstimatorConfig, data="online_prefilter: {align_accelerometer_joints: "
+                       "true}\n").online_prefilter.align_accelerometer_joints is True
+    with pytest.raises(ConfigError, match=r"online_prefilter\.align_accelerometer_joints"):
+        dc.replace(EstimatorConfig(), online_prefilter=PrefilterConfig(
+            align_accelerometer_joints="yes")).validate("estimator")
 
 
 def test_motor_side_prior_leverage_is_validated():

@@ -74,6 +74,7 @@ from drake_jointest.estimators.gating import (
     gate_step,
     rail_limit,
 )
+from drake_jointest.estimators.prefilter import lowpass_step
 from drake_jointest.estimators.rough import declare_state_output_groups
 from drake_jointest.jit import kernel
 from drake_jointest.kinematics.chain import SerialChain
@@ -435,15 +436,10 @@ def constraint_leverage(A, eps2, lam2_max, drop, out):
 
 
 @kernel
-def _motor_prior_solve(A, b, v_m, v_int_m, inv_dt, eps2, lam2_max, leverage):
-    """Eq. (12)-(15) for the prior from ``v_m`` and the leverage (into ``leverage``) with the
-    damping rule of :func:`_damped_constrained_lsq` and one Cholesky factor of AAᵀ + λ²I for
-    both (3 rows, nothing dropped): what :func:`_idk_solve` and :func:`constraint_leverage`
-    give, to round-off. Returns q̂̈ from v_m."""
-    n = A.shape[1]
-    L = _damped_cholesky3(A, eps2, lam2_max)
+def _factored_correction(A, b, x, L):
+    """x + Aᵀ(AAᵀ + λ²I)⁻¹(b − Ax) in place on the prior ``x`` (eq. 15), for the Cholesky
+    factor ``L`` of AAᵀ + λ²I (:func:`_damped_cholesky3`)."""
     l00, l10, l20, l11, l21, l22 = L
-    x = (v_m - v_int_m) * inv_dt                                               # eq. (12)-(13)
     r = b - A @ x
     z0 = r[0] / l00
     z1 = (r[1] - l10 * z0) / l11
@@ -451,17 +447,57 @@ def _motor_prior_solve(A, b, v_m, v_int_m, inv_dt, eps2, lam2_max, leverage):
     y2 = z2 / l22
     y1 = (z1 - l21 * y2) / l11
     y0 = (z0 - l10 * y1 - l20 * y2) / l00
-    for j in range(n):
+    for j in range(A.shape[1]):
         x[j] += A[0, j] * y0 + A[1, j] * y1 + A[2, j] * y2                         # eq. (15)
+
+
+@kernel
+def _motor_prior_solve(A, b, v_m, v_int_m, inv_dt, eps2, lam2_max, leverage):
+    """Eq. (12)-(15) for the prior from ``v_m`` and the leverage (into ``leverage``) with the
+    damping rule of :func:`_damped_constrained_lsq` and one Cholesky factor of AAᵀ + λ²I for
+    both (3 rows, nothing dropped): what :func:`_idk_solve` and :func:`constraint_leverage`
+    give, to round-off. Returns q̂̈ from v_m."""
+    L = _damped_cholesky3(A, eps2, lam2_max)
+    x = (v_m - v_int_m) * inv_dt                                               # eq. (12)-(13)
+    _factored_correction(A, b, x, L)                                           # eq. (15)
+    for j in range(A.shape[1]):
         leverage[j] = _column_leverage(A, j, L)
+    return x
+
+
+@kernel
+def _smoothed_prior_solve(A, b, prior, leverage, leverage_max, sos, zi, z, y, started, eps2,
+                          lam2_max, drop):
+    """Eq. (15) once more, for the KKF input of the joints the accelerometer constrains
+    (L_jj ≥ ``leverage_max``), with the eq. (13) prior of the others passed through the
+    online prefilter (``sos``, ``zi``; its state ``z``, ``y``, ``started``, n channels).
+
+    Why: the prior Δq̂ of eq. (13) on a low-leverage joint is δ̂ of eq. (3) differentiated
+    twice; δ̂ comes from the 2nd-order 100 Hz prefilter, so its noise is flat above the cut-off
+    after the two differences, and eq. (15) hands −P_jw Δq̂_w of it to every high-leverage
+    joint j through the minimum-norm correction (P = Aᵀ(AAᵀ)⁻¹A). Measured on five drawn
+    robots: this was J2's KKF input noise (100-500 Hz, 4.1 against 2.9 rad/s² RMS where J5's
+    torque noise is 0.036 against 0.025 N m), and the source of its velocity excess over Motor
+    at rest (docs/online_filter.md). The second pass of the filter makes that noise fall off
+    above the cut-off; the high-leverage joints keep their own (unfiltered) prior."""
+    lowpass_prior = prior.copy()
+    lowpass_step(sos, zi, z, y, started, prior)
+    for j in range(prior.shape[0]):
+        if leverage[j] < leverage_max:
+            lowpass_prior[j] = y[j]
+    if drop == 0 and A.shape[0] == 3:
+        _factored_correction(A, b, lowpass_prior, _damped_cholesky3(A, eps2, lam2_max))
+        return lowpass_prior
+    x, _, _ = _damped_constrained_lsq(A, b, lowpass_prior, eps2, lam2_max, drop)
     return x
 
 
 @kernel
 def idk_motor_prior_step(q, v, v_m, f_S, inputs_ok, reading_new, leverage_max, a_out,
                          residual_out, singular_out, gated_out, saturated_out, v_int, hidden,
-                         valid_out, u_out, v_int_m, leverage, R_JF, p_JF_J, g_F0, link, d_J,
-                         R_JS, dt, eps2, lam2_max, drop, gate_threshold, gate_inv_sigma2,
+                         valid_out, u_out, v_int_m, leverage, smooth_prior, prior_sos, prior_zi,
+                         prior_z, prior_y, prior_started, R_JF, p_JF_J, g_F0, link, d_J, R_JS, dt,
+                         eps2, lam2_max, drop, gate_threshold, gate_inv_sigma2,
                          gate_max_rejections, rail):
     """:func:`idk_stage_step` with a second prior for the joints the accelerometer hardly
     constrains (docs/online_filter.md, "the wrist velocity").
@@ -480,9 +516,13 @@ def idk_motor_prior_step(q, v, v_m, f_S, inputs_ok, reading_new, leverage_max, a
     differentiated; the motor-side prior omits the true deflection acceleration instead, and
     the small L² share of a (measured: 0 and L both fail, any 0.01-0.03 passes on the
     FANUC wrist, where L² = 0.0007/0.017/4e-6) keeps the KKF's static-period Q from
-    trusting that omission. A joint with L_jj ≥ ``leverage_max`` keeps a: its q̈ is set
-    by the accelerometer, and the other solve would pass the wrist's omitted deflection
-    acceleration on to it through the coupling of eq. (15).
+    trusting that omission. A joint with L_jj ≥ ``leverage_max`` keeps a (``smooth_prior``
+    False) or takes a third solution, a with the low-leverage joints' prior through the
+    prefilter once more (``smooth_prior`` True, :func:`_smoothed_prior_solve`; ``prior_sos``,
+    ``prior_zi`` the prefilter, ``prior_z``, ``prior_y``, ``prior_started`` its state for the
+    n priors): its q̈ is set by the accelerometer, and the motor-side solve would pass the
+    wrist's omitted deflection acceleration on to it through the coupling of eq. (15), the δ̂
+    solve the wrist's twice-differentiated torque noise.
 
     ``reading_new`` False (the raw accelerometer sample was missing and ``f_S`` is a held
     value) makes the motor-side solution its prior, and u_out = a_m on the low-leverage
@@ -504,12 +544,19 @@ def idk_motor_prior_step(q, v, v_m, f_S, inputs_ok, reading_new, leverage_max, a
         R_JS, gate_threshold, gate_inv_sigma2, gate_max_rejections, rail)
     inv_dt = 1.0 / dt
     # The q̂_l°-prior solution exactly as idk_stage_step computes it (published unchanged).
+    prior = (v - v_int) * inv_dt                                                   # eq. (13)
     a, residual, s2 = _idk_solve(A, b, v, v_int, inv_dt, eps2, lam2_max, drop)
     if drop == 0 and A.shape[0] == 3:
         a_m = _motor_prior_solve(A, b, v_m, v_int_m, inv_dt, eps2, lam2_max, leverage)
     else:
         a_m, _, _ = _idk_solve(A, b, v_m, v_int_m, inv_dt, eps2, lam2_max, drop)
         constraint_leverage(A, eps2, lam2_max, drop, leverage)
+    # The third solution shares a's prior and integral (a_out, v_int stay a's): its filter
+    # acts outside the loop of eq. (12)-(13), which with a filtered prior and its own integral
+    # is unstable (the prior (q̂̇_l° − q̂̇_l,k−1)/Δt closes the velocity loop in one step).
+    a_s = (_smoothed_prior_solve(A, b, prior, leverage, leverage_max, prior_sos, prior_zi,
+                                 prior_z, prior_y, prior_started, eps2, lam2_max, drop)
+           if smooth_prior else a)
     if not reading_new:
         a_m = (v_m - v_int_m) * inv_dt                                            # eq. (13)
     for i in range(a.shape[0]):
@@ -518,7 +565,7 @@ def idk_motor_prior_step(q, v, v_m, f_S, inputs_ok, reading_new, leverage_max, a
         v_int_m[i] += a_m[i] * dt
         L = leverage[i]
         if L >= leverage_max:
-            u_out[i] = a[i]
+            u_out[i] = a_s[i]
         elif reading_new:
             u_out[i] = a_m[i] + L * L * (a[i] - a_m[i])
         else:

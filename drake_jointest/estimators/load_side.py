@@ -45,7 +45,11 @@ Where the filter acts (``online_prefilter.mode``, measured in docs/online_filter
   mostly a second eq. (15) solution with the prior from the motor side N⁻¹q̇_m, which keeps
   the twice-differentiated torque noise of δ̂ out of the wrist's velocity
   (:func:`~drake_jointest.estimators.idk.idk_motor_prior_step`); the published q̂̈_l is
-  unchanged.
+  unchanged. ``online_prefilter.align_accelerometer_joints`` (off by default) also treats
+  the other joints (J1-J3): their KKF input is eq. (15) with the wrist's prior filtered once
+  more, and their KKF runs the filter's group delay behind, where their input (the filtered
+  accelerometer) is; it meets the velocity target on J2/J3 of drawn robots but makes their
+  deflection estimate older (docs/online_filter.md).
 
 Missing samples: with the prefilter, a non-finite entry holds that filter channel (the
 stages downstream read the held value, as with the separate DiscreteLowPassFilter). Without
@@ -101,6 +105,7 @@ from drake_jointest.estimators.rough import (
     RoughEstimatorConfig,
     rough_stage_step,
 )
+from drake_jointest.iir import dc_group_delay
 from drake_jointest.jit import kernel
 from drake_jointest.plant.drives import DriveParameters
 from drake_jointest.plant.models import DEFAULT_MODEL, model_path
@@ -134,12 +139,28 @@ class PrefilterConfig:
     #: 0.91-0.97 on J1-J3 and 0.002-0.14 on J4-J6 over the square path, so any value between
     #: selects the wrist. 0 turns it off (every joint's prior from q̂̇_l°).
     motor_side_prior_leverage: float = 0.5
+    #: Online, with the motor-side prior on: the joints whose q̈ the accelerometer sets
+    #: (L_jj ≥ ``motor_side_prior_leverage`` at their first IDK sample) take as KKF input a
+    #: third eq. (15) solution, with the other joints' eq. (13) prior through this prefilter
+    #: once more (idk._smoothed_prior_solve), and their KKF runs the prefilter's group delay
+    #: behind (d = ⌈τ_DC/Δt⌉ samples: y_{k−d} with u_k), published at sample k as N⁻¹q_m,k
+    #: minus its deflection estimate extrapolated with its own rate (_publish_kkf); an
+    #: accelerometer missing for more than d samples gives them no input. Measured in
+    #: docs/online_filter.md ("J2/J3 velocity on other drawn robots"): it meets issue #15's
+    #: velocity target on J2/J3 of five drawn robots, but the deflection rate N⁻¹q̇_m − q̂̇_l
+    #: of J1-J3 is then d samples older, which costs the active-damping loop
+    #: (drake_jointest.control.feedback, designed with it off); so off by default (the input
+    #: is then a, no delay).
+    align_accelerometer_joints: bool = False
 
     def validate(self, prefix: str = "prefilter") -> None:
         require_nonnegative(f"{prefix}.cutoff_hz", self.cutoff_hz)
         if not (isinstance(self.order, int) and 1 <= self.order <= 8):
             raise ConfigError(f"{prefix}.order must be an integer in 1..8, got {self.order!r}")
         require_choice(f"{prefix}.mode", self.mode, PREFILTER_MODES)
+        if not isinstance(self.align_accelerometer_joints, bool):
+            raise ConfigError(f"{prefix}.align_accelerometer_joints must be true or false, got "
+                              f"{self.align_accelerometer_joints!r}")
         if not (0.0 <= self.motor_side_prior_leverage <= 1.0):
             raise ConfigError(f"{prefix}.motor_side_prior_leverage must be in [0, 1], got "
                               f"{self.motor_side_prior_leverage!r}")
@@ -249,17 +270,22 @@ OUTPUTS = (("q_rough", 1), ("v_rough", 1), ("a_estimate", 1), ("q_estimate", 1),
 # hidden state, IDK q̂̇_l,k (eq. 12), IDK [started, gate rejections], the encoder's unfiltered
 # part N⁻¹(q_m − q_m,filtered) of the last tick (deflection mode), the motor-side IDK prior
 # [q_m of the last finite sample, N⁻¹q̇_m, its eq. (12) integral, the KKF's input u,
-# leverage L_jj (n each), samples since that q_m (0 = none yet)], KKF internal accumulators
-# (last: install_static_conditions reads X[xo[_XI]:]).
-(_XZ, _XY, _XS, _XR, _XVI, _XIDK, _XC, _XM, _XI) = range(9)
+# leverage L_jj (n each), samples since that q_m (0 = none yet)], the prefilter's state on the
+# eq. (13) priors [sections z, output, started] (align_accelerometer_joints), the KKF delay
+# [delayed joint flags, motor-side position and velocity increments, N⁻¹q̇_m,k−d (n each),
+# flags set, ring filled, ring slot, samples the accelerometer has been missing, then the
+# rings of y, N⁻¹q_m, N⁻¹q̇_m (d rows of n each)], the KKF's
+# own x̂ [q (n), v (n)] (the published q_estimate, v_estimate add the increments), KKF
+# internal accumulators (last: install_static_conditions reads X[xo[_XI]:]).
+(_XZ, _XY, _XS, _XR, _XVI, _XIDK, _XC, _XM, _XP, _XD, _XK, _XI) = range(12)
 # Float parameters: rough Coulomb scale, time step, IDK ε², λ_max², gate threshold, 1/σ², M,
 # the saturation limit |f| >= full scale − LSB (0 = off), the motor-side prior's leverage
 # limit (0 = off).
 _F_GATE, _F_RAIL, _F_LEVERAGE = 4, 7, 8
 # Integer parameters after the offsets: prefilter width (0 = off), desired acceleration used,
 # the IDK's sensor link and structural directions dropped, prefilter mode deflection (1) or
-# paper (0).
-_I_WIDTH, _I_QDD, _I_LINK, _I_DROP, _I_DEFLECTION = range(5)
+# paper (0), align_accelerometer_joints (1) and its KKF delay d [samples].
+_I_WIDTH, _I_QDD, _I_LINK, _I_DROP, _I_DEFLECTION, _I_ALIGN, _I_DELAY = range(7)
 
 
 @kernel
@@ -268,6 +294,13 @@ def _finite_vector(q_m):
         if not math.isfinite(q_m[i]):
             return False
     return True
+
+
+def group_delay_samples(sos: np.ndarray) -> int:
+    """⌈τ_DC⌉: the low-frequency group delay of the low-pass ``sos`` in whole samples, rounded
+    up (2.25 → 3 for the 2nd-order 100 Hz Butterworth at 1 kHz: √2/(2π·100 Hz) in the
+    analogue limit). Rounded up because the accelerometer's own delay adds to it."""
+    return int(math.ceil(dc_group_delay(sos) - 1e-6))
 
 
 def _offsets(sizes) -> np.ndarray:
@@ -330,12 +363,16 @@ def _estimator_step(Y, X, u, yo, xo, ints, fl, sos, zi, rough_p, R_JF, p_JF_J, S
             m[5 * n] = 1.0
         elif m[5 * n] > 0:
             m[5 * n] += 1.0
+        zp = X[xo[_XP]:xo[_XP + 1]]
+        nz = zp.shape[0] - n - 1
         idk_motor_prior_step(Yq, Yv, v_m, ff, Yrv[0] > 0.5, _finite_vector(f_S),
                              fl[_F_LEVERAGE], Ya,
                              Y[yo[_RES]:yo[_RES + 1]], Y[yo[_SING]:yo[_SING + 1]],
                              Y[yo[_GATED]:yo[_GATED + 1]], sat_scratch,
                              X[xo[_XVI]:xo[_XVI + 1]], X[xo[_XIDK]:xo[_XIDK + 1]], Yiv,
-                             m[3 * n:4 * n], m[2 * n:3 * n], m[4 * n:5 * n], R_JF, p_JF_J,
+                             m[3 * n:4 * n], m[2 * n:3 * n], m[4 * n:5 * n],
+                             ints[_I_ALIGN] != 0, sos, zi, zp[:nz], zp[nz:nz + n],
+                             zp[nz + n:], R_JF, p_JF_J,
                              S[0], ints[_I_LINK], S[1], S[2:5], fl[1], fl[2], fl[3],
                              ints[_I_DROP], fl[_F_GATE], fl[_F_GATE + 1], fl[_F_GATE + 2],
                              0.0)
@@ -355,9 +392,87 @@ def _estimator_step(Y, X, u, yo, xo, ints, fl, sos, zi, rough_p, R_JF, p_JF_J, S
     # The KKF's input: the motor-side blend on the joints the accelerometer hardly
     # constrains (idk_motor_prior_step), else q̂̈_l.
     u_kkf = X[xo[_XM] + 3 * n:xo[_XM] + 4 * n] if motor_prior else Ya
-    return bank_step(Y[yo[_QE]:yo[_QE + 1]], Y[yo[_VE]:yo[_VE + 1]],        # eq. (19), (24-25)
-                      Y[yo[_P]:yo[_P + 1]], Y[yo[_E]:yo[_E + 1]], Y[yo[_N]:yo[_N + 1]],
-                      Y[yo[_M]:yo[_M + 1]], X[xo[_XI]:xo[_XI + 1]], y, u_kkf, kkf_params)
+    D = X[xo[_XD]:xo[_XD + 1]]
+    d = ints[_I_DELAY] if motor_prior else 0
+    if d > 0:
+        _delay_accelerometer_joints(D, y, X[xo[_XM]:xo[_XM + 1]], rough_p[0],
+                                    Y[yo[_IV]] > 0.5, fl[_F_LEVERAGE], n, d)
+        # A reading held longer than the delay (the prefilter holds a missing channel) is no
+        # input for the delayed joints any more: the bank predicts with B Bᵀσ_u² instead.
+        # Measured (fault suite, realistic robot, whole-run velocity against the clean
+        # run's): the held reading as input 1.079 (5 % dropouts) / 1.102 (200 ms burst),
+        # no input at once 1.112 / 1.045, this rule 1.079 / 1.044 (option off: 1.068 / 1.062).
+        D[4 * n + 3] = 0.0 if _finite_vector(f_S) else D[4 * n + 3] + 1.0
+        if D[4 * n + 3] > d:
+            u_kkf = u_kkf.copy()
+            for j in range(n):
+                if D[j] != 0.0:
+                    u_kkf[j] = np.nan
+    xq, xv = X[xo[_XK]:xo[_XK] + n], X[xo[_XK] + n:xo[_XK + 1]]
+    ended = bank_step(xq, xv, Y[yo[_P]:yo[_P + 1]], Y[yo[_E]:yo[_E + 1]],   # eq. (19), (24-25)
+                      Y[yo[_N]:yo[_N + 1]], Y[yo[_M]:yo[_M + 1]], X[xo[_XI]:xo[_XI + 1]], y,
+                      u_kkf, kkf_params)
+    _publish_kkf(Y[yo[_QE]:yo[_QE + 1]], Y[yo[_VE]:yo[_VE + 1]], xq, xv, D, n, d * fl[1])
+    return ended
+
+
+@kernel
+def _delay_accelerometer_joints(D, y, m, inv_N, idk_valid, leverage_max, n, d):
+    """The KKF delay of ``align_accelerometer_joints``, in place on its state ``D`` (layout
+    beside _XD) and on the bank's measurement ``y``: a joint whose leverage at the first valid
+    IDK sample is ≥ ``leverage_max`` gets y_{k−d} (its input u_k is the filtered
+    accelerometer's, ~d samples late against the unfiltered encoder angle in y_k), and the
+    motor-side increments over those d samples for the published estimate. ``m`` is the
+    motor-prior state (last finite q_m, N⁻¹q̇_m, ..., L_jj), ``inv_N`` N⁻¹."""
+    flags, dq, dv, v_late = D[:n], D[n:2 * n], D[2 * n:3 * n], D[3 * n:4 * n]
+    if D[4 * n] == 0.0 and idk_valid:
+        # Fixed per joint from then on: switching a filter's delay mid-run would feed it a
+        # jump of d samples of motion.
+        for j in range(n):
+            flags[j] = 1.0 if m[4 * n + j] >= leverage_max else 0.0
+        D[4 * n] = 1.0
+    ring = D[4 * n + 4:]
+    ry, rq, rv = ring[:d * n], ring[d * n:2 * d * n], ring[2 * d * n:]
+    if D[4 * n + 1] == 0.0:  # at rest before the first sample (Remark 1)
+        for r in range(d):
+            for j in range(n):
+                ry[r * n + j] = y[j]
+                rq[r * n + j] = inv_N[j] * m[j]
+                rv[r * n + j] = m[n + j]
+        D[4 * n + 1] = 1.0
+    slot = int(D[4 * n + 2]) * n
+    for j in range(n):
+        y_old, q_old, v_old = ry[slot + j], rq[slot + j], rv[slot + j]
+        q_now, v_now = inv_N[j] * m[j], m[n + j]
+        ry[slot + j], rq[slot + j], rv[slot + j] = y[j], q_now, v_now
+        if flags[j] != 0.0:
+            y[j] = y_old
+            dq[j] = q_now - q_old
+            dv[j] = v_now - v_old
+            v_late[j] = v_old
+        else:
+            dq[j] = 0.0
+            dv[j] = 0.0
+            v_late[j] = 0.0
+    D[4 * n + 2] = float((int(D[4 * n + 2]) + 1) % d)
+
+
+@kernel
+def _publish_kkf(q_out, v_out, xq, xv, D, n, lead):
+    """q_estimate, v_estimate: the KKF's x̂ (= x̂_{k−d}) of a delayed joint brought to sample
+    k, the others' x̂ as it is. With the deflection δ̂ = N⁻¹q_m − q̂_l of the filter at k−d
+    and its rate δ̂̇_{k−d} = N⁻¹q̇_m,k−d − q̂̇_l,k−d: q̂_l,k = N⁻¹q_m,k − (δ̂_{k−d} +
+    ``lead`` δ̂̇_{k−d}) and q̂̇_l,k = N⁻¹q̇_m,k − δ̂̇_{k−d} (``lead`` = d Δt). The rate
+    extrapolation of the deflection, not of q̂̇_l: no input noise enters (u would bring its
+    noise times d Δt); measured, it takes back most of the position a d-sample-old
+    deflection loses at the stops (J1 on ideal 151 → 94 µrad, 83 undelayed)."""
+    for j in range(n):
+        if D[j] != 0.0:
+            q_out[j] = xq[j] + D[n + j] - lead * (D[3 * n + j] - xv[j])
+            v_out[j] = xv[j] + D[2 * n + j]
+        else:
+            q_out[j] = xq[j]
+            v_out[j] = xv[j]
 
 
 class LoadSideEstimatorCore(LeafSystem):
@@ -409,8 +524,13 @@ class LoadSideEstimatorCore(LeafSystem):
         self.output_slices = {name: slice(int(self._yo[i]), int(self._yo[i + 1]))
                               for i, (name, _) in enumerate(OUTPUTS)}
         kkf_init = self.kkf.CreateDefaultContext().get_discrete_state()
+        f = config.online_prefilter
+        align = bool(self.prefilter and f.mode == "deflection"
+                     and f.motor_side_prior_leverage > 0.0 and f.align_accelerometer_joints)
+        delay = group_delay_samples(self.prefilter.sos) if align else 0
         hidden_sizes = [2 * sos.shape[0] * width if self.prefilter else 0,
                         width if self.prefilter else 0, 1, 5 * n + 2, n, 2, n, 5 * n + 1,
+                        2 * sos.shape[0] * n + n + 1, 4 * n + 4 + 3 * delay * n, 2 * n,
                         kkf_init.get_vector(6).size()]
         self._xo = _offsets(hidden_sizes)
         y0 = np.zeros(self._yo[-1])
@@ -419,7 +539,12 @@ class LoadSideEstimatorCore(LeafSystem):
                                   "kkf_measurement_valid")):
             y0[self.output_slices[name]] = kkf_init.get_vector(i).get_value()
         x0 = np.zeros(self._xo[-1])
+        x0[self._xo[_XK]:self._xo[_XK + 1]] = np.concatenate(
+            [kkf_init.get_vector(0).get_value(), kkf_init.get_vector(1).get_value()])
         x0[self._xo[_XI]:] = kkf_init.get_vector(6).get_value()
+        #: KKF delay [samples] of the joints the accelerometer constrains
+        #: (``online_prefilter.align_accelerometer_joints``; 0 = none).
+        self.kkf_delay_samples = delay
 
         rough = self.rough.kernel_arguments()
         idk = self.idk.kernel_arguments()
@@ -427,7 +552,8 @@ class LoadSideEstimatorCore(LeafSystem):
         self._kernel_args = (
             self._yo, self._xo,
             np.array([width if self.prefilter else 0, int(use_qdd), idk.link, idk.drop,
-                      int(config.online_prefilter.mode == "deflection")], np.int64),
+                      int(config.online_prefilter.mode == "deflection"), int(align), delay],
+                     np.int64),
             np.array([rough.alpha, self.time_step, idk.eps2, idk.lam2_max, idk.gate_threshold,
                       idk.gate_inv_sigma2, idk.gate_max_rejections, idk.rail,
                       config.online_prefilter.motor_side_prior_leverage]),
@@ -466,12 +592,14 @@ class LoadSideEstimatorCore(LeafSystem):
             self._end_static_period(Y, X)
 
     def _end_static_period(self, Y: np.ndarray, X: np.ndarray) -> None:
-        sl = self.output_slices
+        sl, xo, n = self.output_slices, self._xo, self.num_joints
+        xq, xv = X[xo[_XK]:xo[_XK] + n], X[xo[_XK] + n:xo[_XK + 1]]
         install_static_conditions(
-            Y[sl["q_estimate"]], Y[sl["v_estimate"]], Y[sl["kkf_covariance"]],
-            Y[sl["kkf_innovation"]], Y[sl["kkf_noise_covariance"]],
-            Y[sl["kkf_measurement_valid"]], X[self._xo[_XI]:],
+            xq, xv, Y[sl["kkf_covariance"]], Y[sl["kkf_innovation"]],
+            Y[sl["kkf_noise_covariance"]], Y[sl["kkf_measurement_valid"]], X[xo[_XI]:],
             dt=self.time_step, floor=self._floor)
+        _publish_kkf(Y[sl["q_estimate"]], Y[sl["v_estimate"]], xq, xv,
+                     X[xo[_XD]:xo[_XD + 1]], n, self.kkf_delay_samples * self.time_step)
 
     def _update(self, context, discrete_state) -> None:
         # The per-tick Python work is the diagram's overhead beside the kernel (~1 µs per

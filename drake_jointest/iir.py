@@ -1,11 +1,13 @@
-"""The Butterworth low-pass of §V-B and its zero-phase (forward-backward) use, without
-``scipy.signal``: importing it costs 0.5-0.7 s of CPU (it pulls in ``scipy.stats``), a fifth of
-a fresh ``estimate``, which uses three of its functions. These follow SciPy 1.17's
+"""The Butterworth low-pass (§V-B's prefilters, the simulated sensors' bandwidth) and its
+zero-phase (forward-backward) use, without ``scipy.signal``: importing it costs 0.5-0.7 s of
+CPU (it pulls in ``scipy.stats``), a fifth of a fresh ``estimate``, which uses three of its
+functions, and a simulation uses one. These follow SciPy 1.17's
 arithmetic step for step (the same numpy operations in the same order), so the sections,
 the steady-state states and the filtered signals are SciPy's to the last bit;
 tests/test_iir.py compares them with ``scipy.signal`` on orders 1-12.
 
-* :func:`butter_lowpass_sos` = ``signal.butter(order, cutoff_hz, fs=rate, output="sos")``:
+* :func:`butter_lowpass_sos` = ``signal.butter(order, cutoff_hz, fs=rate, output="sos")``
+  (:func:`butter_lowpass_ba` its transfer function, which the simulated sensors use):
   analog prototype poles (``buttap``), ``lp2lp_zpk`` at the pre-warped cut-off, the bilinear
   transform (``bilinear_zpk``), and ``zpk2sos``'s pairing (digital, "nearest": the sections
   ordered by their poles' distance to the unit circle, the closest last, the gain in the
@@ -21,8 +23,10 @@ import numpy as np
 from drake_jointest.jit import kernel
 
 
-def butter_lowpass_sos(order: int, cutoff_hz: float, sample_rate_hz: float) -> np.ndarray:
-    """Digital Butterworth low-pass, second-order sections (n_sections, 6)."""
+def butter_lowpass_zpk(order: int, cutoff_hz: float, sample_rate_hz: float
+                       ) -> tuple[np.ndarray, np.ndarray, float]:
+    """(zeros, poles, gain) of the digital Butterworth low-pass: ``buttap``, ``lp2lp_zpk`` at
+    the pre-warped cut-off, ``bilinear_zpk``."""
     N = int(order)
     Wn = 2.0 * float(cutoff_hz) / float(sample_rate_hz)   # butter: normalized to Nyquist
     fs = 2.0
@@ -36,7 +40,20 @@ def butter_lowpass_sos(order: int, cutoff_hz: float, sample_rate_hz: float) -> n
     z_z = np.concatenate(((fs2 + z) / (fs2 - z), -np.ones(N)))
     p_z = (fs2 + p) / (fs2 - p)
     k_z = k * np.real(np.prod(fs2 - z) / np.prod(fs2 - p))
-    return _zpk2sos(z_z, p_z, k_z)
+    return z_z, p_z, float(k_z)
+
+
+def butter_lowpass_sos(order: int, cutoff_hz: float, sample_rate_hz: float) -> np.ndarray:
+    """Digital Butterworth low-pass, second-order sections (n_sections, 6)."""
+    return _zpk2sos(*butter_lowpass_zpk(order, cutoff_hz, sample_rate_hz))
+
+
+def butter_lowpass_ba(order: int, cutoff_hz: float, sample_rate_hz: float
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """(b, a) of the digital Butterworth low-pass (``signal.butter(order, cutoff_hz,
+    fs=rate)``; zpk2tf: b = k poly(z), a = poly(p), real for conjugate poles)."""
+    z, p, k = butter_lowpass_zpk(order, cutoff_hz, sample_rate_hz)
+    return np.asarray(k * _poly(z), dtype=float), np.asarray(np.real(_poly(p)), dtype=float)
 
 
 def _poly(roots) -> np.ndarray:
@@ -210,6 +227,15 @@ def sosfiltfilt(sos: np.ndarray, x: np.ndarray) -> np.ndarray:
     y = _sosfilt(sos, np.ascontiguousarray(y[::-1]), zi * y[-1][None, None, :])[::-1]
     y = y[edge:-edge]
     return np.ascontiguousarray(y[:, 0] if one_d else y)
+
+
+def dc_group_delay(sos: np.ndarray) -> float:
+    """The group delay at zero frequency [samples] of the sections ``sos``: per section
+    H(z) = B(z⁻¹)/A(z⁻¹), τ(0) = Σ k b_k / Σ b_k − Σ k a_k / Σ a_k, summed over the cascade
+    (2.176 for the 2nd-order 100 Hz Butterworth at 1 kHz)."""
+    k = np.arange(3.0)
+    sos = np.asarray(sos, dtype=float)
+    return float(sum(k @ s[:3] / s[:3].sum() - k @ s[3:] / s[3:].sum() for s in sos))
 
 
 def linear_detrend(x: np.ndarray) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""estimators.iir against scipy.signal, which it replaces at run time (its import is a fifth
+"""drake_jointest.iir against scipy.signal, which it replaces at run time (its import is a fifth
 of a fresh ``estimate``): the same bits for the Butterworth sections, their steady states,
 forward-backward filtering and the linear detrend."""
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from drake_jointest.estimators import iir
+from drake_jointest import iir
 
 DESIGNS = [(fc, fs) for fs in (1000.0, 75.0, 400.0) for fc in (0.05 * fs, 0.03 * fs, 0.1 * fs,
                                                                 0.24 * fs, 0.26 * fs, 0.45 * fs,
@@ -46,3 +46,13 @@ def test_linear_detrend_is_scipys():
                                rtol=0, atol=1e-12)
     np.testing.assert_allclose(iir.linear_detrend(x[:, 1]), signal.detrend(x[:, 1]),
                                rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("order", [1, 2, 3, 4, 6])
+def test_dc_group_delay_is_scipys_group_delay_near_zero_frequency(order):
+    """Against scipy.signal.group_delay at 1e-5 rad/sample, section by section (the whole
+    high-order polynomial is ill-conditioned there; group delays add along a cascade)."""
+    for fc in (5.0, 30.0, 100.0):
+        sos = signal.butter(order, fc, fs=1000.0, output="sos")
+        expected = sum(float(signal.group_delay((s[:3], s[3:]), w=[1e-5])[1][0]) for s in sos)
+        assert iir.dc_group_delay(sos) == pytest.approx(expected, rel=1e-6)

@@ -37,6 +37,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+from drake_jointest.iir import butter_lowpass_ba
 from drake_jointest.sensors.noise import GaussianStream, stream_id
 from drake_jointest.validation import (
     ConfigError,
@@ -51,24 +52,10 @@ QUANTIZATION_MODES = ("floor", "round")
 def butterworth_lowpass(order: int, cutoff_hz: float, rate_hz: float
                         ) -> tuple[np.ndarray, np.ndarray]:
     """(b, a) of the discrete Butterworth low-pass of ``order`` (bilinear transform,
-    pre-warped): the steps of ``scipy.signal.butter(order, cutoff_hz, fs=rate_hz)`` (analog
-    prototype poles, low-pass scaling, bilinear map, polynomial expansion) in numpy, so
-    that building a simulation does not import scipy.signal (~1 s of a fresh process);
-    tests/test_simulation.py compares the two."""
-    Wn = cutoff_hz / (rate_hz / 2)
-    m = np.arange(-order + 1, order, 2)
-    p = -np.exp(1j * np.pi * m / (2 * order))      # analog prototype (unit cut-off)
-    fs = 2.0
-    warped = 2 * fs * np.tan(np.pi * Wn / fs)      # pre-warped cut-off
-    p = warped * p                                 # low-pass at the warped cut-off
-    k = warped ** order
-    fs2 = 2.0 * fs
-    p_z = (fs2 + p) / (fs2 - p)                    # bilinear map of the poles
-    z_z = -np.ones(order)                          # the zeros at infinity go to z = -1
-    k_z = k * np.real(1.0 / np.prod(fs2 - p))
-    b = k_z * np.poly(z_z)
-    a = np.real(np.poly(p_z))                      # conjugate pairs: real coefficients
-    return np.asarray(b, dtype=float), np.asarray(a, dtype=float)
+    pre-warped): ``scipy.signal.butter(order, cutoff_hz, fs=rate_hz)``'s arithmetic
+    (:func:`drake_jointest.iir.butter_lowpass_ba`), so that building a simulation does not
+    import scipy.signal (~1 s of a fresh process); tests/test_simulation.py compares the two."""
+    return butter_lowpass_ba(order, cutoff_hz, rate_hz)
 
 
 def butterworth_state_space(order: int, cutoff_hz: float, rate_hz: float

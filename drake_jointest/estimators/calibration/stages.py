@@ -14,7 +14,6 @@
 """
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from drake_jointest.validation import DataError
 
@@ -75,6 +74,11 @@ def shift_signal(*, t: np.ndarray, x: np.ndarray, delay: float,
                  derivative: bool = False) -> np.ndarray:
     """x(t + delay) (or its time derivative) by a cubic spline through the samples (T,) or
     (T, m); the ends hold the first/last value (no extrapolation)."""
+    # Imported here: scipy.interpolate (with the scipy.optimize it loads) is ~0.7 s of CPU,
+    # and every estimate imports this module (calibration.correction) but only a calibrated
+    # delay calls it.
+    from scipy.interpolate import CubicSpline
+
     t = np.asarray(t, float)
     spline = CubicSpline(t, np.asarray(x, float), axis=0)
     ts = np.clip(t + delay, t[0], t[-1])

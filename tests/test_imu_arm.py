@@ -283,11 +283,15 @@ def _fusion_system_theta(log, signals, **kw):
     return sink.FindLog(sim.get_context()).data().T
 
 
-def test_the_system_equals_the_batch_run(sim_log, chain):
+@pytest.mark.parametrize("correlated", [False, True])
+def test_the_system_equals_the_batch_run(sim_log, chain, correlated):
     # the LeafSystem in a diagram fed the log rows by zero-order holds, against the batch
-    # function fed the rows Log.sample_rows names: the same numbers
+    # function fed the rows Log.sample_rows names: the same numbers (with the correlated
+    # accelerometer error on too: its cross-covariance and anchor are system state)
 
     log, z, kw, imu = _fusion_setup(sim_log, chain)
+    if correlated:
+        kw["config"] = dc.replace(kw["config"], accel_model_std=0.0, accel_correlated_std=0.1)
     T = log.num_samples
     batch = run_imu_fusion(**imu, **kw)
     data = _fusion_system_theta(log, {"motor_angle": z, "link_gyro": log.channel("link_gyro"),
@@ -428,3 +432,60 @@ def test_the_system_with_the_end_effector_accelerometer_equals_the_batch_run(sim
     assert np.max(np.abs(batch.theta[:, -1] - without.theta[:, -1])) > 1e-9
     with pytest.raises(ConfigError, match="together"):
         AddImuEncoderFusion(DiagramBuilder(), time_step=dt, ee_accel=ee, **kw)
+
+
+def test_the_tilt_is_the_exact_turn():
+    # R(eps)^T of the mount tilt is Drake's rotation by the vector eps (not its first order,
+    # which leaves eps^2 |g| / 2 out: 0.003 m/s^2 at 1.4 deg, a hold's constant error)
+    from pydrake.common.eigen_geometry import AngleAxis
+
+    from drake_jointest.estimators.imu_fusion import _tilt_transpose
+
+    Rt = np.empty((3, 3))
+    for ex, ey in ((-0.025, 0.006), (0.3, -0.2), (1e-14, 0.0), (0.0, 0.0)):
+        a = math.hypot(ex, ey)
+        R = (RotationMatrix(AngleAxis(a, np.array([ex, ey, 0.0]) / a)).matrix() if a > 0
+             else np.eye(3))
+        _tilt_transpose(ex, ey, Rt)
+        np.testing.assert_allclose(Rt, R.T, rtol=0, atol=1e-15)
+    f = np.array([9.3, 1.0, 3.06])
+    _tilt_transpose(-0.025, 0.006, Rt)
+    first_order = f - np.cross([-0.025, 0.006, 0.0], f)
+    assert 1e-3 < np.linalg.norm(Rt @ f - first_order) < 1e-2
+
+
+def test_a_considered_error_is_not_averaged_away():
+    # Schmidt's consider update on N samples sharing one error c (std sc) per accelerometer
+    # row: its covariance is the true error covariance of its estimate (Monte Carlo over
+    # seeded trials) and stays above the bound P0 sc^2 / (P0 + sc^2) of a shared error; the
+    # white-noise update on the same samples is overconfident by far
+    from drake_jointest.estimators.imu_fusion import NX, _update, _update_consider
+
+    rng = np.random.default_rng(20)
+    P0, sc, sv, N, trials = 1e-2, 1e-1, 2e-1, 200, 300
+    H = np.zeros((4, NX))
+    H[1, 0] = 1.0                     # the accelerometer's first row reads theta
+    R = np.diag([1.0, sv ** 2, sv ** 2, sv ** 2])
+    Pcc = np.diag([0.0, sc ** 2, sc ** 2, sc ** 2])
+    nis = np.empty(1)
+    ratios = {True: [], False: []}
+    for _ in range(trials):
+        theta = rng.normal(0.0, math.sqrt(P0))
+        c = rng.normal(0.0, sc)
+        z = theta + c + rng.normal(0.0, sv, N)
+        for consider in (True, False):
+            x = np.zeros(NX)
+            P = np.eye(NX)
+            P[0, 0] = P0
+            Pxc = np.zeros((NX, 4))
+            for k in range(N):
+                innov = np.array([0.0, z[k] - x[0], 0.0, 0.0])
+                if consider:
+                    _update_consider(P, Pxc, Pcc, x, H, innov, R, nis)
+                else:
+                    _update(P, Pxc, x, H, innov, R + Pcc, nis)
+            ratios[consider].append((x[0] - theta) ** 2 / P[0, 0])
+            if consider:
+                assert P[0, 0] >= P0 * sc ** 2 / (P0 + sc ** 2)
+    assert 0.8 < np.mean(ratios[True]) < 1.25
+    assert np.mean(ratios[False]) > 10.0

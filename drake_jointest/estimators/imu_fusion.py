@@ -16,8 +16,8 @@ samples at their own rate (75 Hz in the paper) on the tick where each was taken:
 - psi: a hand-mounted IMU turned by psi about the joint axis reads gravity as if the joint
   were turned by psi, which no IMU-only filter can tell from theta; the motor-side angle can
   (delta_m's prior is far tighter than a mount's), so it is a state: the accelerometer rows
-  are Rz(psi)^T h; the tilts likewise (a reading f - eps x f, a gyro along z + eps x z), with
-  the mount tolerance as their prior;
+  are Rz(psi)^T h; the tilts likewise (a reading R(eps)^T f, the exact turn: to first order
+  f - eps x f; a gyro along z + eps x z), with the mount tolerance as their prior;
 - IMU sample of joint i (cascade order, eq. 4-6): gyro omega_i - omega_{i-1,z} = theta_dot +
   beta (eq. 7-8) and the three accelerometer rows h (eq. 10 / 15) rotated into J_i, where
   (omega, alpha, p) of F_{i-1} come from the *fused* a-posteriori estimates of joints 1..i-1.
@@ -226,12 +226,30 @@ class ImuFusionConfig:
     #: chosen on the realistic arm (docs/imu_arm.md), not derived: with 0 (the rule alone) the
     #: covariance is nearer calibrated and J2 is 40-78 % better, but the cascade, which
     #: neglects the correlation between joints and takes constant model errors as white,
-    #: drifts during a 10-minute hold (J3 3.4x, J4 10.8x KKF-Online, NEES of J4 inside its
-    #: band 29 % of the time); 0.05 keeps the covariance honest but J4 drifts (3.9x).
+    #: drifts during a 10-minute hold (J2 1.5x, J3 3.4x, J4 1.2x, J5 1.7x KKF-Online, NEES
+    #: of J3 inside its band 83 % of the time). ``accel_correlated_std`` at the data sheet's
+    #: cross-axis sensitivity (1 % of g) instead nearly replaces it (docs/imu_arm.md).
     accel_model_std: float = 0.5
     #: Extra gyro noise [rad/s] per sample beyond the rule's; 0: the tilt states carry what a
     #: gyro axis off the joint axis reads (the rule).
     gyro_model_std: float = 0.0
+    #: Std per axis [m/s^2] of the accelerometer's correlated error: an error that stays put
+    #: while the reading does (a hold), so that averaging more samples of it tells nothing
+    #: more. A Schmidt "consider" parameter c (not estimated: the filter carries its
+    #: cross-covariance with the state, :func:`_update_consider`), stationary with this std,
+    #: the same while the predicted reading stays within one ``accel_resolution`` of where
+    #: it was drawn, a new draw once it has moved further (in motion: white). 0: off
+    #: (white noise only); None: the rule, the quantization std accel_resolution / sqrt(12)
+    #: (a constant input sits at a constant place within its quantum).
+    accel_correlated_std: float | None = 0.0
+    #: The accelerometer's quantum [m/s^2] (ImuConfig's, the data sheet's LSB): the scale of
+    #: the correlated error's decorrelation and, with ``accel_correlated_std`` null, its std.
+    accel_resolution: float = ImuConfig().accel_resolution
+    #: With the correlated error on: the upstream joints' angle part of the cascade's
+    #: upstream noise (add_upstream_noise with the angle's column of their covariance) is
+    #: part of it, not white (an upstream angle error stays put in a hold as the reading
+    #: does); measured: no change to 3 digits on the realistic arm.
+    consider_upstream_angles: bool = True
     #: Use the motor-side measurement (False: IMU only).
     use_motor: bool = True
     #: Initial std of the bias (None: sigma_w over the static window's length).
@@ -260,6 +278,9 @@ class ImuFusionConfig:
         require_nonnegative(f"{pre}mount_offset_std", self.mount_offset_std)
         require_nonnegative(f"{pre}accel_model_std", self.accel_model_std)
         require_nonnegative(f"{pre}gyro_model_std", self.gyro_model_std)
+        if self.accel_correlated_std is not None:
+            require_nonnegative(f"{pre}accel_correlated_std", self.accel_correlated_std)
+        require_positive(f"{pre}accel_resolution", self.accel_resolution)
 
 
 
@@ -294,8 +315,10 @@ def static_noise_variances(link_gyro: np.ndarray, link_accel: np.ndarray
 
 # ------------------------------------------------------------------------------ kernels
 @kernel
-def _predict(P, x, dt, Qj, sb2, sd2):
-    """x <- F x, P <- F P F^T + Q for one joint (constant acceleration + random walks)."""
+def _predict(P, Pxc, x, dt, Qj, sb2, sd2):
+    """x <- F x, P <- F P F^T + Q for one joint (constant acceleration + random walks), and
+    the cross-covariance with the accelerometer's correlated error Pxc <- F Pxc (the error
+    itself does not move between samples)."""
     x[0] += dt * x[1] + 0.5 * dt * dt * x[2]
     x[1] += dt * x[2]
     F = np.eye(NX)
@@ -303,6 +326,7 @@ def _predict(P, x, dt, Qj, sb2, sd2):
     F[0, 2] = 0.5 * dt * dt
     F[1, 2] = dt
     P[:, :] = F @ P @ F.T
+    Pxc[:, :] = F @ Pxc
     for r in range(3):
         for c in range(3):
             P[r, c] += Qj[r, c]
@@ -311,8 +335,9 @@ def _predict(P, x, dt, Qj, sb2, sd2):
 
 
 @kernel
-def _update(P, x, H, innov, R, nis):
-    """Kalman correction with the Joseph form; returns the NIS innov^T S^-1 innov."""
+def _update(P, Pxc, x, H, innov, R, nis):
+    """Kalman correction with the Joseph form for a measurement free of the accelerometer's
+    correlated error (Pxc <- (I - K H) Pxc); returns the NIS innov^T S^-1 innov."""
     S = H @ P @ H.T + R
     Sinv = np.linalg.inv(S)
     K = P @ H.T @ Sinv
@@ -320,18 +345,64 @@ def _update(P, x, H, innov, R, nis):
     IKH = np.eye(NX) - K @ H
     P[:, :] = IKH @ P @ IKH.T + K @ R @ K.T
     P[:, :] = 0.5 * (P + P.T)
+    Pxc[:, :] = IKH @ Pxc
     nis[0] = innov @ Sinv @ innov
 
 
 @kernel
-def fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, z_k, Rm_k, use_motor,
-                predict, has_imu, gyro_m, accel_m, Rg, Ra, x, P, nis_imu_m, nis_motor_k):
+def _update_consider(P, Pxc, Pcc, x, H, innov, R, nis):
+    """Schmidt-Kalman correction of the IMU sample z = H x + c + v, c (4,: the gyro and the
+    accelerometer rows) the correlated error of covariance ``Pcc`` carried by ``Pxc`` (NX, 4):
+    S = H P H^T + H Pxc + Pxc^T H^T + Pcc + R, K = (P H^T + Pxc) S^-1; c is considered, not
+    estimated: P <- P - K S K^T, Pxc <- Pxc - K (H Pxc + Pcc). Writes the NIS."""
+    HPxc = H @ Pxc
+    S = H @ P @ H.T + HPxc + HPxc.T + Pcc + R
+    Sinv = np.linalg.inv(S)
+    K = (P @ H.T + Pxc) @ Sinv
+    x += K @ innov
+    P[:, :] = P - K @ S @ K.T
+    P[:, :] = 0.5 * (P + P.T)
+    Pxc[:, :] = Pxc - K @ (HPxc + Pcc)
+    nis[0] = innov @ Sinv @ innov
+
+
+@kernel
+def _tilt_transpose(ex, ey, Rt):
+    """Rt <- R(eps)^T = exp(-[eps]x) for the mount tilt eps = (ex, ey, 0) (Rodrigues)."""
+    a2 = ex * ex + ey * ey
+    if a2 < 1e-24:
+        s = 1.0
+        c1 = 0.5
+    else:
+        a = math.sqrt(a2)
+        s = math.sin(a) / a
+        c1 = (1.0 - math.cos(a)) / a2
+    # R^T = I - s E + c1 E^2, E = [eps]x with eps_z = 0, E^2 = eps eps^T - |eps|^2 I
+    Rt[0, 0] = 1.0 + c1 * (ex * ex - a2)
+    Rt[1, 1] = 1.0 + c1 * (ey * ey - a2)
+    Rt[2, 2] = 1.0 - c1 * a2
+    Rt[0, 1] = Rt[1, 0] = c1 * ex * ey
+    Rt[0, 2] = -s * ey
+    Rt[2, 0] = s * ey
+    Rt[1, 2] = s * ex
+    Rt[2, 1] = -s * ex
+
+
+@kernel
+def fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, cc_var, lsb, cc_up, z_k,
+                Rm_k, use_motor, predict, has_imu, gyro_m, accel_m, Rg, Ra, x, P, Pxc, y_prev,
+                nis_imu_m, nis_motor_k):
     """One encoder tick of the fused cascade (module docstring), in place on ``x`` (n, NX) and
     ``P`` (n, NX, NX): prediction (when ``predict``), the motor-side angles ``z_k`` (n,; NaN:
     none) with variances ``Rm_k``, and with ``has_imu`` the IMU sample ``gyro_m`` (n),
     ``accel_m`` (3n) in the joint frames, per-sample noise ``Rg`` (n,), ``Ra`` (n, 3, 3), and
     ``lever_var`` (n,) the variance of the lever arm's tolerance per axis [m^2], ``S_ax``
-    (n, 3) each gyro's axis s in J_i (``gyro_m`` is its reading over s_z).
+    (n, 3) each gyro's axis s in J_i (``gyro_m`` is its reading over s_z). ``cc_var`` > 0:
+    the IMU sample's correlated error (Schmidt consider, :func:`_update_consider`): the
+    accelerometer's, ``cc_var`` per axis, drawn anew once the predicted reading has moved
+    more than ``lsb`` from ``y_prev`` (n, 3; NaN: none yet), and with ``cc_up`` the upstream
+    angles' part of the upstream noise; ``Pxc`` (n, NX, 4) its cross-covariance with the
+    state (zero and unused with ``cc_var`` 0).
     Writes the NIS of each update into ``nis_imu_m`` (4 dof) and ``nis_motor_k`` (NaN where
     skipped)."""
     n = x.shape[0]
@@ -349,18 +420,22 @@ def fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, z_k, Rm_
     innov1 = np.empty(1)
     innov4 = np.empty(4)
     nis = np.empty(1)
+    Rt = np.empty((3, 3))
+    fs = np.empty(3)
+    U = np.empty((4, 4))
+    C_th = np.empty((n, 3, 3))
     th = np.empty(n)
     thd = np.empty(n)
     thdd = np.empty(n)
     C_up = np.empty((n, 3, 3))
     for i in range(n):
         if predict:
-            _predict(P[i], x[i], dt, Qj[i], sb2[i], sd2[i])
+            _predict(P[i], Pxc[i], x[i], dt, Qj[i], sb2[i], sd2[i])
         nis_motor_k[i] = np.nan
         if use_motor and math.isfinite(z_k[i]):
             innov1[0] = z_k[i] - x[i, 0] - x[i, 4]
             R1[0, 0] = Rm_k[i]
-            _update(P[i], x[i], H1, innov1, R1, nis)
+            _update(P[i], Pxc[i], x[i], H1, innov1, R1, nis)
             nis_motor_k[i] = nis[0]
     if has_imu:
         w[:] = 0.0
@@ -417,15 +492,28 @@ def fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, z_k, Rm_
                 H4[0, 5] = v2 / sz
                 H4[0, 6] = vx
                 H4[0, 7] = vy
-                H4[1, 7] = -f2
-                H4[2, 6] = f2
-                H4[3, 6] = -ys1
-                H4[3, 7] = ys0
+                # the accelerometer through the exact tilt, R(eps)^T Rz(psi)^T h (Rodrigues):
+                # to first order f - eps x f, but a tilt of 1.4 deg (1.4 sigma of the
+                # tolerance) leaves eps^2 |g| / 2 ~ 0.003 m/s^2 out of it, a constant error of
+                # a hold (0.02 deg of angle) that the white noise would average into theta
+                _tilt_transpose(ex, ey, Rt)
+                for r in range(3):
+                    fs[r] = Rt[r, 0] * ys0 + Rt[r, 1] * ys1 + Rt[r, 2] * f2
+                for c in (0, 1, 2, 5):
+                    h0 = H4[1, c]
+                    h1 = H4[2, c]
+                    h2 = H4[3, c]
+                    for r in range(3):
+                        H4[1 + r, c] = Rt[r, 0] * h0 + Rt[r, 1] * h1 + Rt[r, 2] * h2
+                # d(R^T f)/d eps = [R^T f]x for a turn of the sensor by d eps
+                H4[1, 7] = -fs[2]
+                H4[2, 6] = fs[2]
+                H4[3, 6] = -fs[1]
+                H4[3, 7] = fs[0]
                 innov4[0] = (gyro_m[i] - w[2] - xi[1] - xi[3] - cross - ex * vx - ey * vy
                              - xi[5] * v2 / sz)
-                innov4[1] = accel_m[3 * i] - (ys0 - ey * f2)
-                innov4[2] = accel_m[3 * i + 1] - (ys1 + ex * f2)
-                innov4[3] = accel_m[3 * i + 2] - (f2 - ex * ys1 + ey * ys0)
+                for r in range(3):
+                    innov4[1 + r] = accel_m[3 * i + r] - fs[r]
                 R4[:, :] = 0.0
                 R4[0, 0] = Rg[i]
                 for r in range(3):
@@ -437,7 +525,39 @@ def fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, z_k, Rm_
                     C_up[j] = P[j, :3, :3]
                 add_upstream_noise(R_JF, p_JF_J, g0, th, thd, thdd, C_up, i, xi, D[i], cp, sp,
                                    True, False, S_ax[i], R4)
-                _update(P[i], xi, H4, innov4, R4, nis)
+                if cc_var > 0.0:
+                    # the upstream angles' part is correlated too (their errors stay put in a
+                    # hold: J2's is J3's, their axes parallel): out of the white noise, into
+                    # c; with what of [theta_dot, theta_ddot] goes with the angle (C u u^T /
+                    # C_00, u = C[:, 0]), so that the white rest (the Schur complement) stays
+                    # positive semidefinite
+                    U[:, :] = 0.0
+                    if cc_up:
+                        for j in range(i):
+                            for r in range(3):
+                                for c in range(3):
+                                    C_th[j, r, c] = P[j, r, 0] * P[j, c, 0] / P[j, 0, 0]
+                        add_upstream_noise(R_JF, p_JF_J, g0, th, thd, thdd, C_th, i, xi, D[i],
+                                           cp, sp, True, False, S_ax[i], U)
+                    for r in range(4):
+                        for c in range(4):
+                            R4[r, c] -= U[r, c]
+                    for r in range(3):
+                        U[1 + r, 1 + r] += cc_var
+                    # the correlated error is the one of the last samples while the predicted
+                    # reading stays within one quantum of where it was drawn (``y_prev``, the
+                    # anchor; a distance, not a path: the estimate's jitter does not add up)
+                    # and a new one once it has moved further
+                    dy2 = 0.0
+                    for r in range(3):
+                        dy2 += (accel_m[3 * i + r] - innov4[1 + r] - y_prev[i, r]) ** 2
+                    if not (dy2 <= lsb * lsb):
+                        for r in range(3):
+                            y_prev[i, r] = accel_m[3 * i + r] - innov4[1 + r]
+                        Pxc[i, :, :] = 0.0
+                    _update_consider(P[i], Pxc[i], U, xi, H4, innov4, R4, nis)
+                else:
+                    _update(P[i], Pxc[i], xi, H4, innov4, R4, nis)
                 nis_imu_m[i] = nis[0]
             th[i] = x[i, 0]
             thd[i] = x[i, 1]
@@ -447,7 +567,7 @@ def fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, z_k, Rm_
 
 
 @kernel
-def ee_update(R_JF, p_JF_J, g0, x, P, f_m, d_ee, R_ee, tilt_var, lever_var, nis):
+def ee_update(R_JF, p_JF_J, g0, x, P, Pxc, f_m, d_ee, R_ee, tilt_var, lever_var, nis):
     """The end-effector accelerometer's sample ``f_m`` (3,; in the last joint's frame J_n,
     bias removed) as a measurement of the last joint's stage (eq. 10 with its own lever arm
     ``d_ee``), after the IMUs: (w, a, p) of F_{n-1} from the estimates of joints 1..n-1,
@@ -489,13 +609,13 @@ def ee_update(R_JF, p_JF_J, g0, x, P, f_m, d_ee, R_ee, tilt_var, lever_var, nis)
         C_up[j] = P[j, :3, :3]
     add_upstream_noise(R_JF, p_JF_J, g0, th, thd, thdd, C_up, i, xi, d_ee, 1.0, 0.0, False,
                        False, _Z_AXIS, R3)
-    _update(P[i], x[i], H3, innov, R3, nis)
+    _update(P[i], Pxc[i], x[i], H3, innov, R3, nis)
 
 
 @kernel
-def fusion_run(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, z_motor, Rm, use_motor,
-               imu_tick, gyro, accel, Rg, Ra, ee_tick, ee, d_ee, R_ee, ee_var, x, P, out_x,
-               out_var, nis_imu, nis_motor, nis_ee):
+def fusion_run(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, cc_var, lsb, cc_up,
+               z_motor, Rm, use_motor, imu_tick, gyro, accel, Rg, Ra, ee_tick, ee, d_ee, R_ee,
+               ee_var, x, P, Pxc, y_prev, out_x, out_var, nis_imu, nis_motor, nis_ee):
     """:func:`fusion_tick` over T encoder ticks: ``z_motor``, ``Rm`` (T, n); ``imu_tick`` (T,)
     the index of the IMU sample taken at that tick or -1; ``gyro`` (M, n), ``accel`` (M, 3n);
     ``ee_tick`` (T,) likewise for the end-effector accelerometer's samples ``ee`` (E, 3)
@@ -507,16 +627,16 @@ def fusion_run(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, z_motor, 
     for k in range(T):
         m = imu_tick[k]
         if m >= 0:
-            fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, z_motor[k],
-                        Rm[k], use_motor, k > 0, True, gyro[m], accel[m], Rg, Ra, x, P, nis_imu[m],
-                        nis_motor[k])
+            fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, cc_var, lsb, cc_up,
+                        z_motor[k], Rm[k], use_motor, k > 0, True, gyro[m], accel[m], Rg, Ra, x,
+                        P, Pxc, y_prev, nis_imu[m], nis_motor[k])
         else:
-            fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, z_motor[k],
-                        Rm[k], use_motor, k > 0, False, gyro[0], accel[0], Rg, Ra, x, P, scratch,
-                        nis_motor[k])
+            fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, cc_var, lsb, cc_up,
+                        z_motor[k], Rm[k], use_motor, k > 0, False, gyro[0], accel[0], Rg, Ra, x,
+                        P, Pxc, y_prev, scratch, nis_motor[k])
         e = ee_tick[k]
         if e >= 0:
-            ee_update(R_JF, p_JF_J, g0, x, P, ee[e], d_ee, R_ee, ee_var[0], ee_var[1],
+            ee_update(R_JF, p_JF_J, g0, x, P, Pxc, ee[e], d_ee, R_ee, ee_var[0], ee_var[1],
                       nis_ee[e:e + 1])
         for i in range(n):
             for s in range(NX):
@@ -615,7 +735,8 @@ def end_effector_accel(*, chain: SerialChain, body: str, X_BS: RigidTransform,
 class _FusionData:
     """Everything :func:`fusion_tick` needs besides the state and the samples."""
 
-    args: tuple          # (R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax)
+    args: tuple          # (R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, cc_var,
+    #                      lsb, cc_up)
     Rm: np.ndarray       # (n,) motor-side variance per tick
     Rg: np.ndarray       # (n,)
     Ra: np.ndarray       # (n, 3, 3)
@@ -681,9 +802,12 @@ class _FusionData:
         if config.use_motor:
             # theta starts at the motor-side angle, so its error and delta_m's are opposite
             P[:, 0, 4] = P[:, 4, 0] = -s0 ** 2
+        lsb = float(config.accel_resolution)
+        cc_std = (lsb / math.sqrt(12.0) if config.accel_correlated_std is None
+                  else float(config.accel_correlated_std))
         args = (chain.R_JF, chain.p_JF_J, chain.g_F0, np.ascontiguousarray(mounts.offsets),
                 float(dt), jerk_process_noise(dt, sg), sb ** 2, sd ** 2, lever_var,
-                mounts.gyro_axis)
+                mounts.gyro_axis, cc_std ** 2, lsb, bool(config.consider_upstream_angles))
         return _FusionData(args=args, Rm=sm ** 2, Rg=Rg, Ra=Ra, x0=x, P0=P, sigma_gamma=sg,
                            use_motor=bool(config.use_motor))
 
@@ -761,8 +885,11 @@ def run_imu_fusion(*, chain: SerialChain, mounts: JointFrameMounts, config: ImuF
     else:
         ee, d_ee, R_ee, ee_var = np.zeros((1, 3)), np.zeros(3), np.eye(3), np.zeros(2)
     nis_ee = np.full(ee.shape[0], np.nan)
+    Pxc = np.zeros((n, NX, 4))
+    y_prev = np.full((n, 3), np.nan)
     fusion_run(*data.args, z, Rm, data.use_motor, imu_tick, gyro, accel, Rg, Ra, ee_tick, ee,
-               d_ee, R_ee, ee_var, x, P, out_x, out_var, nis_imu, nis_motor, nis_ee)
+               d_ee, R_ee, ee_var, x, P, Pxc, y_prev, out_x, out_var, nis_imu, nis_motor,
+               nis_ee)
     return ImuFusionResult(theta=out_x[:, :, 0].copy(), theta_dot=out_x[:, :, 1].copy(),
                            theta_ddot=out_x[:, :, 2].copy(), gyro_bias=out_x[:, :, 3].copy(),
                            motor_offset=out_x[:, :, 4].copy(),
@@ -844,6 +971,9 @@ class ImuEncoderFusion(LeafSystem):
             self._nis_ee = np.empty(1)
         self._x = self.DeclareDiscreteState(data.x0.ravel())
         self._P = self.DeclareDiscreteState(data.P0.ravel())
+        # the accelerometer's correlated error: cross-covariance, last predicted readings
+        self._Pxc = self.DeclareDiscreteState(np.zeros(n * NX * 4))
+        self._y_prev = self.DeclareDiscreteState(np.full(3 * n, np.nan))
         # ticks done, IMU and end-effector accelerometer samples taken so far
         self._count = self.DeclareDiscreteState(np.zeros(3))
         for name, k in (("theta", 0), ("theta_dot", 1), ("theta_ddot", 2), ("gyro_bias", 3)):
@@ -867,6 +997,8 @@ class ImuEncoderFusion(LeafSystem):
         has_imu = visible > taken
         x = discrete_state.get_mutable_vector(self._x).get_mutable_value().reshape(n, NX)
         P = discrete_state.get_mutable_vector(self._P).get_mutable_value().reshape(n, NX, NX)
+        Pxc = discrete_state.get_mutable_vector(self._Pxc).get_mutable_value().reshape(n, NX, 4)
+        y_prev = discrete_state.get_mutable_vector(self._y_prev).get_mutable_value().reshape(n, 3)
         d = self._data
         z = (np.ascontiguousarray(self._motor.Eval(context), dtype=float) if d.use_motor
              else self._no_motor)
@@ -874,13 +1006,13 @@ class ImuEncoderFusion(LeafSystem):
         accel = self._mounts.accel_in_joint_frames(self._accel.Eval(context)[None])[0]
         fusion_tick(*d.args, z, d.Rm, d.use_motor, k > 0, has_imu,
                     np.ascontiguousarray(gyro), np.ascontiguousarray(accel), d.Rg, d.Ra, x, P,
-                    self._nis[0], self._nis[1])
+                    Pxc, y_prev, self._nis[0], self._nis[1])
         if self._ee is not None:
             visible_ee = _visible_samples(k, t, self._ee_rate)
             if visible_ee > taken_ee:
                 m = self._ee_mount
                 f = np.asarray(self._ee.Eval(context), dtype=float) @ m.R_JS.T - m.bias
-                ee_update(*d.args[:3], x, P, f, *self._ee_args, self._nis_ee)
+                ee_update(*d.args[:3], x, P, Pxc, f, *self._ee_args, self._nis_ee)
                 taken_ee = visible_ee
         discrete_state.get_mutable_vector(self._count).SetFromVector(
             [k + 1, visible if has_imu else taken, taken_ee])

@@ -681,32 +681,30 @@ def em_fit(y, u, dt, *, x1=None, P1=None, Q=None, R=None, max_iterations: int = 
     # pass's) grows with the number of joints; the numbers are those of filtering every
     # joint, then smoothing every joint, then the M-step of every joint.
     work = _alloc_work(1, T, filtered_cross=False)[:8]  # its smoothed arrays: not these
-    xs1, Ps1, Cs1 = np.empty((1, T, 2)), np.empty((1, T, 3)), np.empty((1, T, 4))
-    x_out = np.empty((T, n, 2))
-    P_out = np.empty((n, T, 3)) if smoothed_covariance else None
+    # The smoother writes each joint's states straight into the output; its covariances and
+    # cross covariances into one joint's arrays (every joint's when they are returned).
+    xs = np.empty((n, T, 2))
+    Ps = np.empty((n if smoothed_covariance else 1, T, 3))
+    Cs1 = np.empty((1, T, 4))
 
     def em_pass(params, new):
         """E-step of ``params`` (log-likelihood, whether every smoothed state is finite; the
-        smoothed states into x_out, P_out) and, unless ``new`` is None, the M-step (23a-c)
-        into ``new``, which holds copies of ``params``."""
+        smoothed states into xs, Ps) and, unless ``new`` is None, the M-step (23a-c) into
+        ``new``, which holds copies of ``params``."""
         ll = np.empty(n)
-        finite = True
         for j in range(n):
             one = slice(j, j + 1)
+            xs1, Ps1 = xs[one], Ps[one] if smoothed_covariance else Ps
             _, _, ll[one] = _run_filter(yt[one], yok[one], ut[one], uok[one], dt,
                                         *(p[one] for p in params), 0.0,
                                         input_missing_variance, work=work)
             _smoother_kernel(float(dt), work[0], work[1], work[2], work[3], xs1, Ps1, Cs1,
                              params[2][one], uok[one], float(input_missing_variance))
-            finite = finite and bool(np.all(np.isfinite(xs1)))
-            x_out[:, j, :] = xs1[0]
-            if P_out is not None:
-                P_out[j] = Ps1[0]
             if new is not None:
                 _mstep_kernel(yt[one], yok[one], ut[one], uok[one], float(dt), xs1, Ps1, Cs1,
                               *(p[one] for p in new), diagonal_q, fix_q, fix_r,
                               covariance_floor)
-        return float(ll.sum()), finite
+        return float(ll.sum()), bool(np.all(np.isfinite(xs)))
 
     def copies(params):
         return tuple(p.copy() for p in params)
@@ -717,7 +715,7 @@ def em_fit(y, u, dt, *, x1=None, P1=None, Q=None, R=None, max_iterations: int = 
     lls = [ll]
     status = "max_iterations"
     good = params
-    states_are_good = True  # x_out holds the smoothed states of ``good``
+    states_are_good = True  # xs holds the smoothed states of ``good``
     if not math.isfinite(lls[0]):
         raise DataError("the log-likelihood of the initial parameters is not finite; check "
                         "the data and the initial covariances")
@@ -745,11 +743,12 @@ def em_fit(y, u, dt, *, x1=None, P1=None, Q=None, R=None, max_iterations: int = 
     if not states_are_good:
         em_pass(good, None)  # restore the smoothed states of the last good iterate
     x1s, P1s, Qs, Rs = good
-    work = xs1 = Ps1 = Cs1 = None
+    work = Cs1 = None
     y_masked = ~yok
     first = np.flatnonzero(y_masked.any(axis=0))
     return EmResult(
-        x_smooth=x_out, P_smooth=None if P_out is None else _sym_to_mat(P_out), x1=x1s.copy(),
+        x_smooth=xs.transpose(1, 0, 2).copy(),
+        P_smooth=_sym_to_mat(Ps) if smoothed_covariance else None, x1=x1s.copy(),
         P1=_sym3_to_mat(P1s), Q=_sym3_to_mat(Qs), R=Rs.copy(), loglik=np.array(lls),
         iterations=len(lls) - 1, converged=status == "converged", status=status,
         num_masked=int(y_masked.sum()), first_masked_index=int(first[0]) if first.size else -1,

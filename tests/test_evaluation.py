@@ -225,3 +225,43 @@ def test_paper_scenario_is_recognised_from_the_log():
     bigger = dc.replace(scenario, trajectory=dc.replace(scenario.trajectory, side=0.2))
     assert not is_paper_scenario(log_of(bigger))
     assert not is_paper_scenario(Log(t=t, channels={}, meta={"model": "fanuc_m16ib20"}))
+
+
+def _drake_point_kinematics(rigid, q, v, a, frame, p_FoP_F):
+    """p, J̄ q̇, J̄ q̈ + J̄̇ q̇ of a point from Drake's own queries, sample by sample."""
+    from pydrake.multibody.tree import JacobianWrtVariable
+
+    plant = rigid.plant
+    F, W = plant.GetFrameByName(frame), plant.world_frame()
+    context = plant.CreateDefaultContext()
+    p_FoP = np.asarray(p_FoP_F, float).reshape(3, 1)
+    out = np.empty((3, q.shape[0], 3))
+    for k in range(q.shape[0]):
+        plant.SetPositions(context, q[k])
+        plant.SetVelocities(context, v[k])
+        out[0, k] = plant.CalcPointsPositions(context, F, p_FoP, W)[:, 0]
+        J = plant.CalcJacobianTranslationalVelocity(context, JacobianWrtVariable.kV, F, p_FoP,
+                                                    W, W)
+        out[1, k] = J @ v[k]
+        out[2, k] = J @ a[k] + plant.CalcBiasTranslationalAcceleration(
+            context, JacobianWrtVariable.kV, F, p_FoP, W, W)[:, 0]
+    return out
+
+
+@pytest.mark.parametrize("model, frame", [("fanuc_m16ib20", "tcp"), ("fanuc_m16ib20", "link_3"),
+                                          ("fanuc_m16ib20", "base_link"),
+                                          ("planar_2link", "tool0"),
+                                          ("gimbal_2dof", "blue_gimbal")])
+def test_tcp_kinematics_equals_drakes_jacobian_and_bias_acceleration(model, frame):
+    """The compiled chain recursion against MultibodyPlant's point position, translational
+    Jacobian and bias acceleration at random states, for a point offset from the frame."""
+    rigid = MakeRigidRobot(model)
+    rng = np.random.default_rng(11)
+    n = rigid.num_joints
+    q, v, a = (rng.uniform(-s, s, size=(60, n)) for s in (2.0, 3.0, 10.0))
+    offset = rng.normal(size=3) * 0.1
+    got = tcp_kinematics(rigid, q, v, a, frame=frame, p_FoP_F=offset)
+    expected = _drake_point_kinematics(rigid, q, v, a, frame, offset)
+    for name, x, y in zip(("p", "v", "a"), got, expected):
+        np.testing.assert_allclose(x, y, rtol=0, atol=1e-12, err_msg=name)
+    assert tcp_kinematics(rigid, q, v, frame=frame).a is None

@@ -14,11 +14,11 @@ import dataclasses as dc
 from typing import Iterator
 
 import numpy as np
-from pydrake.multibody.tree import JacobianWrtVariable
 
+from drake_jointest.kinematics.chain import SerialChain
 from drake_jointest.logs.format import Log
 from drake_jointest.plant.rigid import RigidRobot
-from drake_jointest.validation import DataError
+from drake_jointest.validation import ConfigError, DataError
 
 
 def rms(x: np.ndarray, axis: int | None = None) -> np.ndarray | float:
@@ -88,10 +88,11 @@ def tcp_kinematics(rigid_robot: RigidRobot, q: np.ndarray, v: np.ndarray,
     """Forward kinematics of load-side joint trajectories through the rigid plant.
 
     For each sample: p_WP from the frame's pose, v_WP = J̄(q) q̇ and a_WP = J̄(q) q̈ + J̄̇ q̇
-    (Chen & Tomizuka eq. (14), J̄ the translational Jacobian of P). Drake evaluates J̄ and the
-    bias J̄̇q̇ per sample; the products run vectorized over all samples.
-    P is the origin of ``frame`` shifted by ``p_FoP_F`` (default zero). Returns p, v (and a
-    if given), each (T, 3); a is None when ``a`` is None.
+    (Chen & Tomizuka eq. (14), J̄ the translational Jacobian of P), by the compiled
+    velocity and acceleration recursion of the plant's serial chain
+    (:meth:`SerialChain.point_kinematics`; tests/test_evaluation.py checks it against Drake's
+    Jacobian and bias acceleration). P is the origin of ``frame`` shifted by ``p_FoP_F``
+    (default zero). Returns p, v (and a if given), each (T, 3); a is None when ``a`` is None.
     """
     plant = rigid_robot.plant
     n = plant.num_positions()
@@ -106,26 +107,27 @@ def tcp_kinematics(rigid_robot: RigidRobot, q: np.ndarray, v: np.ndarray,
     if not plant.HasFrameNamed(frame):
         raise DataError(f"tcp_kinematics: the model has no frame {frame!r}")
     frame_F = plant.GetFrameByName(frame)
-    world = plant.world_frame()
-    p_FoP_F = np.zeros((3, 1)) if p_FoP_F is None else \
-        np.asarray(p_FoP_F, dtype=float).reshape(3, 1)
+    p_FoP_F = np.zeros(3) if p_FoP_F is None else np.asarray(p_FoP_F, dtype=float).reshape(3)
+    try:
+        chain = SerialChain.FromPlant(plant)
+    except ConfigError as e:
+        raise DataError(f"tcp_kinematics: {e}") from None
+    # The link the frame is rigidly on: its body's, or a chain link welded to it (a tool).
     context = plant.CreateDefaultContext()
-    num_samples = q.shape[0]
-    p_WP = np.empty((num_samples, 3))
-    J_WP = np.empty((num_samples, 3, n))
-    Jdotv_WP = np.empty((num_samples, 3))
-    for k in range(num_samples):
-        plant.SetPositions(context, q[k])
-        plant.SetVelocities(context, v[k])
-        p_WP[k] = plant.CalcPointsPositions(context, frame_F, p_FoP_F, world)[:, 0]
-        J_WP[k] = plant.CalcJacobianTranslationalVelocity(
-            context, JacobianWrtVariable.kV, frame_F, p_FoP_F, world, world)
-        Jdotv_WP[k] = plant.CalcBiasTranslationalAcceleration(
-            context, JacobianWrtVariable.kV, frame_F, p_FoP_F, world, world)[:, 0]
-    v_WP = np.einsum("kij,kj->ki", J_WP, v)  # eq. (14): v = J̄ q̇
-    # eq. (14) differentiated: a = J̄ q̈ + J̄̇ q̇.
-    a_WP = None if a is None else np.einsum("kij,kj->ki", J_WP, a) + Jdotv_WP
-    return TcpKinematics(p=p_WP, v=v_WP, a=a_WP)
+    welded = {b.name() for b in plant.GetBodiesWeldedTo(frame_F.body())} | {frame_F.body().name()}
+    links = [i for i, name in enumerate(chain.body_names) if name in welded]
+    if not links:  # on the base: fixed in the world
+        p_WP = plant.CalcRelativeTransform(context, plant.world_frame(), frame_F) @ p_FoP_F
+        zero = np.zeros((q.shape[0], 3))
+        return TcpKinematics(p=np.tile(p_WP, (q.shape[0], 1)), v=zero,
+                             a=None if a is None else zero.copy())
+    link = links[0]
+    X_BF = plant.CalcRelativeTransform(
+        context, plant.GetBodyByName(chain.body_names[link]).body_frame(), frame_F)
+    p_WP, v_WP, a_WP = chain.point_kinematics(
+        q, v, np.zeros_like(q) if a is None else a, link=link,
+        p_JP_J=chain.X_BJ[link].inverse() @ (X_BF @ p_FoP_F))
+    return TcpKinematics(p=p_WP, v=v_WP, a=None if a is None else a_WP)
 
 
 def tcp_positions(rigid: RigidRobot, q: np.ndarray) -> np.ndarray:

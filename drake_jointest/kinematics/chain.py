@@ -165,6 +165,20 @@ class SerialChain:
         return recursion.imu_signals_batch(self.R_JF, self.p_JF_J, self.g_F0,
                                            self.check_offsets(offsets), th, thd, thdd)
 
+    def point_kinematics(self, q, v, a, *, link: int, p_JP_J
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """p_WP, v_WP, a_WP (each (T, 3); a without gravity) of a point P fixed on link
+        ``link`` (0-based, the child of joint ``link``) at ``p_JP_J`` from J's origin, for
+        joint trajectories q, v, a (T, n) (:func:`recursion.point_kinematics_batch`)."""
+        if not 0 <= link < self.num_joints:
+            raise ConfigError(f"link must be in [0, {self.num_joints}), got {link!r}")
+        q, v, a = (np.ascontiguousarray(np.atleast_2d(x), dtype=float) for x in (q, v, a))
+        return recursion.point_kinematics_batch(
+            np.ascontiguousarray(self.X_WF0.rotation().matrix()),
+            np.ascontiguousarray(self.X_WF0.translation()), np.ascontiguousarray(self.R_JF),
+            np.ascontiguousarray(self.p_JF_J), int(link),
+            np.ascontiguousarray(p_JP_J, dtype=float).reshape(3), q, v, a)
+
     # ---------------------------------------------------------------- sensor placement
     def check_offsets(self, offsets) -> np.ndarray:
         """``offsets`` as a contiguous (n, 3) float array; ConfigError names a wrong shape or a

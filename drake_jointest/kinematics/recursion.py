@@ -191,3 +191,62 @@ def imu_signals_batch(R_JF, p_JF_J, g0, D, theta, theta_dot, theta_ddot):
             propagate_link(R_JF[i], p_JF_J[i], w, a, p, theta[k, i], theta_dot[k, i],
                            theta_ddot[k, i], w, a, p)
     return gyro, accel
+
+
+@kernel
+def point_kinematics_batch(R_WF0, p_WF0, R_JF, p_JF_J, link, p_JP_J, q, v, a):
+    """Position, velocity and acceleration (gravity not included) in the world of a point P
+    fixed on link ``link`` (0-based: the child of joint ``link``; P at ``p_JP_J`` from J's
+    origin, in J) for joint trajectories q, v, a (T, n): per sample the velocity and
+    acceleration recursion of the chain in world axes, w_i = w_{i-1} + z_i q̇_i,
+    α_i = α_{i-1} + z_i q̈_i + q̇_i w_{i-1} × z_i, and for a point r fixed on link i from a
+    point o of it, v = v_o + w_i × r, a = a_o + α_i × r + w_i × (w_i × r): the J q̇ and
+    J q̈ + J̇ q̇ of eq. (14) without forming J. Returns (p, v, a), each (T, 3)."""
+    T = q.shape[0]
+    P = np.empty((T, 3))
+    V = np.empty((T, 3))
+    A = np.empty((T, 3))
+    R = np.empty((3, 3))
+    RJ = np.empty((3, 3))
+    for k in range(T):
+        R[:, :] = R_WF0
+        o0, o1, o2 = p_WF0[0], p_WF0[1], p_WF0[2]
+        vo0 = vo1 = vo2 = 0.0
+        ao0 = ao1 = ao2 = 0.0
+        w0 = w1 = w2 = 0.0
+        al0 = al1 = al2 = 0.0
+        for i in range(link + 1):
+            z0, z1, z2 = R[0, 2], R[1, 2], R[2, 2]                # joint i's axis (F_{i-1} z)
+            th, thd, thdd = q[k, i], v[k, i], a[k, i]
+            c0, c1, c2 = _cross(w0, w1, w2, z0, z1, z2)
+            w0, w1, w2 = w0 + z0 * thd, w1 + z1 * thd, w2 + z2 * thd
+            al0, al1, al2 = (al0 + z0 * thdd + thd * c0, al1 + z1 * thdd + thd * c1,
+                             al2 + z2 * thdd + thd * c2)
+            c = np.cos(th)
+            s = np.sin(th)
+            for r in range(3):                                    # R_WJ = R_WF Rz(theta)
+                RJ[r, 0] = c * R[r, 0] + s * R[r, 1]
+                RJ[r, 1] = -s * R[r, 0] + c * R[r, 1]
+                RJ[r, 2] = R[r, 2]
+            if i < link:
+                x, y, zz = p_JF_J[i, 0], p_JF_J[i, 1], p_JF_J[i, 2]
+            else:
+                x, y, zz = p_JP_J[0], p_JP_J[1], p_JP_J[2]
+            r0 = RJ[0, 0] * x + RJ[0, 1] * y + RJ[0, 2] * zz
+            r1 = RJ[1, 0] * x + RJ[1, 1] * y + RJ[1, 2] * zz
+            r2 = RJ[2, 0] * x + RJ[2, 1] * y + RJ[2, 2] * zz
+            wr0, wr1, wr2 = _cross(w0, w1, w2, r0, r1, r2)
+            ar0, ar1, ar2 = _cross(al0, al1, al2, r0, r1, r2)
+            ww0, ww1, ww2 = _cross(w0, w1, w2, wr0, wr1, wr2)
+            o0, o1, o2 = o0 + r0, o1 + r1, o2 + r2
+            vo0, vo1, vo2 = vo0 + wr0, vo1 + wr1, vo2 + wr2
+            ao0, ao1, ao2 = ao0 + ar0 + ww0, ao1 + ar1 + ww1, ao2 + ar2 + ww2
+            if i < link:
+                for r in range(3):                                # R_WF_i = R_WJ R_JF
+                    for col in range(3):
+                        R[r, col] = (RJ[r, 0] * R_JF[i, 0, col] + RJ[r, 1] * R_JF[i, 1, col]
+                                     + RJ[r, 2] * R_JF[i, 2, col])
+        P[k, 0], P[k, 1], P[k, 2] = o0, o1, o2
+        V[k, 0], V[k, 1], V[k, 2] = vo0, vo1, vo2
+        A[k, 0], A[k, 1], A[k, 2] = ao0, ao1, ao2
+    return P, V, A

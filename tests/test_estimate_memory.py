@@ -153,7 +153,11 @@ def test_method_groups_partition_the_methods_and_each_groups_run_equals_the_whol
     """``estimate`` runs one group at a time (and writes it before the next): every method in
     exactly one group, EKF+Motor with the nominal online run whose rough estimate it fuses,
     and each group's estimates bit-identical to those of one call for every method."""
-    from drake_jointest.experiments.methods import METHODS, estimate_methods, method_groups
+    from drake_jointest.experiments.methods import (
+        METHODS,
+        estimate_methods,
+        method_groups,
+    )
 
     groups = method_groups(list(METHODS))
     assert sorted(m for g in groups for m in g) == sorted(METHODS)

@@ -1,9 +1,9 @@
 """The Butterworth low-pass (§V-B's prefilters, the simulated sensors' bandwidth) and its
 zero-phase (forward-backward) use, without ``scipy.signal``: importing it costs 0.5-0.7 s of
 CPU (it pulls in ``scipy.stats``), a fifth of a fresh ``estimate``, which uses three of its
-functions, and a simulation uses one. These follow SciPy 1.17's
-arithmetic step for step (the same numpy operations in the same order), so the sections,
-the steady-state states and the filtered signals are SciPy's to the last bit;
+functions, and a simulation uses one. These follow SciPy 1.17's arithmetic step for step
+(the same numpy operations in the same order): on SciPy 1.17.1 the sections, the
+steady-state states and the filtered signals are SciPy's to the last bit (measured);
 tests/test_iir.py compares them with ``scipy.signal`` on orders 1-12.
 
 * :func:`butter_lowpass_sos` = ``signal.butter(order, cutoff_hz, fs=rate, output="sos")``

@@ -1,6 +1,7 @@
 """drake_jointest.iir against scipy.signal, which it replaces at run time (its import is a fifth
-of a fresh ``estimate``): the same bits for the Butterworth sections, their steady states,
-forward-backward filtering and the linear detrend."""
+of a fresh ``estimate``): the Butterworth sections, their steady states, forward-backward
+filtering and the linear detrend. On SciPy 1.17.1 they are equal to the bit (measured); the
+tests allow 1e-12 so that another SciPy release's rounding does not fail them."""
 
 import numpy as np
 import pytest
@@ -18,9 +19,11 @@ def test_sections_and_steady_states_are_scipys_to_the_bit(order):
     for fc, fs in DESIGNS:
         expected = signal.butter(order, fc, fs=fs, output="sos")
         got = iir.butter_lowpass_sos(order, fc, fs)
-        np.testing.assert_array_equal(got, expected, err_msg=f"order {order}, {fc} / {fs} Hz")
-        np.testing.assert_array_equal(iir.sosfilt_zi(got), signal.sosfilt_zi(expected),
-                                      err_msg=f"zi, order {order}, {fc} / {fs} Hz")
+        np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-15,
+                                   err_msg=f"order {order}, {fc} / {fs} Hz")
+        np.testing.assert_allclose(iir.sosfilt_zi(got), signal.sosfilt_zi(expected),
+                                   rtol=1e-12, atol=1e-15,
+                                   err_msg=f"zi, order {order}, {fc} / {fs} Hz")
 
 
 @pytest.mark.parametrize("order", [1, 2, 3, 4, 5, 8])
@@ -28,13 +31,15 @@ def test_forward_backward_filtering_is_scipys_to_the_bit(order):
     rng = np.random.default_rng(order)
     sos = signal.butter(order, 30.0, fs=1000.0, output="sos")
     x = np.cumsum(rng.normal(size=(900, 5)), axis=0) + 3.0
-    np.testing.assert_array_equal(iir.sosfiltfilt(sos, x), signal.sosfiltfilt(sos, x, axis=0))
-    np.testing.assert_array_equal(iir.sosfiltfilt(sos, x[:, 2]),
-                                  signal.sosfiltfilt(sos, x[:, 2]))
+    close = dict(rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(iir.sosfiltfilt(sos, x), signal.sosfiltfilt(sos, x, axis=0),
+                               **close)
+    np.testing.assert_allclose(iir.sosfiltfilt(sos, x[:, 2]),
+                               signal.sosfiltfilt(sos, x[:, 2]), **close)
     edge = iir.padding_length(sos)
     short = x[:edge + 1]
-    np.testing.assert_array_equal(iir.sosfiltfilt(sos, short),
-                                  signal.sosfiltfilt(sos, short, axis=0))
+    np.testing.assert_allclose(iir.sosfiltfilt(sos, short),
+                               signal.sosfiltfilt(sos, short, axis=0), **close)
     with pytest.raises(ValueError, match="padding"):
         iir.sosfiltfilt(sos, x[:edge])
 

@@ -344,7 +344,7 @@ def _load_typed(schema: type[T], *, document: Any, text: str, defaults: T | None
     """``yaml_load_typed(data=text, schema=schema, defaults=defaults)``, merging the document
     already parsed (by libyaml) with the merge step yaml_load_typed itself ends with, where
     this pydrake has it: its own parse is pure-Python PyYAML, 15-20 ms per document of a
-    fresh command's scenario. tests/test_sensors_config.py checks both give equal configs for
+    fresh command's scenario. tests/test_config_loading.py checks both give equal configs for
     every shipped YAML file."""
     merge = getattr(_pydrake_yaml, "_merge_yaml_dict_into_target", None)
     options = getattr(_pydrake_yaml, "_LoadYamlOptions", None)

@@ -253,3 +253,18 @@ def test_evaluate_command_without_truth(tmp_path):
     for name in ("load_side_angles.png", "deflections.png", "tcp_path_yz.png",
                  "accel_residual.png"):
         assert (tmp_path / "eval" / name).read_bytes()[:4] == b"\x89PNG"
+
+
+def test_writer_that_fails_while_opening_leaves_no_file(tmp_path, monkeypatch):
+    """A failure writing the first member (a full disk, say) is a failure: the temporary
+    file is removed, not renamed into place."""
+    t, q, v, a = trajectory()
+
+    def full_disk(self, member, value):
+        raise OSError("No space left on device")
+
+    monkeypatch.setattr(EstimatesWriter, "_write", full_disk)
+    with pytest.raises(OSError, match="No space"):
+        with EstimatesWriter(tmp_path / "est.npz", t=t):
+            pass
+    assert list(tmp_path.iterdir()) == []

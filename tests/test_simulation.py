@@ -239,14 +239,12 @@ def test_butterworth_design_is_scipys_bit_for_bit(order, cutoff_hz, rate_hz):
     """The numpy design the sensors use (no scipy.signal import in a simulation) against
     scipy.signal.butter / tf2ss / group_delay themselves."""
     signal = pytest.importorskip("scipy.signal")
-    from drake_jointest.sensors.device import (
-        butterworth_lowpass,
-        butterworth_state_space,
-    )
+    from drake_jointest.sensors.butterworth import butter_lowpass_ba
+    from drake_jointest.sensors.device import butterworth_state_space
     from drake_jointest.sensors.errors import filter_dc_delay
 
     b, a = signal.butter(order, cutoff_hz, btype="low", fs=rate_hz)
-    ours = butterworth_lowpass(order, cutoff_hz, rate_hz)
+    ours = butter_lowpass_ba(order, cutoff_hz, rate_hz)
     np.testing.assert_array_equal(ours[0], b)
     np.testing.assert_array_equal(ours[1], a)
     A, B, C, D = signal.tf2ss(b, a)
@@ -255,9 +253,10 @@ def test_butterworth_design_is_scipys_bit_for_bit(order, cutoff_hz, rate_hz):
     np.testing.assert_array_equal(B2, B.ravel())
     np.testing.assert_array_equal(C2, C.ravel())
     assert D2 == D.item()
+    # The delay is the analytic one at 0 Hz; scipy evaluates the group delay near it.
     _, gd = signal.group_delay((b, a), w=[1e-9 * rate_hz], fs=rate_hz)
     assert filter_dc_delay(bandwidth_hz=cutoff_hz, order=order, rate_hz=rate_hz) == \
-        float(gd[0]) / rate_hz
+        pytest.approx(float(gd[0]) / rate_hz, rel=1e-9)
 
 
 def test_a_simulation_does_not_import_scipy_signal():

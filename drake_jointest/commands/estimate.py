@@ -29,6 +29,7 @@ from drake_jointest.estimators.load_side import (
 from drake_jointest.experiments.imu_arm import IMU_METHODS
 from drake_jointest.experiments.methods import (
     ALL_METHODS,
+    KKF_DIAGNOSTICS,
     NOMINAL_METHODS,
     estimate_methods,
     method_groups,
@@ -127,13 +128,10 @@ def _once(say):
 
 def kkf_diagnostics(result) -> dict:
     """KKF-Online's innovation and covariances per sample (for evaluate's normalized
-    innovations; float32, ``methods.DIAGNOSTIC_OUTPUTS``), keyed by method name."""
+    innovations; float32, ``methods.KKF_DIAGNOSTICS``), keyed by method name."""
     out = {}
     for suffix, run in result.online.items():
         name = "KKF-Online" + suffix
         if name in result.estimates:
-            out[name] = {k: run.outputs[k] for k in ("kkf_innovation", "kkf_covariance",
-                                                     "kkf_noise_covariance",
-                                                     "kkf_measurement_valid")
-                         if k in run.outputs}
+            out[name] = {k: run.outputs[k] for k in KKF_DIAGNOSTICS if k in run.outputs}
     return out

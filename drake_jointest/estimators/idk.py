@@ -544,7 +544,6 @@ def idk_motor_prior_step(q, v, v_m, f_S, inputs_ok, reading_new, leverage_max, a
         R_JS, gate_threshold, gate_inv_sigma2, gate_max_rejections, rail)
     inv_dt = 1.0 / dt
     # The q̂_l°-prior solution exactly as idk_stage_step computes it (published unchanged).
-    prior = (v - v_int) * inv_dt                                                   # eq. (13)
     a, residual, s2 = _idk_solve(A, b, v, v_int, inv_dt, eps2, lam2_max, drop)
     if drop == 0 and A.shape[0] == 3:
         a_m = _motor_prior_solve(A, b, v_m, v_int_m, inv_dt, eps2, lam2_max, leverage)
@@ -554,8 +553,9 @@ def idk_motor_prior_step(q, v, v_m, f_S, inputs_ok, reading_new, leverage_max, a
     # The third solution shares a's prior and integral (a_out, v_int stay a's): its filter
     # acts outside the loop of eq. (12)-(13), which with a filtered prior and its own integral
     # is unstable (the prior (q̂̇_l° − q̂̇_l,k−1)/Δt closes the velocity loop in one step).
-    a_s = (_smoothed_prior_solve(A, b, prior, leverage, leverage_max, prior_sos, prior_zi,
-                                 prior_z, prior_y, prior_started, eps2, lam2_max, drop)
+    a_s = (_smoothed_prior_solve(A, b, (v - v_int) * inv_dt, leverage, leverage_max,   # (13)
+                                 prior_sos, prior_zi, prior_z, prior_y, prior_started, eps2,
+                                 lam2_max, drop)
            if smooth_prior else a)
     if not reading_new:
         a_m = (v_m - v_int_m) * inv_dt                                            # eq. (13)

@@ -734,7 +734,7 @@ def em_fit(y, u, dt, *, x1=None, P1=None, Q=None, R=None, max_iterations: int = 
             status = "likelihood_decreased"
             break
         lls.append(ll)
-        params = good = new
+        good = new
         states_are_good = True
         if ll - lls[-2] < tolerance:
             status = "converged"

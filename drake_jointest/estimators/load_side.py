@@ -105,10 +105,10 @@ from drake_jointest.estimators.rough import (
     RoughEstimatorConfig,
     rough_stage_step,
 )
-from drake_jointest.iir import dc_group_delay
 from drake_jointest.jit import kernel
 from drake_jointest.plant.drives import DriveParameters
 from drake_jointest.plant.models import DEFAULT_MODEL, model_path
+from drake_jointest.sensors.butterworth import dc_group_delay
 from drake_jointest.validation import (
     ConfigError,
     require_choice,

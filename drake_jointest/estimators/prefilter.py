@@ -6,7 +6,7 @@ to the accelerometer signal and the rough estimate; KKF-Online a 100 Hz *causal*
 applies it, ``online_prefilter.mode``, is in :mod:`drake_jointest.estimators.load_side` and
 docs/online_filter.md). Both use the same digital
 Butterworth design (``scipy.signal.butter``'s, bilinear transform with pre-warping, so the
-gain is exactly -3 dB at the cut-off), computed by :mod:`drake_jointest.iir`
+gain is exactly -3 dB at the cut-off), computed by :mod:`drake_jointest.sensors.butterworth`
 (SciPy's arithmetic, without importing scipy.signal).
 """
 
@@ -15,8 +15,8 @@ import math
 import numpy as np
 from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
 
-from drake_jointest import iir
 from drake_jointest.jit import kernel
+from drake_jointest.sensors import butterworth
 from drake_jointest.validation import ConfigError, DataError
 
 
@@ -30,7 +30,7 @@ def butterworth_sos(*, cutoff_hz: float, sample_rate_hz: float, order: int = 2) 
     if not (math.isfinite(cutoff_hz) and 0 < cutoff_hz < nyquist):
         raise ConfigError(f"cutoff_hz must be in (0, {nyquist:g}) (below the Nyquist frequency "
                           f"of {sample_rate_hz:g} Hz sampling), got {cutoff_hz!r}")
-    return iir.butter_lowpass_sos(int(order), cutoff_hz, sample_rate_hz)
+    return butterworth.butter_lowpass_sos(int(order), cutoff_hz, sample_rate_hz)
 
 
 def zero_phase_lowpass(x, *, cutoff_hz: float, sample_rate_hz: float, order: int = 2
@@ -38,7 +38,7 @@ def zero_phase_lowpass(x, *, cutoff_hz: float, sample_rate_hz: float, order: int
     """Forward-backward Butterworth low-pass along axis 0 (zero phase, gain |H|²).
 
     ``x`` (T,) or (T, m) finite samples. Raises DataError for non-finite samples or a signal
-    too short for the edge padding of ``scipy.signal.sosfiltfilt`` (:func:`iir.sosfiltfilt`).
+    too short for the edge padding of ``scipy.signal.sosfiltfilt`` (:func:`butterworth.sosfiltfilt`).
     """
     sos = butterworth_sos(cutoff_hz=cutoff_hz, sample_rate_hz=sample_rate_hz, order=order)
     x = np.asarray(x, dtype=float)
@@ -48,11 +48,11 @@ def zero_phase_lowpass(x, *, cutoff_hz: float, sample_rate_hz: float, order: int
     if bad.size:
         raise DataError(f"zero_phase_lowpass: non-finite sample at index {tuple(bad[0])}; "
                         f"mask or interpolate it first")
-    padlen = iir.padding_length(sos)
+    padlen = butterworth.padding_length(sos)
     if x.shape[0] <= padlen:
         raise DataError(f"zero_phase_lowpass: need more than {padlen} samples for order "
                         f"{order}, got {x.shape[0]}")
-    return iir.sosfiltfilt(sos, x)
+    return butterworth.sosfiltfilt(sos, x)
 
 
 @kernel
@@ -106,7 +106,7 @@ class DiscreteLowPassFilter(LeafSystem):
             raise ConfigError(f"width must be a positive integer, got {width!r}")
         self._sos = np.ascontiguousarray(butterworth_sos(
             cutoff_hz=cutoff_hz, sample_rate_hz=sample_rate_hz, order=order))
-        self._zi = np.ascontiguousarray(iir.sosfilt_zi(self._sos))  # (n_sections, 2): unit step
+        self._zi = np.ascontiguousarray(butterworth.sosfilt_zi(self._sos))  # (n_sections, 2): unit step
         self._width = int(width)
         if initial_value is None:
             y0 = np.zeros(width)

@@ -76,8 +76,9 @@ ONLINE_OUTPUTS = ("q_rough", "v_rough", "a_estimate", "q_estimate", "v_estimate"
 #: normalized-innovation tests, for which 7 significant digits are plenty, and are 54 of the
 #: online run's 85 values per sample. The estimates stay float64: float32 resolves 0.24 µrad
 #: at 3 rad, and KKF-Offline's errors on the ideal robot are a few µrad.
-DIAGNOSTIC_OUTPUTS = ("kkf_covariance", "kkf_innovation", "kkf_noise_covariance",
-                      "kkf_measurement_valid", "rough_valid")
+KKF_DIAGNOSTICS = ("kkf_covariance", "kkf_innovation", "kkf_noise_covariance",
+                   "kkf_measurement_valid")  # what `estimate` writes for evaluate's NIS
+DIAGNOSTIC_OUTPUTS = KKF_DIAGNOSTICS + ("rough_valid",)
 _OFFLINE_INPUTS = ("q_rough", "rough_valid")
 
 
@@ -126,9 +127,8 @@ def method_groups(methods: Sequence[str]) -> list[list[str]]:
     fused = [m for m in imu if m in MOTOR_FUSED_METHODS]
     for suffix in ("", UNCERTAIN_SUFFIX, CALIBRATED_SUFFIX,
                    UNCERTAIN_SUFFIX + CALIBRATED_SUFFIX):
-        online = take(["InvKine" + suffix, "KKF-Online" + suffix])
-        if online and not suffix and fused:
-            online += imu      # they reuse this run's rough estimate
+        if take(["InvKine" + suffix, "KKF-Online" + suffix]) and not suffix and fused:
+            groups[-1] += imu  # they reuse this run's rough estimate
             imu = []
         take(["KKF-Offline" + suffix])
     take([PAPER_PREFILTER_METHOD])
@@ -228,8 +228,8 @@ def estimate_methods(log: Log, config: EstimatorConfig | None = None, *,
         else:
             cfg = config.uncertain() if suffix else config
         if "KKF-Offline" in wanted:
-            # Before the online run: EM's work arrays are estimate's memory peak, best reached
-            # before the online outputs exist (the estimates are still added in row order).
+            # Before the online run: with both in one call (demo), EM's work arrays are best
+            # held before the online outputs exist (the estimates are still added in row order).
             say(f"offline smoother + EM{suffix}")
             log_offline = corrected_accel_log(log, cfg.idk, delay=True)
             raw = estimate_from_log(log_offline, cfg, prefilter=False, outputs=_OFFLINE_INPUTS)

@@ -90,8 +90,8 @@ class EstimatesWriter:
             # Closed before atomic_output renames the file (the stack unwinds in reverse).
             self._zip = self._stack.enter_context(zipfile.ZipFile(tmp, "w", allowZip64=True))
             self._write("t", self._t)
-        except BaseException:
-            self._stack.close()
+        except BaseException as e:  # as a failure: atomic_output must not rename the file
+            self._stack.__exit__(type(e), e, e.__traceback__)
             raise
         return self
 

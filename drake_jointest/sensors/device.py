@@ -37,7 +37,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from drake_jointest.iir import butter_lowpass_ba
+from drake_jointest.sensors.butterworth import butter_lowpass_ba
 from drake_jointest.sensors.noise import GaussianStream, stream_id
 from drake_jointest.validation import (
     ConfigError,
@@ -47,15 +47,6 @@ from drake_jointest.validation import (
 )
 
 QUANTIZATION_MODES = ("floor", "round")
-
-
-def butterworth_lowpass(order: int, cutoff_hz: float, rate_hz: float
-                        ) -> tuple[np.ndarray, np.ndarray]:
-    """(b, a) of the discrete Butterworth low-pass of ``order`` (bilinear transform,
-    pre-warped): ``scipy.signal.butter(order, cutoff_hz, fs=rate_hz)``'s arithmetic
-    (:func:`drake_jointest.iir.butter_lowpass_ba`), so that building a simulation does not
-    import scipy.signal (~1 s of a fresh process); tests/test_simulation.py compares the two."""
-    return butter_lowpass_ba(order, cutoff_hz, rate_hz)
 
 
 def butterworth_state_space(order: int, cutoff_hz: float, rate_hz: float
@@ -68,7 +59,7 @@ def butterworth_state_space(order: int, cutoff_hz: float, rate_hz: float
     if not 0.0 < cutoff_hz < 0.5 * rate_hz:
         raise ConfigError(f"low-pass cut-off must lie in (0, rate/2 = {0.5 * rate_hz}) Hz, "
                           f"got {cutoff_hz!r}")
-    b, a = butterworth_lowpass(order, cutoff_hz, rate_hz)
+    b, a = butter_lowpass_ba(order, cutoff_hz, rate_hz)
     b, a = b / a[0], a / a[0]  # a[0] is 1: tf2ss's normalization, a no-op
     A = np.vstack([-a[1:][None, :], np.eye(order - 1, order)])
     B = np.eye(order, 1)

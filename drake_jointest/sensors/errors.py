@@ -21,7 +21,7 @@ from typing import Optional
 import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
-from drake_jointest.sensors.device import butterworth_lowpass
+from drake_jointest.sensors.butterworth import butter_lowpass_sos, dc_group_delay
 from drake_jointest.sensors.noise import stream_id
 from drake_jointest.validation import (
     ConfigError,
@@ -497,13 +497,7 @@ def filter_dc_delay(*, bandwidth_hz: float, order: int, rate_hz: float) -> float
     """The group delay at 0 Hz of the bandwidth low-pass [s] (0 without one)."""
     if bandwidth_hz <= 0.0:
         return 0.0
-    # scipy.signal.butter and group_delay(w=[1e-9 rate]) in numpy (their formulas), so a
-    # simulation does not import scipy.signal.
-    b, a = butterworth_lowpass(order, bandwidth_hz, rate_hz)
-    c = np.convolve(b, np.conjugate(a[::-1]))
-    z = np.exp(-1j * np.array([2.0 * math.pi * 1e-9]))
-    gd = np.real(np.polyval((c * np.arange(c.size))[::-1], z) / np.polyval(c[::-1], z))
-    return float(gd[0] - a.size + 1) / rate_hz
+    return dc_group_delay(butter_lowpass_sos(order, bandwidth_hz, rate_hz)) / rate_hz
 
 
 def truth_record(config, errors: SensorErrors, *, acceleration_lag_s: float = 0.0) -> dict:

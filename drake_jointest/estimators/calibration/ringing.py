@@ -36,8 +36,8 @@ from typing import Optional
 import numpy as np
 import scipy.linalg as sla
 
-from drake_jointest.iir import linear_detrend
 from drake_jointest.plant.rigid import RigidRobot
+from drake_jointest.sensors.butterworth import linear_detrend
 from drake_jointest.validation import DataError
 
 

@@ -1,4 +1,4 @@
-"""drake_jointest.iir against scipy.signal, which it replaces at run time (its import is a fifth
+"""drake_jointest.sensors.butterworth against scipy.signal, which it replaces at run time (its import is a fifth
 of a fresh ``estimate``): the Butterworth sections, their steady states, forward-backward
 filtering and the linear detrend. On SciPy 1.17.1 they are equal to the bit (measured); the
 tests allow 1e-12 so that another SciPy release's rounding does not fail them."""
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from drake_jointest import iir
+from drake_jointest.sensors import butterworth as iir
 
 DESIGNS = [(fc, fs) for fs in (1000.0, 75.0, 400.0) for fc in (0.05 * fs, 0.03 * fs, 0.1 * fs,
                                                                 0.24 * fs, 0.26 * fs, 0.45 * fs,

@@ -4,7 +4,7 @@ CPU (it pulls in ``scipy.stats``), a fifth of a fresh ``estimate``, which uses t
 functions, and a simulation uses one. These follow SciPy 1.17's arithmetic step for step
 (the same numpy operations in the same order): on SciPy 1.17.1 the sections, the
 steady-state states and the filtered signals are SciPy's to the last bit (measured);
-tests/test_iir.py compares them with ``scipy.signal`` on orders 1-12.
+tests/test_butterworth.py compares them with ``scipy.signal`` on orders 1-12.
 
 * :func:`butter_lowpass_sos` = ``signal.butter(order, cutoff_hz, fs=rate, output="sos")``
   (:func:`butter_lowpass_ba` its transfer function, which the simulated sensors use):

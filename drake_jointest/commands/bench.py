@@ -78,6 +78,8 @@ TARGETS = (
     ("estimate_peak_rss_mb", "`estimate` peak memory (own VmHWM), 120 s log (quick: 30 s)",
      "MB", "max", 600.0),
     ("estimate_rss_kb_per_sample", "`estimate` memory growth per sample", "KB", "max", 1.0),
+    # A mapping (joint count → figure) passes when every entry does.
+    ("imu_ekf_us_per_joint_step", "IMU EKF µs per joint-step", "µs", "max", 30.0),
 )
 
 
@@ -158,17 +160,15 @@ def run(args: argparse.Namespace) -> int:
         if value is None:
             rows.append((label, "—", _target_text(kind, target, unit), "skipped"))
             continue
-        ok = _meets(kind, value, target)
+        values = value if isinstance(value, dict) else {None: value}
+        ok = all(_meets(kind, v, target) for v in values.values())
         result["targets"][key] = {"target": target, "kind": kind, "pass": ok}
-        rows.append((label, _value_text(value, unit), _target_text(kind, target, unit),
-                     "pass" if ok else "FAIL"))
+        text = ", ".join(_value_text(v, unit) if k is None else f"{k}: {_value_text(v, unit)}"
+                         for k, v in values.items())
+        rows.append((label, text, _target_text(kind, target, unit), "pass" if ok else "FAIL"))
     rows.append(("estimator µs per step in its diagram / fused kernel alone",
                  f"{result['estimator_us_per_step']:.1f} / "
                  f"{result['fused_kernel_us_per_step']:.1f}", "", ""))
-    rows.append(("IMU EKF µs per joint-step (6 joints)",
-                 ", ".join(f"{k}: {v:.1f}" for k, v in result["imu_ekf_us_per_joint_step"].items()),
-                 "<= 30", "pass" if all(v <= 30.0 for v in
-                                        result["imu_ekf_us_per_joint_step"].values()) else "FAIL"))
     write_text_atomic(args.out, to_json(result), force=True)
     width = max(len(r[0]) for r in rows)
     for name, value, target, mark in rows:

@@ -58,6 +58,32 @@ def test_sample_rows_rule_matches_the_simulated_imus(sim_log):
     assert log.select(log.t >= 0.004).sample_rows("link_gyro").tolist() == [1, 5]
 
 
+def test_a_log_without_its_imu_clock_gives_the_recorded_rows_and_estimates(sim_log):
+    # the simulated log without its IMUs' rates (a CSV import, an older npz): the rows are
+    # inferred from the held values, equal the recorded ones, and EKF+Motor on them equals
+    # EKF+Motor on the log that records them, to the bit
+    from drake_jointest.experiments.imu_arm import imu_estimates, imu_sample_ticks
+    rows = sim_log.sample_rows("link_gyro")
+    recorded = Log(t=sim_log.t, channels=sim_log.channels, meta={
+        **sim_log.meta, "sample_rows": {"link_gyro": rows.tolist(),
+                                        "link_accel": rows.tolist()}})
+    rates = {k: v for k, v in sim_log.meta["rates"].items() if k not in ("link_gyro",
+                                                                           "link_accel")}
+    stripped = Log(t=sim_log.t, channels=sim_log.channels, meta={**sim_log.meta,
+                                                                  "rates": rates})
+    assert stripped.sample_rows("link_gyro").size == stripped.num_samples  # no clock
+    inferred, ticks = imu_sample_ticks(stripped, "link_gyro", rate_hz=RATE,
+                                       also=("link_accel",))
+    np.testing.assert_array_equal(inferred, rows)
+    np.testing.assert_array_equal(ticks, rows)
+    N = np.asarray(sim_log.meta["nominal_drives"]["gear_ratio"], dtype=float)
+    q_rough = sim_log.channel("motor_position") / N
+    runs = [imu_estimates(log, methods=["EKF+Motor"], q_rough=q_rough, gear_ratio=N).fusion
+            for log in (recorded, stripped)]
+    np.testing.assert_array_equal(runs[0].theta, runs[1].theta)
+    np.testing.assert_array_equal(runs[0].variance, runs[1].variance)
+
+
 def test_any_rotation_about_the_axis_is_rotated_into_the_joint_frame(chain):
     nominal = imu_configs_for_chain(chain, [[0.1, 0.0, 0.0]] * 6)
     # IMU 3 turned 40 deg about its z axis (= the joint axis): accepted, and the rotated

@@ -4,7 +4,8 @@
 ``UKF``: Wang's cascade, :mod:`drake_jointest.estimators.imu_ekf`; ``GYRO``, ``ACC``: the
 baselines of §4; ``EKF+Motor``: the cascade fused with the motor-side angle of eq. (3),
 :mod:`drake_jointest.estimators.imu_fusion`) at the IMU's own rate, on the rows
-:meth:`~drake_jointest.logs.format.Log.sample_rows` names, and returns them on the log's rows:
+:func:`imu_sample_ticks` names (recorded, else inferred from the held values), and returns
+them on the log's rows:
 between two IMU samples the IMU-only methods are carried forward with their velocity (what the
 filter predicts for that instant), EKF+Motor runs on every encoder tick.
 
@@ -86,16 +87,45 @@ def link_imus_of_log(log: Log) -> LinkImusConfig:
     return config
 
 
-def imu_sample_ticks(log: Log, name: str = "link_gyro") -> tuple[np.ndarray, np.ndarray]:
-    """(rows, ticks): the rows holding IMU sample m and the row nearest the instant it was
-    taken (for the rule of :meth:`Log.sample_rows`, the row at j / rate)."""
+def imu_sample_ticks(log: Log, name: str = "link_gyro", *, rate_hz: float | None = None,
+                     also: tuple[str, ...] = (),
+                     say: Optional[Callable[[str], None]] = None
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, ticks): the rows holding sample m of channel ``name`` and the row at which the
+    filters use it. Recorded rows (``meta["sample_rows"]``) are both. Otherwise the rows are
+    inferred from where the held values of ``name`` and the channels ``also`` (sampled with
+    it, e.g. the accelerometers of the same IMUs) change, at the nominal rate
+    ``meta["rates"][name]`` or ``rate_hz``
+    (:func:`~drake_jointest.logs.held_samples.infer_sample_rows`; DataError naming the channel
+    when they are irregular), and used where they show, unless they are the rows of a clock
+    from t = 0 at the declared rate (:meth:`Log.sample_rows`' rule, a simulated log): then
+    each sample is used on the row nearest the instant j / rate it was taken. A rate of
+    fewer than 4 rows per period (the end-effector accelerometer) keeps the clock's rows."""
+    from drake_jointest.logs.held_samples import MIN_ROWS_PER_PERIOD, infer_sample_rows
+    say = say or (lambda line: None)
+    if (log.meta.get("sample_rows") or {}).get(name) is not None:
+        rows = log.sample_rows(name)
+        return rows, rows.copy()
+    declared = (log.meta.get("rates") or {}).get(name)
+    if not (isinstance(declared, (int, float)) and declared > 0):
+        declared = None   # no clock (Log.sample_rows: every row)
+    nominal = declared or rate_hz
+    if nominal and 1.0 / nominal >= MIN_ROWS_PER_PERIOD * log.sample_period:
+        values = np.hstack([log.channel(c) for c in (name, *also)])
+        rows = infer_sample_rows(log.t, values, rate_hz=float(nominal), name=name)
+        clock = log.sample_rows(name) if declared else None
+        if clock is None or not np.array_equal(rows, clock):
+            if clock is not None:
+                say(f"{name}: its held values change on rows that a clock from t = 0 at "
+                    f"meta['rates'] ({declared:g} Hz) does not give (first row "
+                    f"{int(np.setxor1d(rows, clock)[0])}): its samples are used on the rows "
+                    f"where they show")
+            return rows, rows.copy()
     rows = log.sample_rows(name)
-    recorded = (log.meta.get("sample_rows") or {}).get(name) is not None
-    rate = (log.meta.get("rates") or {}).get(name)
-    if recorded or not rate or rows.size == log.num_samples:
+    if not declared or rows.size == log.num_samples:
         return rows, rows.copy()
     t = np.asarray(log.t, dtype=float)
-    times = t[0] + np.arange(rows.size) / rate   # the rule gives one row per sample j
+    times = t[0] + np.arange(rows.size) / declared   # the rule gives one row per sample j
     ticks = np.clip(np.rint((times - t[0]) / log.sample_period).astype(np.int64), 0,
                     log.num_samples - 1)
     return rows, np.maximum.accumulate(ticks)
@@ -159,7 +189,8 @@ def imu_estimates(log: Log, *, methods, gear_ratio: np.ndarray, q_rough: np.ndar
     n = chain.num_joints
     t = np.asarray(log.t, dtype=float)
     T = t.size
-    rows, ticks = imu_sample_ticks(log)
+    rows, ticks = imu_sample_ticks(log, "link_gyro", rate_hz=float(imus.rate_hz),
+                                   also=("link_accel",), say=say)
     gyro_s = log.channel("link_gyro")[rows]
     accel_s = log.channel("link_accel")[rows]
     if gyro_s.shape[1] != n or accel_s.shape[1] != 3 * n:

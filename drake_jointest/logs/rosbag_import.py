@@ -371,7 +371,8 @@ def import_bag(path: str | os.PathLike, topic_map: BagTopicMap, *,
         # The slowest IMU: Log.sample_rows' rule must not invent samples of a slower one.
         channel_rates["link_gyro"] = channel_rates["link_accel"] = min(link_rates)
         # The rows that hold a new sample, exactly (the rule of a clock from t = 0 would
-        # guess them); one list for the channels, so only when every IMU's rows agree.
+        # guess them); one list for the channels, so only when every IMU's rows agree (IMUs
+        # on their own clocks: the IMU estimators refuse the channel, imu_arm.imu_sample_ticks).
         new_rows = [np.flatnonzero(np.r_[True, np.diff(index) != 0]) for _, _, index in links]
         if all(np.array_equal(r, new_rows[0]) for r in new_rows):
             rows = [int(r) for r in new_rows[0]]

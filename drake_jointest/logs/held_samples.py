@@ -1,0 +1,133 @@
+"""The rows of a held (zero-order-hold) channel that hold a new sample, inferred from its values.
+
+A sensor slower than the log's rows (link IMUs at 75 Hz on a 1 kHz log) appears held: its
+sample taken at instant s first shows on the first row after s. A log that records these rows
+(``meta["sample_rows"]``, :meth:`~drake_jointest.logs.format.Log.sample_rows`) or whose
+sensor is clocked from t = 0 (``meta["rates"]``) says where the samples are; one imported from
+a CSV file, or an older npz, may not. :func:`infer_sample_rows` finds them from the values:
+
+* a row where any component differs from the row before holds a new sample;
+* a sample equal to the one before (a quantized sensor at rest) shows no change, so the
+  intervals between changes are counted in nominal periods and each missing sample is put on
+  the row its clock gives: the phase of the clock is the one that every nearby change row
+  allows (sample j, taken at a + j P, shows on the first row strictly after it), which is
+  exact whenever a nearby sample of the same phase against the rows was seen;
+* the clock's period is measured (the intervals of one sample, then the span) and must be
+  within 5 % of the nominal one; an interval that is not a whole number of periods (to within
+  one row and a quarter period: jitter) is refused naming the channel: irregular sampling,
+  another rate, or several clocks in one channel.
+
+The inference needs at least 4 rows per period (the interval between two changes then counts
+its samples unambiguously); faster sensors are left to the recorded rows or the clock rule.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from drake_jointest.logs.format import Log
+from drake_jointest.validation import DataError
+
+#: Largest deviation of an interval between changes from a whole number of periods, as a
+#: fraction of the period, beyond the one row that the rows' quantization gives.
+JITTER_FRACTION = 0.25
+#: Largest relative deviation of the clock's period from the nominal one: a MEMS IMU's
+#: internal oscillator is specified to a few %; further off, the channel has another rate.
+RATE_TOLERANCE = 0.05
+#: Neighbouring change rows (on each side) whose constraints fix a missing sample's phase.
+PHASE_WINDOW = 24
+#: Fewest rows per nominal period for which the inference is defined.
+MIN_ROWS_PER_PERIOD = 4.0
+
+
+def changed_rows(values: np.ndarray) -> np.ndarray:
+    """Rows r >= 1 where any component differs from row r - 1 (NaN equal to NaN)."""
+    y = np.asarray(values, dtype=float)
+    y = y.reshape(y.shape[0], -1)
+    a, b = y[1:], y[:-1]
+    same = (a == b) | (np.isnan(a) & np.isnan(b))
+    return np.flatnonzero(~np.all(same, axis=1)) + 1
+
+
+def infer_sample_rows(t: np.ndarray, values: np.ndarray, *, rate_hz: float,
+                      name: str) -> np.ndarray:
+    """The rows of ``values`` (T, ...) on the rows ``t`` (T,) that hold a new sample of a
+    sensor of nominal rate ``rate_hz`` (module doc); row 0 holds the first sample. DataError
+    naming ``name`` for an irregular or inconsistent channel."""
+    t = np.asarray(t, dtype=float)
+    T = t.size
+    if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz > 0):
+        raise DataError(f"{name}: the nominal rate must be a positive number of Hz, got "
+                        f"{rate_hz!r}")
+    if T < 2 or np.shape(values)[0] != T:
+        raise DataError(f"{name}: needs (T >= 2) rows of values on the log's {T} rows, got "
+                        f"{np.shape(values)}")
+    h = float(np.median(np.diff(t)))
+    P = 1.0 / float(rate_hz)
+    if P < MIN_ROWS_PER_PERIOD * h:
+        raise DataError(f"{name}: its nominal period {P * 1e3:.4g} ms is under "
+                        f"{MIN_ROWS_PER_PERIOD:g} rows of {h * 1e3:.4g} ms: its sample rows "
+                        f"cannot be inferred from the held values (record meta['sample_rows'])")
+    shown = changed_rows(values)
+    if shown.size == 0:   # nothing to fix the phase: Log.sample_rows' clock from t[0]
+        clock = Log(t=t, channels={name: np.zeros((T, 1))}, meta={"rates": {name: rate_hz}})
+        return clock.sample_rows(name)
+    dt = np.diff(t[shown])
+    # the clock's own period from the intervals of one sample (a MEMS oscillator is a few
+    # % off its nominal rate), checked against the nominal one, counts the repeats
+    single = dt[dt < 1.5 * P]
+    P1 = float(np.mean(single)) if single.size else P
+    if abs(P1 / P - 1.0) > RATE_TOLERANCE + h / (P * max(single.size, 1)):
+        raise DataError(f"{name}: its held values change every {P1 * 1e3:.4g} ms "
+                        f"({1.0 / P1:.5g} Hz), the nominal rate is {rate_hz:g} Hz: off by more "
+                        f"than {100 * RATE_TOLERANCE:g} % (another rate, or several clocks in "
+                        f"one channel)")
+    k = np.rint(dt / P1).astype(np.int64)
+    off = np.abs(dt - k * P1)
+    bad = np.flatnonzero((k < 1) | (off > h + JITTER_FRACTION * P1))
+    if bad.size:
+        i = int(bad[0])
+        raise DataError(f"{name}: a new value on row {int(shown[i + 1])}, {dt[i] * 1e3:.4g} ms "
+                        f"after the one on row {int(shown[i])}: not a whole number of nominal "
+                        f"periods ({P * 1e3:.4g} ms, {rate_hz:g} Hz) to within a row and "
+                        f"{JITTER_FRACTION:g} period ({bad.size} such intervals): irregular "
+                        f"sampling, another rate or several clocks in one channel")
+    j = np.concatenate([[0], np.cumsum(k)])          # sample index of each change row
+    period = P
+    if j[-1] > 0:
+        measured = float(t[shown[-1]] - t[shown[0]]) / float(j[-1])
+        # the rows' quantization makes the measured period uncertain by h / j: the nominal
+        # one unless the clock is measurably off it
+        period = P if abs(measured - P) <= h / float(j[-1]) else measured
+    # the samples the changes do not show: in the gaps, before the first and after the last
+    n_before = math.floor((t[shown[0]] - t[0]) / period + 1e-9) + 1
+    n_after = math.floor((t[-1] - t[shown[-1]]) / period + 1e-9) + 1
+    have = set(j.tolist())
+    missing = [m for m in range(-n_before, int(j[-1]) + n_after + 1) if m not in have]
+    # change row r of sample j (taken at a + j period) says t[r-1] <= a + j period < t[r]
+    lo_all = t[shown - 1] - j * period
+    hi_all = t[shown] - j * period
+    eps = 1e-6 * h   # an instant on a row (to rounding) is at that row
+    extra = []
+    for m in missing:
+        i = int(np.searchsorted(j, m))
+        window = slice(max(0, i - PHASE_WINDOW), min(j.size, i + PHASE_WINDOW))
+        lo, hi = float(np.max(lo_all[window])), float(np.min(hi_all[window]))
+        if not lo < hi:   # no phase fits every neighbour (jitter): their mean
+            lo = hi = 0.5 * float(np.mean(lo_all[window] + hi_all[window]))
+        lo, hi = lo + m * period, hi + m * period
+        # before the first change: a new sample only if taken after row 0 (which holds the
+        # one before); after the last: only if taken before the last row
+        if (m < 0 and not lo > t[0] + eps) or (m > j[-1] and not hi <= t[-1] + eps):
+            continue
+        r = int(np.searchsorted(t, 0.5 * (lo + hi) + eps, side="right"))
+        if 0 < r < T:
+            extra.append(r)
+    rows = np.unique(np.concatenate([[0], shown, np.asarray(extra, dtype=np.int64)]))
+    if rows.size != 1 + shown.size + len(extra):
+        raise DataError(f"{name}: {1 + shown.size + len(extra) - rows.size} of the samples the "
+                        f"held values do not show fall on a row that holds another sample: "
+                        f"irregular sampling")
+    return rows.astype(np.int64)

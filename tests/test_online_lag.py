@@ -277,6 +277,7 @@ def test_motor_prior_solve_equals_the_general_solve_and_leverage():
     one taken with structural directions dropped), with and without damping."""
     from drake_jointest.estimators.idk import (
         _damped_constrained_lsq,
+        _gram_factor,
         _idk_solve,
         _motor_prior_solve,
     )
@@ -286,7 +287,7 @@ def test_motor_prior_solve_equals_the_general_solve_and_leverage():
         A = rng.normal(size=(3, 6)) * scale
         b, v, v_int = rng.normal(size=3), rng.normal(size=6), rng.normal(size=6)
         lev = np.empty(6)
-        a = _motor_prior_solve(A, b, v, v_int, 1e3, 0.0025, 0.0025, lev)
+        a = _motor_prior_solve(A, b, v, v_int, 1e3, _gram_factor(A, 0.0025, 0.0025)[1], lev)
         ref, _, s2 = _idk_solve(A, b, v, v_int, 1e3, 0.0025, 0.0025, 0)
         assert (s2 < 0.0025) == (scale < 1.0)
         np.testing.assert_allclose(a, ref, rtol=1e-10, atol=1e-9)

@@ -4,8 +4,9 @@ Replays the 5.512 s square-path log through LogPlayback → the fused LoadSideEs
 prefilter → rough estimate → IDK → KKF bank in one update, KKF-Online) → one log sink, and
 reports the real-time factor and µs per step (median wall and process CPU time of repeated
 runs), a split of the per-step cost (playback + sink alone, the fused update's compiled
-kernel called directly, the same diagram with an update that does no work — the floor of a
-Python LeafSystem: event dispatch, one input evaluation, two state views),
+kernel called directly from Python and, without any call overhead, from one compiled loop
+over the rows, the same diagram with an update that does no work — the floor of a Python
+LeafSystem: event dispatch, one input evaluation, two state views),
 plus the whole offline path (causal stages without prefilter + 30 Hz zero-phase filter + IDK +
 EM with 50 iterations) for comparison.
 Run: ``python -m drake_jointest.benchmarks.bench_estimator [--quick]``.
@@ -23,8 +24,13 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput, Multiplexer
 
-from drake_jointest.estimators.load_side import EstimatorConfig, LoadSideEstimatorCore
+from drake_jointest.estimators.load_side import (
+    EstimatorConfig,
+    LoadSideEstimatorCore,
+    _estimator_step,
+)
 from drake_jointest.experiments.methods import estimate_methods
+from drake_jointest.jit import kernel
 from drake_jointest.logs.playback import AddLogPlayback
 from drake_jointest.station.estimation_diagram import (
     configure_for_log,
@@ -96,16 +102,44 @@ def _empty_update(log, core: LoadSideEstimatorCore, h: float) -> None:
     simulator.AdvanceTo(log.t[-1] - log.t[0] + 1e-9)
 
 
-def _kernel_only(log, core: LoadSideEstimatorCore) -> None:
-    """The fused update's kernel on the log's rows, without a Simulator (the core is built
-    outside the timing: its model parsing is no per-step cost)."""
+def _initial_arrays(log, core: LoadSideEstimatorCore):
+    """The core's initial state arrays (Y, X) and the stacked ``sensors`` rows U the
+    diagram's Multiplexer would deliver."""
     context = core.CreateDefaultContext()
     Y = context.get_discrete_state(0).get_value().copy()
     X = context.get_discrete_state(1).get_value().copy()
-    # The stacked ``sensors`` rows the diagram's Multiplexer would deliver.
     U = np.ascontiguousarray(np.hstack([log.channel(c) for c in core.input_sizes]))
+    return Y, X, U
+
+
+def _kernel_only(log, core: LoadSideEstimatorCore) -> None:
+    """The fused update's kernel on the log's rows, without a Simulator (the core is built
+    outside the timing: its model parsing is no per-step cost)."""
+    Y, X, U = _initial_arrays(log, core)
     for k in range(log.t.shape[0]):
         core._step(Y, X, U[k], True)
+
+
+@kernel
+def _rows_until_static_end(Y, X, U, start, I, F):
+    """The fused kernel on rows ``start``.. of ``U``; returns (the next row, whether the
+    KKF's static period ended on the last row stepped)."""
+    for k in range(start, U.shape[0]):
+        if _estimator_step(Y, X, U[k], I, F, True):
+            return k + 1, True
+    return U.shape[0], False
+
+
+def _kernel_compiled_loop(log, core: LoadSideEstimatorCore) -> None:
+    """:func:`_kernel_only` with the loop over the rows compiled: the kernel's own work,
+    without the per-call dispatch (the end of the static period is installed from Python,
+    as the core does)."""
+    Y, X, U = _initial_arrays(log, core)
+    k = 0
+    while k < U.shape[0]:
+        k, ended = _rows_until_static_end(Y, X, U, k, *core._kernel_args)
+        if ended:
+            core._end_static_period(Y, X)
 
 
 def run(quick: bool = False, log=None) -> dict:
@@ -124,10 +158,13 @@ def run(quick: bool = False, log=None) -> dict:
                                  time.process_time)
     core = LoadSideEstimatorCore(config=config, time_step=1e-3)
     _kernel_only(log, core)  # compile
+    _kernel_compiled_loop(log, core)
     playback_cpu = _median_seconds(lambda: _playback_only(log, 1e-3), repeats,
                                    time.process_time)
     kernel_cpu = _median_seconds(lambda: _kernel_only(log, core), repeats,
                                  time.process_time)
+    loop_cpu = _median_seconds(lambda: _kernel_compiled_loop(log, core), 3 * repeats,
+                               time.process_time)
     empty_cpu = _median_seconds(lambda: _empty_update(log, core, 1e-3), repeats,
                                 time.process_time)
     offline = _median_seconds(
@@ -139,6 +176,7 @@ def run(quick: bool = False, log=None) -> dict:
         "estimator_cpu_us_per_step": 1e6 * online_cpu / steps,
         "playback_and_sink_cpu_us_per_step": 1e6 * playback_cpu / steps,
         "fused_kernel_cpu_us_per_step": 1e6 * kernel_cpu / steps,
+        "fused_kernel_compiled_loop_cpu_us_per_step": 1e6 * loop_cpu / steps,
         "empty_python_update_cpu_us_per_step": 1e6 * empty_cpu / steps,
         "offline_path_seconds": offline,
         "log_duration_s": duration,
@@ -146,7 +184,8 @@ def run(quick: bool = False, log=None) -> dict:
         "repeats": repeats,
         "note": "LogPlayback + fused LoadSideEstimator (prefilter, rough, IDK, KKF bank) + "
                 "one log sink, in a Drake Simulator; medians (wall, and process CPU); "
-                "fused_kernel includes its Python call and per-step array passing; "
+                "fused_kernel includes its Python call and per-step array passing, "
+                "fused_kernel_compiled_loop is the same work called from a compiled loop; "
                 "empty_python_update is the same diagram whose update does no work (the "
                 "floor of a Python LeafSystem: estimator ~ empty update + fused kernel)",
     }

@@ -51,6 +51,7 @@ clipped reading on, flagged. A non-finite reading is missing (the stage holds).
 """
 
 import dataclasses as dc
+import math
 
 import numpy as np
 
@@ -117,6 +118,16 @@ def at_rail(f, limit):
         if abs(f[i]) >= limit:
             return True
     return False
+
+
+@kernel
+def finite(x):
+    """True when every entry of ``x`` is finite (a loop, where ``np.isfinite(x).all()`` would
+    allocate a temporary array on every tick of the stages that test their inputs)."""
+    for i in range(x.shape[0]):
+        if not math.isfinite(x[i]):
+            return False
+    return True
 
 
 def rail_limit(full_scale: float, lsb: float) -> float:

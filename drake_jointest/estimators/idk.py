@@ -71,6 +71,7 @@ from drake_jointest.estimators.gating import (
     ADIS16400_ACCEL_LSB,
     ConstraintGateConfig,
     at_rail,
+    finite,
     gate_step,
     rail_limit,
 )
@@ -78,7 +79,7 @@ from drake_jointest.estimators.prefilter import lowpass_step
 from drake_jointest.estimators.rough import declare_state_output_groups
 from drake_jointest.jit import kernel
 from drake_jointest.kinematics.chain import SerialChain
-from drake_jointest.kinematics.recursion import measurement_into, propagate_link
+from drake_jointest.kinematics.recursion import _cross, _rotate_z_transpose
 from drake_jointest.plant.models import DEFAULT_MODEL
 from drake_jointest.plant.rigid import MakeRigidRobot, RigidRobot
 from drake_jointest.validation import (
@@ -195,19 +196,29 @@ class IdkConfig:
 
 @kernel
 def _sym3_min_eigenvalue(M):
-    """Smallest eigenvalue of a symmetric 3×3 matrix, closed form (Smith 1961)."""
+    """Smallest eigenvalue of a symmetric 3×3 matrix, closed form (Smith 1961). The entries of
+    B = (M − qI)/p are formed one by one (no temporary matrices: this runs every IDK tick)."""
     p1 = M[0, 1] ** 2 + M[0, 2] ** 2 + M[1, 2] ** 2
     q = (M[0, 0] + M[1, 1] + M[2, 2]) / 3.0
     p2 = (M[0, 0] - q) ** 2 + (M[1, 1] - q) ** 2 + (M[2, 2] - q) ** 2 + 2.0 * p1
     if p2 <= 1e-300:
         return q
     p = np.sqrt(p2 / 6.0)
-    B = (M - q * np.eye(3)) / p
-    r = (B[0, 0] * (B[1, 1] * B[2, 2] - B[1, 2] * B[2, 1])
-         - B[0, 1] * (B[1, 0] * B[2, 2] - B[1, 2] * B[2, 0])
-         + B[0, 2] * (B[1, 0] * B[2, 1] - B[1, 1] * B[2, 0])) / 2.0
+    b00, b11, b22 = (M[0, 0] - q) / p, (M[1, 1] - q) / p, (M[2, 2] - q) / p
+    b01, b02, b10 = M[0, 1] / p, M[0, 2] / p, M[1, 0] / p
+    b12, b20, b21 = M[1, 2] / p, M[2, 0] / p, M[2, 1] / p
+    r = (b00 * (b11 * b22 - b12 * b21)
+         - b01 * (b10 * b22 - b12 * b20)
+         + b02 * (b10 * b21 - b11 * b20)) / 2.0
     phi = np.arccos(min(max(r, -1.0), 1.0)) / 3.0
     return q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+
+
+@kernel
+def _damping(s_min, eps2, lam2_max):
+    """λ² of the damped inverse (AAᵀ + λ²I)⁻¹ for σ_min² = ``s_min`` (module doc, Nakamura &
+    Hanafusa)."""
+    return 0.0 if s_min >= eps2 else lam2_max * (1.0 - max(s_min, 0.0) / eps2)
 
 
 @kernel
@@ -224,17 +235,56 @@ def _cholesky3(M, lam2):
 
 
 @kernel
-def _spd3_solve(M, lam2, r):
-    """(M + lam2 I)⁻¹ r for a symmetric positive definite 3×3 M, by Cholesky."""
-    l00, l10, l20, l11, l21, l22 = _cholesky3(M, lam2)
-    z0 = r[0] / l00
-    z1 = (r[1] - l10 * z0) / l11
-    z2 = (r[2] - l20 * z0 - l21 * z1) / l22
-    y = np.empty(3)
-    y[2] = z2 / l22
-    y[1] = (z1 - l21 * y[2]) / l11
-    y[0] = (z0 - l10 * y[1] - l20 * y[2]) / l00
-    return y
+def _factor_solve(L, r0, r1, r2):
+    """(LLᵀ)⁻¹ r for the factor ``L`` of :func:`_cholesky3` (3 scalars in and out)."""
+    l00, l10, l20, l11, l21, l22 = L
+    z0 = r0 / l00
+    z1 = (r1 - l10 * z0) / l11
+    z2 = (r2 - l20 * z0 - l21 * z1) / l22
+    y2 = z2 / l22
+    y1 = (z1 - l21 * y2) / l11
+    y0 = (z0 - l10 * y1 - l20 * y2) / l00
+    return y0, y1, y2
+
+
+@kernel
+def _residual3(A, x, b):
+    """b − A x for a 3-row A (3 scalars). Loops rather than BLAS: at 3 × n a BLAS call
+    through numba (argument checks, an output array, reference counts) costs ~0.2 µs, ten
+    times the arithmetic, and its rounding depends on the CPU kernel OpenBLAS picks."""
+    r0, r1, r2 = b[0], b[1], b[2]
+    for k in range(A.shape[1]):
+        r0 -= A[0, k] * x[k]
+        r1 -= A[1, k] * x[k]
+        r2 -= A[2, k] * x[k]
+    return r0, r1, r2
+
+
+@kernel
+def _gram_factor(A, eps2, lam2_max):
+    """(σ_min², the Cholesky factor of AAᵀ + λ²I) for a 3-row A, with the damping λ² of
+    :func:`_damping`: computed once per tick and shared by every solve on that constraint."""
+    M = np.zeros((3, 3))
+    for i in range(3):
+        for j in range(i + 1):
+            for k in range(A.shape[1]):
+                M[i, j] += A[i, k] * A[j, k]
+            M[j, i] = M[i, j]
+    s_min = _sym3_min_eigenvalue(M)
+    return s_min, _cholesky3(M, _damping(s_min, eps2, lam2_max))
+
+
+@kernel
+def _factored_lsq(A, b, prior, L):
+    """min ½‖x − prior‖² s.t. A x = b (eq. 15) for the factor ``L`` of AAᵀ + λ²I
+    (:func:`_gram_factor`); returns (x, ‖Ax − b‖)."""
+    r0, r1, r2 = _residual3(A, prior, b)
+    y0, y1, y2 = _factor_solve(L, r0, r1, r2)
+    x = np.empty(prior.shape[0])
+    for k in range(x.shape[0]):
+        x[k] = prior[k] + (A[0, k] * y0 + A[1, k] * y1 + A[2, k] * y2)
+    e0, e1, e2 = _residual3(A, x, b)
+    return x, np.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
 
 
 @kernel
@@ -243,55 +293,113 @@ def _damped_constrained_lsq(A, b, prior, eps2, lam2_max, drop):
 
     Full-rank 3-row case: closed-form smallest eigenvalue of AAᵀ and a 3×3 Cholesky solve;
     with structural directions to drop: eigen-decomposition of AAᵀ."""
+    if drop == 0 and A.shape[0] == 3:
+        s_min, L = _gram_factor(A, eps2, lam2_max)
+        x, residual = _factored_lsq(A, b, prior, L)
+        return x, residual, s_min
     r = b - A @ prior
     M = A @ A.T
-    if drop == 0 and M.shape[0] == 3:
-        s_min = _sym3_min_eigenvalue(M)
-        lam2 = 0.0 if s_min >= eps2 else lam2_max * (1.0 - max(s_min, 0.0) / eps2)
-        y = _spd3_solve(M, lam2, r)
-    else:
-        w, V = np.linalg.eigh(M)  # ascending σ_i²
-        s_min = w[drop]
-        lam2 = 0.0 if s_min >= eps2 else lam2_max * (1.0 - max(s_min, 0.0) / eps2)
-        z = V.T @ r
-        for i in range(w.shape[0]):
-            z[i] = 0.0 if i < drop else z[i] / (w[i] + lam2)
-        y = V @ z
+    w, V = np.linalg.eigh(M)  # ascending σ_i²
+    s_min = w[drop]
+    lam2 = _damping(s_min, eps2, lam2_max)
+    z = V.T @ r
+    for i in range(w.shape[0]):
+        z[i] = 0.0 if i < drop else z[i] / (w[i] + lam2)
+    y = V @ z
     x = prior + A.T @ y
     e = A @ x - b
     return x, np.sqrt(e @ e), s_min
 
 
 @kernel
+def _link_terms(R_JF, p_JF_J, link, d_J, q, v, T):
+    """The q̈-independent part of the forward recursion (propagate_link, measurement_into of
+    :mod:`~drake_jointest.kinematics.recursion`, eq. 4-6) for links 0..``link`` into the rows
+    of ``T`` (link + 1, 14): cos θ_i, sin θ_i, ω of F_{i−1} (3), ω_J×(ω_J×r_i) (3) with r_i
+    the offset of F_i (of S on the sensor's link, ``d_J``); columns 8-13 are left for the
+    q̈ = 0 pass (:func:`_accel_pass`). ω and the centripetal term do not depend on q̈, so the
+    link + 2 passes of eq. (14) share them; every value is the recursion's own, operation for
+    operation (tests/test_load_side_fused.py compares the constraint with recursion's passes
+    bit for bit)."""
+    w0 = w1 = w2 = 0.0
+    for i in range(link + 1):
+        c = np.cos(q[i])
+        s = np.sin(q[i])
+        T[i, 0], T[i, 1], T[i, 2], T[i, 3], T[i, 4] = c, s, w0, w1, w2
+        wJ = _rotate_z_transpose(c, s, w0, w1, w2 + v[i])                       # eq. (4)
+        if i < link:
+            r0, r1, r2 = p_JF_J[i, 0], p_JF_J[i, 1], p_JF_J[i, 2]
+        else:
+            r0, r1, r2 = d_J[0], d_J[1], d_J[2]
+        wxr = _cross(wJ[0], wJ[1], wJ[2], r0, r1, r2)
+        T[i, 5], T[i, 6], T[i, 7] = _cross(wJ[0], wJ[1], wJ[2], wxr[0], wxr[1], wxr[2])
+        if i < link:
+            w0 = R_JF[i, 0, 0] * wJ[0] + R_JF[i, 1, 0] * wJ[1] + R_JF[i, 2, 0] * wJ[2]
+            w1 = R_JF[i, 0, 1] * wJ[0] + R_JF[i, 1, 1] * wJ[1] + R_JF[i, 2, 1] * wJ[2]
+            w2 = R_JF[i, 0, 2] * wJ[0] + R_JF[i, 1, 2] * wJ[1] + R_JF[i, 2, 2] * wJ[2]
+
+
+@kernel
+def _accel_pass(T, R_JF, p_JF_J, link, d_J, v, start, j, store):
+    """The q̈-dependent part of the recursion from link ``start`` (its F_{start−1} state
+    α, p in ``T[start, 8:14]``) with q̈ = e_j (``j`` < 0: q̈ = 0) to the specific force at S
+    (returned, 3 scalars); ``store`` writes each link's α, p into ``T[i + 1, 8:14]``."""
+    a0, a1, a2 = T[start, 8], T[start, 9], T[start, 10]
+    p0, p1, p2 = T[start, 11], T[start, 12], T[start, 13]
+    for i in range(start, link + 1):
+        c, s, w0, w1 = T[i, 0], T[i, 1], T[i, 2], T[i, 3]
+        thd = v[i]
+        thdd = 1.0 if i == j else 0.0
+        aJ = _rotate_z_transpose(c, s, a0 + thd * w1, a1 - thd * w0, a2 + thdd)     # eq. (5)
+        pJ = _rotate_z_transpose(c, s, p0, p1, p2)
+        if i < link:
+            r0, r1, r2 = p_JF_J[i, 0], p_JF_J[i, 1], p_JF_J[i, 2]
+        else:
+            r0, r1, r2 = d_J[0], d_J[1], d_J[2]
+        axr = _cross(aJ[0], aJ[1], aJ[2], r0, r1, r2)
+        y0 = pJ[0] + axr[0] + T[i, 5]                                                # eq. (6)
+        y1 = pJ[1] + axr[1] + T[i, 6]
+        y2 = pJ[2] + axr[2] + T[i, 7]
+        if i == link:
+            return y0, y1, y2
+        a0 = R_JF[i, 0, 0] * aJ[0] + R_JF[i, 1, 0] * aJ[1] + R_JF[i, 2, 0] * aJ[2]
+        a1 = R_JF[i, 0, 1] * aJ[0] + R_JF[i, 1, 1] * aJ[1] + R_JF[i, 2, 1] * aJ[2]
+        a2 = R_JF[i, 0, 2] * aJ[0] + R_JF[i, 1, 2] * aJ[1] + R_JF[i, 2, 2] * aJ[2]
+        p0 = R_JF[i, 0, 0] * y0 + R_JF[i, 1, 0] * y1 + R_JF[i, 2, 0] * y2
+        p1 = R_JF[i, 0, 1] * y0 + R_JF[i, 1, 1] * y1 + R_JF[i, 2, 1] * y2
+        p2 = R_JF[i, 0, 2] * y0 + R_JF[i, 1, 2] * y1 + R_JF[i, 2, 2] * y2
+        if store:
+            T[i + 1, 8], T[i + 1, 9], T[i + 1, 10] = a0, a1, a2
+            T[i + 1, 11], T[i + 1, 12], T[i + 1, 13] = p0, p1, p2
+    return 0.0, 0.0, 0.0
+
+
+@kernel
 def _chain_constraint(R_JF, p_JF_J, g_F0, link, d_J, R_JS, q, v, f_S):
     """A and b of eq. (14), (16) expressed in the frame J of the sensor's link (module doc
     "Kinematics"): the specific force model f_S = R_SJ (h₀ + A q̈) is affine in q̈, so
-    h₀ = h(q, q̇, 0) and column j of A is h(q, q̇, e_j) − h₀; b = R_JS f_S − h₀."""
+    h₀ = h(q, q̇, 0) and column j of A is h(q, q̇, e_j) − h₀; b = R_JS f_S − h₀.
+
+    The passes share what does not depend on q̈ (:func:`_link_terms`: cos, sin, ω and the
+    centripetal terms), and the pass of column j starts at link j from the q̈ = 0 pass's
+    state there (the links before j see q̈ = 0 in both): the recursion's values at a fraction
+    of its cost (measured: 0.5 µs a tick, against 4.7 of the 9.2 µs tick before)."""
     n = q.shape[0]
-    W = np.empty((link + 1, 3))
-    Ac = np.empty((link + 1, 3))
-    P = np.empty((link + 1, 3))
-    qdd = np.zeros(n)
+    T = np.empty((link + 1, 14))
+    _link_terms(R_JF, p_JF_J, link, d_J, q, v, T)
+    T[0, 8], T[0, 9], T[0, 10] = 0.0, 0.0, 0.0
+    for k in range(3):
+        T[0, 11 + k] = -g_F0[k]  # gravity folded into the base acceleration: specific force
     h0 = np.empty(3)
-    h = np.empty(3)
+    h0[0], h0[1], h0[2] = _accel_pass(T, R_JF, p_JF_J, link, d_J, v, 0, -1, True)
     A = np.zeros((3, n))
-    for j in range(-1, link + 1):  # j = -1: q̈ = 0
-        if j >= 0:
-            qdd[j] = 1.0
+    for j in range(link + 1):
+        h = _accel_pass(T, R_JF, p_JF_J, link, d_J, v, j, j, False)
         for k in range(3):
-            W[0, k] = 0.0
-            Ac[0, k] = 0.0
-            P[0, k] = -g_F0[k]  # gravity folded into the base acceleration: specific force
-        for i in range(link):
-            propagate_link(R_JF[i], p_JF_J[i], W[i], Ac[i], P[i], q[i], v[i], qdd[i],
-                           W[i + 1], Ac[i + 1], P[i + 1])
-        measurement_into(W[link], Ac[link], P[link], q[link], v[link], qdd[link], d_J,
-                         h0 if j < 0 else h)
-        if j >= 0:
-            qdd[j] = 0.0
-            for k in range(3):
-                A[k, j] = h[k] - h0[k]                                             # eq. (14)
-    b = R_JS @ f_S - h0                                                     # eq. (14), (16)
+            A[k, j] = h[k] - h0[k]                                                 # eq. (14)
+    b = np.empty(3)
+    for k in range(3):                                                      # eq. (14), (16)
+        b[k] = R_JS[k, 0] * f_S[0] + R_JS[k, 1] * f_S[1] + R_JS[k, 2] * f_S[2] - h0[k]
     return A, b
 
 
@@ -349,8 +457,7 @@ def idk_stage_step(q, v, f_S, inputs_ok, a_out, residual_out, singular_out, gate
     saturated = at_rail(f_S, rail)
     saturated_out[0] = 1.0 if saturated else 0.0
     gated_out[0] = 0.0
-    if not (inputs_ok and np.isfinite(q).all() and np.isfinite(v).all()
-            and np.isfinite(f_S).all()):
+    if not (inputs_ok and finite(q) and finite(v) and finite(f_S)):
         valid_out[0] = 0.0
         hidden[1] = gate_max_rejections
         return
@@ -393,19 +500,9 @@ def _gated_constraint(q, v, f_S, a_prev, hidden, saturated, R_JF, p_JF_J, g_F0, 
 
 
 @kernel
-def _damped_cholesky3(A, eps2, lam2_max):
-    """The Cholesky factor (l00, l10, l20, l11, l21, l22) of AAᵀ + λ²I for a 3-row A, with
-    the damping λ² of :func:`_damped_constrained_lsq`."""
-    M = A @ A.T
-    s_min = _sym3_min_eigenvalue(M)
-    lam2 = 0.0 if s_min >= eps2 else lam2_max * (1.0 - max(s_min, 0.0) / eps2)
-    return _cholesky3(M, lam2)
-
-
-@kernel
 def _column_leverage(A, j, L):
     """a_jᵀ(LLᵀ)⁻¹a_j = ‖L⁻¹a_j‖² for column j of A and the factor L of
-    :func:`_damped_cholesky3`."""
+    :func:`_gram_factor`."""
     l00, l10, l20, l11, l21, l22 = L
     z0 = A[0, j] / l00
     z1 = (A[1, j] - l10 * z0) / l11
@@ -430,7 +527,7 @@ def constraint_leverage(A, eps2, lam2_max, drop, out):
             x, _, _ = _damped_constrained_lsq(A, e, zero, eps2, lam2_max, drop)
             out[j] = x[j]
         return
-    L = _damped_cholesky3(A, eps2, lam2_max)
+    _, L = _gram_factor(A, eps2, lam2_max)
     for j in range(n):
         out[j] = _column_leverage(A, j, L)
 
@@ -438,26 +535,19 @@ def constraint_leverage(A, eps2, lam2_max, drop, out):
 @kernel
 def _factored_correction(A, b, x, L):
     """x + Aᵀ(AAᵀ + λ²I)⁻¹(b − Ax) in place on the prior ``x`` (eq. 15), for the Cholesky
-    factor ``L`` of AAᵀ + λ²I (:func:`_damped_cholesky3`)."""
-    l00, l10, l20, l11, l21, l22 = L
-    r = b - A @ x
-    z0 = r[0] / l00
-    z1 = (r[1] - l10 * z0) / l11
-    z2 = (r[2] - l20 * z0 - l21 * z1) / l22
-    y2 = z2 / l22
-    y1 = (z1 - l21 * y2) / l11
-    y0 = (z0 - l10 * y1 - l20 * y2) / l00
+    factor ``L`` of AAᵀ + λ²I (:func:`_gram_factor`)."""
+    y0, y1, y2 = _factor_solve(L, *_residual3(A, x, b))
     for j in range(A.shape[1]):
         x[j] += A[0, j] * y0 + A[1, j] * y1 + A[2, j] * y2                         # eq. (15)
 
 
 @kernel
-def _motor_prior_solve(A, b, v_m, v_int_m, inv_dt, eps2, lam2_max, leverage):
-    """Eq. (12)-(15) for the prior from ``v_m`` and the leverage (into ``leverage``) with the
-    damping rule of :func:`_damped_constrained_lsq` and one Cholesky factor of AAᵀ + λ²I for
-    both (3 rows, nothing dropped): what :func:`_idk_solve` and :func:`constraint_leverage`
-    give, to round-off. Returns q̂̈ from v_m."""
-    L = _damped_cholesky3(A, eps2, lam2_max)
+def _motor_prior_solve(A, b, v_m, v_int_m, inv_dt, L, leverage):
+    """Eq. (12)-(15) for the prior from ``v_m`` and the leverage (into ``leverage``) on the
+    factor ``L`` of AAᵀ + λ²I (:func:`_gram_factor`: the damping rule of
+    :func:`_damped_constrained_lsq`, one factor for both; 3 rows, nothing dropped): what
+    :func:`_idk_solve` and :func:`constraint_leverage` give, to round-off. Returns q̂̈ from
+    v_m."""
     x = (v_m - v_int_m) * inv_dt                                               # eq. (12)-(13)
     _factored_correction(A, b, x, L)                                           # eq. (15)
     for j in range(A.shape[1]):
@@ -466,11 +556,12 @@ def _motor_prior_solve(A, b, v_m, v_int_m, inv_dt, eps2, lam2_max, leverage):
 
 
 @kernel
-def _smoothed_prior_solve(A, b, prior, leverage, leverage_max, sos, zi, z, y, started, eps2,
+def _smoothed_prior_solve(A, b, prior, leverage, leverage_max, sos, zi, z, y, started, L, eps2,
                           lam2_max, drop):
     """Eq. (15) once more, for the KKF input of the joints the accelerometer constrains
     (L_jj ≥ ``leverage_max``), with the eq. (13) prior of the others passed through the
-    online prefilter (``sos``, ``zi``; its state ``z``, ``y``, ``started``, n channels).
+    online prefilter (``sos``, ``zi``; its state ``z``, ``y``, ``started``, n channels);
+    ``L`` the factor of :func:`_gram_factor` (3 rows, nothing dropped; else unused).
 
     Why: the prior Δq̂ of eq. (13) on a low-leverage joint is δ̂ of eq. (3) differentiated
     twice; δ̂ comes from the 2nd-order 100 Hz prefilter, so its noise is flat above the cut-off
@@ -486,7 +577,7 @@ def _smoothed_prior_solve(A, b, prior, leverage, leverage_max, sos, zi, z, y, st
         if leverage[j] < leverage_max:
             lowpass_prior[j] = y[j]
     if drop == 0 and A.shape[0] == 3:
-        _factored_correction(A, b, lowpass_prior, _damped_cholesky3(A, eps2, lam2_max))
+        _factored_correction(A, b, lowpass_prior, L)
         return lowpass_prior
     x, _, _ = _damped_constrained_lsq(A, b, lowpass_prior, eps2, lam2_max, drop)
     return x
@@ -532,8 +623,7 @@ def idk_motor_prior_step(q, v, v_m, f_S, inputs_ok, reading_new, leverage_max, a
     saturated = at_rail(f_S, rail)
     saturated_out[0] = 1.0 if saturated else 0.0
     gated_out[0] = 0.0
-    if not (inputs_ok and np.isfinite(q).all() and np.isfinite(v).all()
-            and np.isfinite(v_m).all() and np.isfinite(f_S).all()):
+    if not (inputs_ok and finite(q) and finite(v) and finite(v_m) and finite(f_S)):
         valid_out[0] = 0.0
         hidden[1] = gate_max_rejections
         return
@@ -543,19 +633,23 @@ def idk_motor_prior_step(q, v, v_m, f_S, inputs_ok, reading_new, leverage_max, a
         q, v, f_S, a_out, hidden, saturated, v_int, gated_out, R_JF, p_JF_J, g_F0, link, d_J,
         R_JS, gate_threshold, gate_inv_sigma2, gate_max_rejections, rail)
     inv_dt = 1.0 / dt
-    # The q̂_l°-prior solution exactly as idk_stage_step computes it (published unchanged).
-    a, residual, s2 = _idk_solve(A, b, v, v_int, inv_dt, eps2, lam2_max, drop)
     if drop == 0 and A.shape[0] == 3:
-        a_m = _motor_prior_solve(A, b, v_m, v_int_m, inv_dt, eps2, lam2_max, leverage)
+        # One factor of AAᵀ + λ²I for all solves of the tick; the q̂_l°-prior solution is
+        # exactly what idk_stage_step computes (_idk_solve, published unchanged).
+        s2, L = _gram_factor(A, eps2, lam2_max)
+        a, residual = _factored_lsq(A, b, (v - v_int) * inv_dt, L)              # eq. (13)-(15)
+        a_m = _motor_prior_solve(A, b, v_m, v_int_m, inv_dt, L, leverage)
     else:
+        L = (1.0, 0.0, 0.0, 1.0, 0.0, 1.0)  # unused: the general solves factor on their own
+        a, residual, s2 = _idk_solve(A, b, v, v_int, inv_dt, eps2, lam2_max, drop)
         a_m, _, _ = _idk_solve(A, b, v_m, v_int_m, inv_dt, eps2, lam2_max, drop)
         constraint_leverage(A, eps2, lam2_max, drop, leverage)
     # The third solution shares a's prior and integral (a_out, v_int stay a's): its filter
     # acts outside the loop of eq. (12)-(13), which with a filtered prior and its own integral
     # is unstable (the prior (q̂̇_l° − q̂̇_l,k−1)/Δt closes the velocity loop in one step).
     a_s = (_smoothed_prior_solve(A, b, (v - v_int) * inv_dt, leverage, leverage_max,   # (13)
-                                 prior_sos, prior_zi, prior_z, prior_y, prior_started, eps2,
-                                 lam2_max, drop)
+                                 prior_sos, prior_zi, prior_z, prior_y, prior_started, L,
+                                 eps2, lam2_max, drop)
            if smooth_prior else a)
     if not reading_new:
         a_m = (v_m - v_int_m) * inv_dt                                            # eq. (13)
@@ -577,7 +671,7 @@ def idk_motor_prior_step(q, v, v_m, f_S, inputs_ok, reading_new, leverage_max, a
 
 @kernel
 def _finite3(a, b, c):
-    return np.isfinite(a).all() and np.isfinite(b).all() and np.isfinite(c).all()
+    return finite(a) and finite(b) and finite(c)
 
 
 _NONE = np.zeros(0)

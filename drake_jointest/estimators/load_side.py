@@ -76,6 +76,7 @@ from collections.abc import Mapping, Sequence
 from typing import Optional
 
 import numpy as np
+from numba.extending import intrinsic
 from pydrake.systems.framework import (
     Context,
     Diagram,
@@ -85,7 +86,7 @@ from pydrake.systems.framework import (
 )
 from pydrake.systems.primitives import Demultiplexer, Multiplexer, VectorLog
 
-from drake_jointest.estimators.gating import at_rail
+from drake_jointest.estimators.gating import at_rail, finite
 from drake_jointest.estimators.idk import (
     IdkConfig,
     InverseDifferentialKinematics,
@@ -286,14 +287,16 @@ _F_GATE, _F_RAIL, _F_LEVERAGE = 4, 7, 8
 # the IDK's sensor link and structural directions dropped, prefilter mode deflection (1) or
 # paper (0), align_accelerometer_joints (1) and its KKF delay d [samples].
 _I_WIDTH, _I_QDD, _I_LINK, _I_DROP, _I_DEFLECTION, _I_ALIGN, _I_DELAY = range(7)
-
-
-@kernel
-def _finite_vector(q_m):
-    for i in range(q_m.shape[0]):
-        if not math.isfinite(q_m[i]):
-            return False
-    return True
+# The kernel's constant arguments travel in two arrays (every argument of a numba call costs
+# dispatch time: 16 arguments took ~1.1 µs a tick, measured): the int64 one holds the output
+# offsets (len(OUTPUTS) + 1), the hidden-state offsets (12 segments + 1), the integer
+# parameters, then the offsets of the float array's segments; the float64 one holds the
+# segments _F_SEGMENTS in that order (the prefilter's sos (sections, 6) and zi (sections, 2),
+# the rough stage's per-joint (7, n), the chain's R_JF (n, 3, 3) and p_JF_J (n, 3), [g_F0,
+# d_J, R_JS] (5, 3), the KKF's parameters, one scratch value for the IDK's saturation flag).
+_F_SEGMENTS = ("float", "sos", "zi", "rough", "R_JF", "p_JF_J", "sensor", "kkf", "scratch")
+_NY, _NX, _NI = len(OUTPUTS) + 1, _XI + 2, 7
+_IF = _NY + _NX + _NI
 
 
 def group_delay_samples(sos: np.ndarray) -> int:
@@ -307,17 +310,56 @@ def _offsets(sizes) -> np.ndarray:
     return np.concatenate(([0], np.cumsum(sizes))).astype(np.int64)
 
 
+def _pack_arguments(yo: np.ndarray, xo: np.ndarray, ints: Sequence[int],
+                    floats: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The two constant arguments of :func:`_estimator_step` (layout beside _F_SEGMENTS)."""
+    assert yo.size == _NY and xo.size == _NX and len(ints) == _NI
+    assert len(floats) == len(_F_SEGMENTS)
+    F = np.concatenate([np.ascontiguousarray(f, dtype=float).ravel() for f in floats])
+    fo = _offsets([np.size(f) for f in floats])
+    return np.concatenate([yo, xo, np.asarray(ints, np.int64), fo]).astype(np.int64), F
+
+
+@intrinsic
+def _borrowed(typingctx, array):
+    """``array`` as a view without numba's reference count (no meminfo): every view taken of
+    it, and every sub-kernel it is passed to, then skips the atomic increment and decrement
+    that numba pays per view and per array argument (counted: ~400 of them a tick, and the
+    compiled step took 4.3 µs with them, 2.3 without). Safe only for a view that does not
+    outlive the call that borrowed it (the caller's array keeps the memory alive meanwhile):
+    the step keeps none and returns none."""
+    def codegen(context, builder, signature, args):
+        source = context.make_array(signature.args[0])(context, builder, value=args[0])
+        view = context.make_array(signature.return_type)(context, builder)
+        context.populate_array(view, data=source.data, shape=source.shape,
+                               strides=source.strides, itemsize=source.itemsize,
+                               meminfo=None, parent=None)
+        return view._getvalue()
+
+    return array(array), codegen
+
+
 @kernel
-def _estimator_step(Y, X, u, yo, xo, ints, fl, sos, zi, rough_p, R_JF, p_JF_J, S, kkf_params,
-                    sat_scratch, run_kkf):
+def _estimator_step(Y, X, u, I, F, run_kkf):
     """One tick of the whole estimator in place on ``Y`` (the ``estimates`` vector, layout
-    OUTPUTS with offsets ``yo``) and ``X`` (hidden, offsets ``xo``) for the stacked sensor
-    sample ``u`` = [q_m, τ_m, f_S, q̈_md (with rough.use_desired_acceleration)]. Returns 1
-    when the KKF's static period has just ended (the caller installs its initial
-    conditions). Saturation is flagged on the raw reading here; the IDK treats the pinned
-    axes as bounds only when it reads the raw signal (no prefilter), ``sat_scratch`` (1)
-    takes its copy of the flag."""
+    OUTPUTS) and ``X`` (hidden) for the stacked sensor sample ``u`` = [q_m, τ_m, f_S, q̈_md
+    (with rough.use_desired_acceleration)]; ``I``, ``F`` the constant arguments of
+    :func:`_pack_arguments`. Returns 1 when the KKF's static period has just ended (the
+    caller installs its initial conditions). Saturation is flagged on the raw reading here;
+    the IDK treats the pinned axes as bounds only when it reads the raw signal (no
+    prefilter); the scratch value takes its copy of the flag."""
+    Y, X, u, I, F = _borrowed(Y), _borrowed(X), _borrowed(u), _borrowed(I), _borrowed(F)
+    yo, xo, ints, fo = I[:_NY], I[_NY:_NY + _NX], I[_NY + _NX:_IF], I[_IF:]
     n = yo[_Q + 1] - yo[_Q]
+    fl = F[fo[0]:fo[1]]
+    sos = F[fo[1]:fo[2]].reshape(((fo[2] - fo[1]) // 6, 6))
+    zi = F[fo[2]:fo[3]].reshape(((fo[3] - fo[2]) // 2, 2))
+    rough_p = F[fo[3]:fo[4]].reshape((7, n))
+    R_JF = F[fo[4]:fo[5]].reshape((n, 3, 3))
+    p_JF_J = F[fo[5]:fo[6]].reshape((n, 3))
+    S = F[fo[6]:fo[7]].reshape((5, 3))
+    kkf_params = F[fo[7]:fo[8]]
+    sat_scratch = F[fo[8]:fo[9]]
     q_m, tau_m, f_S, qdd_d = u[:n], u[n:2 * n], u[2 * n:2 * n + 3], u[2 * n + 3:]
     width = ints[_I_WIDTH]
     use_qdd = ints[_I_QDD] != 0
@@ -355,7 +397,7 @@ def _estimator_step(Y, X, u, yo, xo, ints, fl, sos, zi, rough_p, R_JF, p_JF_J, S
         # since the last finite one (it holds over a gap).
         m = X[xo[_XM]:xo[_XM + 1]]
         q_prev, v_m = m[:n], m[n:2 * n]
-        if _finite_vector(q_m):
+        if finite(q_m):
             h = m[5 * n]
             for i in range(n):
                 v_m[i] = rough_p[0, i] * (q_m[i] - q_prev[i]) / (h * fl[1]) if h > 0 else 0.0
@@ -365,7 +407,7 @@ def _estimator_step(Y, X, u, yo, xo, ints, fl, sos, zi, rough_p, R_JF, p_JF_J, S
             m[5 * n] += 1.0
         zp = X[xo[_XP]:xo[_XP + 1]]
         nz = zp.shape[0] - n - 1
-        idk_motor_prior_step(Yq, Yv, v_m, ff, Yrv[0] > 0.5, _finite_vector(f_S),
+        idk_motor_prior_step(Yq, Yv, v_m, ff, Yrv[0] > 0.5, finite(f_S),
                              fl[_F_LEVERAGE], Ya,
                              Y[yo[_RES]:yo[_RES + 1]], Y[yo[_SING]:yo[_SING + 1]],
                              Y[yo[_GATED]:yo[_GATED + 1]], sat_scratch,
@@ -402,7 +444,7 @@ def _estimator_step(Y, X, u, yo, xo, ints, fl, sos, zi, rough_p, R_JF, p_JF_J, S
         # Measured (fault suite, realistic robot, whole-run velocity against the clean
         # run's): the held reading as input 1.079 (5 % dropouts) / 1.102 (200 ms burst),
         # no input at once 1.112 / 1.045, this rule 1.079 / 1.044 (option off: 1.068 / 1.062).
-        D[4 * n + 3] = 0.0 if _finite_vector(f_S) else D[4 * n + 3] + 1.0
+        D[4 * n + 3] = 0.0 if finite(f_S) else D[4 * n + 3] + 1.0
         if D[4 * n + 3] > d:
             u_kkf = u_kkf.copy()
             for j in range(n):
@@ -549,17 +591,15 @@ class LoadSideEstimatorCore(LeafSystem):
         rough = self.rough.kernel_arguments()
         idk = self.idk.kernel_arguments()
         kkf_params, self._floor = self.kkf.kernel_arguments()
-        self._kernel_args = (
+        self._kernel_args = _pack_arguments(
             self._yo, self._xo,
-            np.array([width if self.prefilter else 0, int(use_qdd), idk.link, idk.drop,
-                      int(config.online_prefilter.mode == "deflection"), int(align), delay],
-                     np.int64),
-            np.array([rough.alpha, self.time_step, idk.eps2, idk.lam2_max, idk.gate_threshold,
-                      idk.gate_inv_sigma2, idk.gate_max_rejections, idk.rail,
-                      config.online_prefilter.motor_side_prior_leverage]),
-            np.ascontiguousarray(sos), np.ascontiguousarray(zi), rough.per_joint(), idk.R_JF,
-            idk.p_JF_J, np.ascontiguousarray(np.vstack([idk.g_F0, idk.d_J, idk.R_JS])),
-            kkf_params, np.zeros(1))
+            [width if self.prefilter else 0, int(use_qdd), idk.link, idk.drop,
+             int(config.online_prefilter.mode == "deflection"), int(align), delay],
+            [np.array([rough.alpha, self.time_step, idk.eps2, idk.lam2_max, idk.gate_threshold,
+                       idk.gate_inv_sigma2, idk.gate_max_rejections, idk.rail,
+                       config.online_prefilter.motor_side_prior_leverage]),
+             sos, zi, rough.per_joint(), idk.R_JF, idk.p_JF_J,
+             np.vstack([idk.g_F0, idk.d_J, idk.R_JS]), kkf_params, np.zeros(1)])
 
         #: Sensor-bus port name → its size, in the order of the stacked ``sensors`` input.
         self.input_sizes = {"motor_position": n, "motor_torque": n, "ee_accel": 3}

@@ -2,6 +2,7 @@
 on a synthetic reading made by the model itself, and the realistic log against its
 ``meta["truth"]`` (which only these tests read)."""
 
+import dataclasses as dc
 import json
 
 import numpy as np
@@ -275,9 +276,16 @@ def test_calibrate_command_writes_and_refuses(realistic, tmp_path):
     config = load_config(EstimatorConfig, filename=out / "estimator.yaml")
     assert config.idk.accel_delay_s == pytest.approx(record["accel_delay_s"]["value"])
     assert (out / "residuals.png").stat().st_size > 0
+    assert "reducer_soft_zone" not in record
     # An existing output is refused without --force.
     assert main(["calibrate", "--log", str(tmp_path / "log.npz"), "--out", str(out),
                  "--quiet"]) != 0
+    assert main(["calibrate", "--log", str(tmp_path / "log.npz"), "--out", str(out),
+                 "--quiet", "--force", "--soft-zone"]) == 0
+    soft = json.loads((out / "calibration.json").read_text())["reducer_soft_zone"]
+    assert {"value", "std", "identifiable"} <= set(soft["offset_rad"])
+    assert len(soft["stiff_rate_excited"]) == len(record["stiffness_nm_rad"]["value"])
+    load_config(EstimatorConfig, filename=out / "estimator.yaml").validate()
 
 
 def test_calibrated_config_takes_only_identified_and_significant_values():
@@ -314,6 +322,22 @@ def test_calibrated_config_takes_only_identified_and_significant_values():
     assert got.joint_stiffness[1:] == drives.joint_stiffness[1:]
     assert got.joint_damping == drives.joint_damping
     cfg.validate()
+    assert cfg.rough.soft_zone_offset_rad == []              # no soft-zone fit: linear
+    # With the soft-zone fit: c only where identified, significant, positive, and on a joint
+    # whose stiff rate the log sees (its K_J identified).
+    soft = dc.replace(
+        result, soft_offset=np.array([2e-4, 3e-4, 1e-4, -1e-4, 0.0, 0.0]),
+        soft_torque=np.full(n, 50.0), stiff_rate_excited=np.ones(n, bool),
+        low_torque_stiffness=K,
+        identifiable=dict(flags, soft_c=np.ones(n, bool), soft_logT=np.zeros(n, bool)),
+        differs_from_start=dict(moved, soft_c=np.array([True, True, False, True, True, True]),
+                                soft_logT=np.zeros(n, bool)))
+    cfg = calibrated_config(start, soft)
+    assert cfg.rough.soft_zone_offset_rad == [2e-4, 0.0, 0.0, 0.0, 0.0, 0.0]
+    assert cfg.rough.soft_zone_torque_nm == [50.0, 1.0, 1.0, 1.0, 1.0, 1.0]
+    cfg.validate()
+    nothing = dc.replace(soft, soft_offset=-soft.soft_offset)
+    assert calibrated_config(start, nothing).rough.soft_zone_offset_rad == []
 
 
 def test_accelerometer_reads_the_acceleration_of_the_last_plant_step(realistic):
@@ -415,3 +439,73 @@ def test_ringing_at_the_stops_on_the_realistic_log(realistic, realistic_calibrat
     np.testing.assert_allclose(realistic_calibration.stiffness[0], fit[0])
     D = np.asarray(ring["damping_nms_rad"])
     assert np.all(D[:2] > np.asarray(truth["damping_nms_rad"])[:2])
+
+
+# ----------------------------------------------------------------------------- soft zone
+def _soft_zone_world(log, config, smooth_trajectory, *, stiffness, offset, transition_torque):
+    """A log whose reducers follow δ(τ) = τ/K_J + c tanh(τ/T_t) exactly: the rough estimate
+    is ``smooth_trajectory`` with a smooth nominal deflection δ̂ (the real log's, low-passed),
+    the motor angle N (q̂ + δ̂), and the true link q̂ + δ̂ − δ(K̂_J δ̂); the reading is eq. (16)
+    along it (mount turned, a bias, a delay)."""
+    from drake_jointest.estimators.rough import reducer_deflection
+
+    rate = 1.0 / log.sample_period
+    drives = config.nominal_drives()
+    N, K0 = (np.asarray(x, float) for x in (drives.gear_ratio, drives.joint_stiffness))
+    rough_deflection = zero_phase_lowpass(log.channel("motor_position") / N - smooth_trajectory,
+                                          cutoff_hz=30.0, sample_rate_hz=rate)
+    q_true = smooth_trajectory + rough_deflection - reducer_deflection(
+        K0 * rough_deflection, stiffness=stiffness, offset=offset,
+        transition_torque=transition_torque)
+    world = _synthetic_reading(log, config, q_true, R_SF=_rotation([0.01, -0.01, 0.02]).T,
+                               K=np.eye(3), bias=np.array([0.02, 0.0, 0.01]), delay=2e-3)
+    channels = dict(world.channels)
+    channels["motor_position"] = N * (smooth_trajectory + rough_deflection)
+    return Log(t=world.t, channels=channels, meta=world.meta)
+
+
+@pytest.mark.slow
+def test_soft_zone_fit_recovers_a_known_reducer(realistic, smooth_trajectory):
+    """K_J (the stiff rate) and c of a reading made by the soft-zone model with T_t at the
+    fit's prior median (held by default): recovered within 3 reported standard errors; J2,
+    whose torques stay within 3 T_t, has its K_J flagged (its fraction beyond is reported)."""
+    log, config, _ = realistic
+    K0 = np.asarray(config.nominal_drives().joint_stiffness, float)
+    settings = CalibrationConfig(fit_soft_zone=True)
+    K = K0 * [1.0, 0.8, 1.1, 1.0, 1.0, 1.0]
+    c = np.array([2e-4, 1.4e-4, 2.5e-4, 0.0, 0.0, 0.0])
+    world = _soft_zone_world(log, config, smooth_trajectory, stiffness=K, offset=c,
+                             transition_torque=K0 * settings.soft_transition_rad)
+    res = calibrate_log(world, config, q_rough=smooth_trajectory, config=settings)
+    err = np.log(res.stiffness / K)
+    assert np.all(np.abs(err[:3]) < 3.0 * res.std["kappa"][:3])
+    assert np.all(np.abs(res.soft_offset[:3] - c[:3]) < 3.0 * res.std["soft_c"][:3])
+    assert res.identifiable["soft_c"][:3].all()
+    assert res.identifiable["kappa"][[0, 2]].all() and res.stiff_rate_excited[[0, 2]].all()
+    beyond = res.diagnostics["soft_zone_torque_fraction_beyond"]
+    assert not res.stiff_rate_excited[1] and beyond[1] < settings.soft_min_fraction
+    assert not res.identifiable["kappa"][1]
+    # The linear fit on the same reading finds a secant, off the stiff rate by many of its
+    # own standard errors on J3 (torques through the soft zone on 97 % of its samples).
+    linear = calibrate_log(world, config, q_rough=smooth_trajectory,
+                           config=CalibrationConfig(use_ringing=False))
+    assert abs(np.log(linear.stiffness[2] / K[2])) > 3.0 * linear.std["kappa"][2]
+    record = res.as_json()["reducer_soft_zone"]
+    assert record["offset_rad"]["value"] == pytest.approx(res.soft_offset.tolist())
+    assert record["stiff_rate_excited"] == res.stiff_rate_excited.tolist()
+    assert "reducer_soft_zone" not in linear.as_json()
+
+
+@pytest.mark.slow
+def test_soft_zone_fit_on_the_realistic_log_brackets_the_truth(realistic):
+    """On the realistic log the soft-zone fit's K_J of J1-J3 is within 2 of its standard
+    errors of the truth (the linear fit's J2 secant is 4 away); its torques leave the soft
+    zone too rarely on J2 for the stiff rate to be seen (flagged), and J3's K_J is not
+    identified: this log does not separate J3's stiff rate from its soft zone."""
+    log, config, q_rough = realistic
+    res = calibrate_log(log, config, q_rough=q_rough, config=CalibrationConfig(fit_soft_zone=True))
+    truth = np.asarray(log.meta["truth"]["stiffness_nm_rad"])
+    err = np.log(res.stiffness / truth)
+    assert np.all(np.abs(err[:3]) < 2.0 * res.std["kappa"][:3])
+    assert res.identifiable["kappa"][0] and not res.identifiable["kappa"][1:3].any()
+    assert not res.stiff_rate_excited[1]

@@ -4,7 +4,9 @@ per joint from an ordinary log (issue #15; method in drake_jointest.estimators.c
 Writes DIR/calibration.json (the keys of a simulated log's ``meta["truth"]``, each with its
 value, standard error and whether this log identifies it), DIR/estimator.yaml (the starting
 estimator config with the identified values, for ``estimate --config``) and DIR/residuals.png
-(the accelerometer residuals before and after).
+(the accelerometer residuals before and after). ``--soft-zone`` fits each reducer's soft
+zone with its stiff rate (``CalibrationConfig.fit_soft_zone``: opt-in, module doc of
+drake_jointest.estimators.calibration.batch).
 """
 
 import argparse
@@ -19,6 +21,7 @@ from drake_jointest.commands.common import (
     make_say,
 )
 from drake_jointest.config import dump_config
+from drake_jointest.estimators.calibration import CalibrationConfig
 from drake_jointest.estimators.load_side import EstimatorConfig, estimator_input_ports
 from drake_jointest.experiments.calibration import calibrate_from_log
 from drake_jointest.experiments.calibration_report import write_residual_figure
@@ -36,6 +39,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", default=None, metavar="EST.yaml",
                         help="starting estimator configuration (default: the paper's §V-B "
                              "settings with the log's mount and nominal drives)")
+    parser.add_argument("--soft-zone", action="store_true",
+                        help="fit each reducer's soft zone (δ = τ/K_J + c tanh(τ/T_t)): K_J is "
+                             "then the stiff rate, and estimator.yaml takes c, T_t where the "
+                             "log identifies them (default: the linear secant)")
     parser.add_argument("--force", action="store_true", help="overwrite existing outputs")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
@@ -51,7 +58,9 @@ def run(args: argparse.Namespace) -> int:
     log = load_log(args.log, required=estimator_input_ports(config))
     say = make_say("calibrate", quiet=args.quiet)
     limit_scipy_blas_threads()  # the fit's SVDs: one thread of SciPy's BLAS, same bits (demo)
-    cal = calibrate_from_log(log, config, adopt_model=not args.config, progress=say)
+    settings = CalibrationConfig(fit_soft_zone=args.soft_zone)
+    cal = calibrate_from_log(log, config, adopt_model=not args.config, settings=settings,
+                             progress=say)
     record = cal.result.as_json()
     record["log"] = str(args.log)
     write_text_atomic(out / "calibration.json", json.dumps(record, indent=2) + "\n",

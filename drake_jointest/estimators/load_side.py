@@ -354,7 +354,7 @@ def _estimator_step(Y, X, u, I, F, run_kkf):
     fl = F[fo[0]:fo[1]]
     sos = F[fo[1]:fo[2]].reshape(((fo[2] - fo[1]) // 6, 6))
     zi = F[fo[2]:fo[3]].reshape(((fo[3] - fo[2]) // 2, 2))
-    rough_p = F[fo[3]:fo[4]].reshape((7, n))
+    rough_p = F[fo[3]:fo[4]].reshape((9, n))
     R_JF = F[fo[4]:fo[5]].reshape((n, 3, 3))
     p_JF_J = F[fo[5]:fo[6]].reshape((n, 3))
     S = F[fo[6]:fo[7]].reshape((5, 3))
@@ -377,7 +377,7 @@ def _estimator_step(Y, X, u, I, F, run_kkf):
     Yq, Yv, Yrv = Y[yo[_Q]:yo[_Q + 1]], Y[yo[_V]:yo[_V + 1]], Y[yo[_RV]:yo[_RV + 1]]
     rough_stage_step(qf, tf, df, X[xo[_XR]:xo[_XR + 1]], Yq, Yv, Yrv,                # eq. (3)
                      rough_p[0], rough_p[1], rough_p[2], rough_p[3], rough_p[4], rough_p[5],
-                     rough_p[6], fl[0], fl[1])
+                     rough_p[6], rough_p[7], rough_p[8], fl[0], fl[1])
     if width > 0 and ints[_I_DEFLECTION] != 0 and Yrv[0] > 0.5:
         # q̂_l° = N⁻¹q_m,f − δ_f + N⁻¹(q_m − q_m,f) = N⁻¹q_m − δ_f: the rough stage ran on the
         # filtered signals, so that r's torque and q̈_m stay on one time base, and only δ (a

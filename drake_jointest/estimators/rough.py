@@ -50,6 +50,23 @@ Friction sign: sgn(v) ≈ tanh(v / v_s), ``coulomb_velocity_scale`` v_s (default
 motor, eight velocity quanta: no chattering on quantization noise at standstill); v_s = 0 gives
 the exact sign (sgn(0) = 0).
 
+Reducer soft zone (optional, ``soft_zone_offset_rad`` / ``soft_zone_torque_nm``): a reducer is
+softer near zero torque (lost motion, then a soft zone, then its stiff rate K_J;
+docs/error_models_plant.md). The deflection of eq. (3) is then the compliance
+
+    δ(τ) = τ / K_J + c tanh(τ / T_t)                                           (soft zone)
+
+with c the zero-torque offset of the stiff branch (lost motion plus soft zone) and T_t the
+transition torque (:func:`reducer_deflection`). A smooth saturation rather than the
+catalogue's piecewise-linear curve: the dead band makes that curve's δ(τ) jump by 2b at τ = 0
+(no function of the torque), its kinks would put steps into q̂̇_l° and into the calibration's
+finite-difference Jacobian, and one offset c with one scale T_t is what a log of path
+torques can separate (the dead band and the soft zone's two parameters are not). The lag of
+eq. (3) acts on the torque: the lag state is δ_lin = N r / (K̂_J + D̂_J s) (the linear
+deflection, spring torque τ_s = K̂_J δ_lin) and the published deflection is
+δ_lin + c tanh(K̂_J δ_lin / T_t), exact at a static torque. c = 0 (the default) is the
+linear model, bit for bit.
+
 Run-time data: a non-finite sample (any entry of any input) leaves the estimate and the internal
 state as they were and sets ``sample_valid`` to 0; the next finite sample differences over the
 gap.
@@ -97,6 +114,11 @@ class RoughEstimatorConfig:
     discretization: str = "auto"
     #: Largest a = Δt K̂_J / D̂_J for which "auto" keeps Euler forward.
     euler_max_step_ratio: float = 0.02
+    #: Reducer soft zone per joint (module doc): c [rad], the zero-torque offset of the stiff
+    #: branch, and T_t [N m], the transition torque. Empty (default): the linear drive
+    #: K̂_J δ = τ. Given, both have one entry per joint; c = 0 turns that joint's off.
+    soft_zone_offset_rad: list[float] = dc.field(default_factory=list)
+    soft_zone_torque_nm: list[float] = dc.field(default_factory=list)
 
     def validate(self, prefix: str = "rough") -> None:
         if self.drives is not None:
@@ -110,10 +132,61 @@ class RoughEstimatorConfig:
         if self.euler_max_step_ratio >= 2.0:
             raise ConfigError(f"{prefix}.euler_max_step_ratio must be < 2 (Euler forward is "
                               f"unstable beyond), got {self.euler_max_step_ratio!r}")
+        if len(self.soft_zone_offset_rad) != len(self.soft_zone_torque_nm):
+            raise ConfigError(f"{prefix}.soft_zone_offset_rad and {prefix}.soft_zone_torque_nm "
+                              "must be given together (one entry per joint), got "
+                              f"{self.soft_zone_offset_rad!r} and {self.soft_zone_torque_nm!r}")
+        for i, (c, t) in enumerate(zip(self.soft_zone_offset_rad, self.soft_zone_torque_nm)):
+            require_nonnegative(f"{prefix}.soft_zone_offset_rad[{i}]", c)
+            require_positive(f"{prefix}.soft_zone_torque_nm[{i}]", t)
+
+    def soft_zone(self, num_joints: int) -> tuple[np.ndarray, np.ndarray]:
+        """(c, T_t) per joint, c = 0 (and T_t = 1) where the soft zone is off; ConfigError
+        when the lists do not have ``num_joints`` entries."""
+        if not self.soft_zone_offset_rad:
+            return np.zeros(num_joints), np.ones(num_joints)
+        if len(self.soft_zone_offset_rad) != num_joints:
+            raise ConfigError(f"rough.soft_zone_offset_rad needs {num_joints} entries (one per "
+                              f"joint), got {len(self.soft_zone_offset_rad)}")
+        return (np.asarray(self.soft_zone_offset_rad, float),
+                np.asarray(self.soft_zone_torque_nm, float))
 
     def nominal_drives(self, model: str) -> DriveParameters:
         """``drives`` or, when None, the shipped drives.yaml of ``model``."""
         return self.drives if self.drives is not None else load_drive_parameters(model)
+
+
+def reducer_deflection(torque, *, stiffness, offset, transition_torque, derivative: int = 0):
+    """δ(τ) = τ/K + c tanh(τ/T_t) (module doc) or its ``derivative``-th derivative in τ
+    (0, 1 or 2); arrays broadcast (per joint along the last axis)."""
+    u = np.asarray(torque, float) / transition_torque
+    if derivative == 0:
+        return np.asarray(torque, float) / stiffness + offset * np.tanh(u)
+    e = np.exp(-2.0 * np.abs(u))
+    sech2 = 4.0 * e / (1.0 + e) ** 2    # 1/cosh² without cosh's overflow far out
+    if derivative == 1:
+        return 1.0 / stiffness + offset / transition_torque * sech2
+    if derivative == 2:
+        return -2.0 * offset / transition_torque ** 2 * sech2 * np.tanh(u)
+    raise ValueError(f"derivative must be 0, 1 or 2, got {derivative!r}")
+
+
+def reducer_torque(deflection, *, stiffness, offset, transition_torque,
+                   tolerance: float = 1e-13) -> np.ndarray:
+    """τ with :func:`reducer_deflection` (τ) = ``deflection``: Newton's method from the stiff
+    branch's τ = K (δ − c sgn δ) clipped towards zero (δ(τ) is increasing and convex for
+    τ < 0, concave for τ > 0, so Newton from there converges monotonically)."""
+    d = np.asarray(deflection, float)
+    K, c, T = (np.broadcast_to(np.asarray(x, float), d.shape)
+               for x in (stiffness, offset, transition_torque))
+    tau = K * np.sign(d) * np.maximum(np.abs(d) - c, 0.0)
+    for _ in range(100):
+        step = (reducer_deflection(tau, stiffness=K, offset=c, transition_torque=T) - d) \
+            / reducer_deflection(tau, stiffness=K, offset=c, transition_torque=T, derivative=1)
+        tau = tau - step
+        if np.all(np.abs(step) <= tolerance * (1.0 + np.abs(tau))):
+            break
+    return tau
 
 
 def lag_discretization(*, time_step: float, stiffness: np.ndarray, damping: np.ndarray,
@@ -155,12 +228,14 @@ class RoughKernelArguments(typing.NamedTuple):
     N_over_K: np.ndarray    #: N̂ / K̂_J (n)
     pole: np.ndarray        #: the lag's discrete pole p (n)
     v_scale: np.ndarray     #: v_s of the smooth sign, at the motor (n)
+    soft_offset: np.ndarray  #: soft zone c (n); 0: linear
+    soft_gain: np.ndarray   #: K̂_J / T_t (n): tanh's argument per unit δ_lin
     alpha: float            #: the velocity filter's coefficient
     dt: float               #: the sample period [s]
 
     def per_joint(self) -> np.ndarray:
-        """The seven per-joint arrays stacked (7, n), for a fused caller."""
-        return np.ascontiguousarray(np.stack(self[:7]))
+        """The nine per-joint arrays stacked (9, n), for a fused caller."""
+        return np.ascontiguousarray(np.stack(self[:9]))
 
 
 def declare_state_output_groups(system: LeafSystem, groups: list[tuple[str, int]],
@@ -225,6 +300,9 @@ class MotorSideRoughEstimator(LeafSystem):
                          else np.full(n, float(config.coulomb_velocity_scale)))
         fc = config.velocity_filter_cutoff_hz
         self._alpha = 1.0 if fc == 0.0 else 1.0 - math.exp(-2.0 * math.pi * fc * self._dt)
+        soft_c, soft_T = config.soft_zone(n)
+        self._soft_offset = soft_c
+        self._soft_gain = p["joint_stiffness"] / soft_T
         self._pole, self.lag_methods = lag_discretization(
             time_step=self._dt, stiffness=p["joint_stiffness"], damping=p["joint_damping"],
             method=config.discretization, euler_max_step_ratio=config.euler_max_step_ratio)
@@ -251,8 +329,8 @@ class MotorSideRoughEstimator(LeafSystem):
     def kernel_arguments(self) -> "RoughKernelArguments":
         """The constant trailing arguments of :func:`rough_stage_step`."""
         return RoughKernelArguments(self._inv_N, self._J_m, self._D_m, self._F_mc,
-                                    self._N_over_K, self._pole, self._v_scale, self._alpha,
-                                    self._dt)
+                                    self._N_over_K, self._pole, self._v_scale,
+                                    self._soft_offset, self._soft_gain, self._alpha, self._dt)
 
     def _update(self, context, discrete_state) -> None:
         qdd_d = self._qdd_port.Eval(context) if self._use_qdd_desired else self._no_qdd
@@ -264,11 +342,11 @@ class MotorSideRoughEstimator(LeafSystem):
 
 @kernel
 def rough_stage_step(q_m, tau_m, qdd_d, x, q_out, v_out, valid_out, inv_N, J_m, D_m, F_mc,
-                     N_over_K, pole, v_scale, alpha, dt):
+                     N_over_K, pole, v_scale, soft_offset, soft_gain, alpha, dt):
     """One tick of :class:`MotorSideRoughEstimator` in place on its state (hidden ``x``,
     ``q_out``, ``v_out`` (n), ``valid_out`` (1)); a non-finite sample holds the estimate."""
     x_new, valid = _rough_step(q_m, tau_m, qdd_d, x, inv_N, J_m, D_m, F_mc, N_over_K, pole,
-                               v_scale, alpha, dt)
+                               v_scale, soft_offset, soft_gain, alpha, dt)
     n = q_out.shape[0]
     x[:] = x_new
     valid_out[0] = 1.0 if valid else 0.0
@@ -278,13 +356,13 @@ def rough_stage_step(q_m, tau_m, qdd_d, x, q_out, v_out, valid_out, inv_N, J_m, 
 
 
 @kernel
-def _rough_step(q_m, tau_m, qdd_d, x, inv_N, J_m, D_m, F_mc, N_over_K, pole, v_scale, alpha,
-                dt):
+def _rough_step(q_m, tau_m, qdd_d, x, inv_N, J_m, D_m, F_mc, N_over_K, pole, v_scale,
+                soft_offset, soft_gain, alpha, dt):
     """One sample of eq. (3) in deflection form (module doc). ``x`` is the hidden state
-    [q_m, filtered v_m, δ(t_k+1), q̂_l°, q̂̇_l°, samples since the last valid one, number of
-    valid samples (capped at 2)]; the first sample starts the lag at its steady state, the
-    second starts the velocity filter at the first difference (no q̈_m spike);
-    returns (new x, sample finite). An empty ``qdd_d`` means q̈_m from the encoder."""
+    [q_m, filtered v_m, δ_lin(t_k+1) (the linear lag's deflection), q̂_l°, q̂̇_l°, samples
+    since the last valid one, number of valid samples (capped at 2)]; the first sample
+    starts the lag at its steady state, the second starts the velocity filter at the first
+    difference (no q̈_m spike); returns (new x, sample finite). An empty ``qdd_d`` means q̈_m from the encoder."""
     n = q_m.shape[0]
     x_new = x.copy()
     finite = np.isfinite(q_m).all() and np.isfinite(tau_m).all() and np.isfinite(qdd_d).all()
@@ -316,7 +394,10 @@ def _rough_step(q_m, tau_m, qdd_d, x, inv_N, J_m, D_m, F_mc, N_over_K, pole, v_s
             delta = pole[i] * x[2 * n + i] + (1.0 - pole[i]) * delta_ss            # eq. (3)
         else:
             delta = delta_ss
-        q_l = inv_N[i] * q_m[i] - delta                                          # eq. (3)
+        if soft_offset[i] != 0.0:  # the soft zone on the lagged spring torque (module doc)
+            q_l = inv_N[i] * q_m[i] - (delta + soft_offset[i] * math.tanh(soft_gain[i] * delta))
+        else:
+            q_l = inv_N[i] * q_m[i] - delta                                      # eq. (3)
         x_new[4 * n + i] = (q_l - x[3 * n + i]) / h if initialized else 0.0
         x_new[i] = q_m[i]
         x_new[n + i] = v_m

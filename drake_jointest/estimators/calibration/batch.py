@@ -44,6 +44,21 @@ rate when the joint's torque crosses zero, and the estimators' linear drive mode
 served by that secant (measured on the realistic simulated log in README.md's calibration
 section).
 
+Soft zone (``CalibrationConfig.fit_soft_zone``, off by default): the deflection is instead
+the reducer compliance δ(τ) = τ/K_J + c tanh(τ/T_t) of :func:`..rough.reducer_deflection`
+applied to the rough spring torque K̂_J (δ̂ − Δτ δ̂̇) at every sample, then low-passed (θ gains
+c per joint, and log T_t with ``fit_soft_torque``; else T_t stays at its prior median
+``soft_transition_rad`` K̂_J). K_J is then the stiff rate, flagged unless the torques exceed
+``soft_excitation`` T_t on ``soft_min_fraction`` of the samples (a joint that stays in its soft
+zone shows only its low-torque stiffness, reported). The ringing is not combined then (it is
+the local slope at the stops' static torque). Measured on the realistic default log:
+K_J / truth J1 1.13 ± 0.14, J2 0.81 ± 0.20 (flagged: 2 % of the samples beyond 3 T_t), J3
+1.55 ± 0.24 (not identified): within 2 errors of the truth, where the secant of J2 is 4
+away, but J2 and J3 miss 15 %, and the calibrated estimators lose accuracy with it (Table I:
+KKF-Offline-Cal 0.427 against 0.358 mm), hence opt-in. The true deflection shows why: its
+loops (Dahl hysteresis ±H and lag) are as wide as the soft zone's offset, and a regression of
+it on the rough torque with the tanh model alone also misses K_J (J2 1.22×, J3 1.38×).
+
 Both sides are low-passed by the same zero-phase filter (the model is linear in the filtered
 per-sample terms, so the filter commutes with it: :meth:`.motion.MountFrameMotion.filtered`)
 at 5 Hz by default: above it the rough estimate's acceleration is dominated by the torque
@@ -90,6 +105,7 @@ from drake_jointest.estimators.calibration.stages import (
 from drake_jointest.estimators.idk import SensorMount
 from drake_jointest.estimators.load_side import EstimatorConfig
 from drake_jointest.estimators.prefilter import zero_phase_lowpass
+from drake_jointest.estimators.rough import reducer_deflection
 from drake_jointest.logs.format import Log
 from drake_jointest.plant.rigid import MakeRigidRobot
 from drake_jointest.validation import (
@@ -146,12 +162,31 @@ class CalibrationConfig:
     use_ringing: bool = True
     #: A ringing pole counts when its amplitude is this many times the window's noise.
     ringing_snr: float = 3.0
+    #: Fit the reducer's soft zone per joint (:func:`..rough.reducer_deflection`: δ(τ) =
+    #: τ/K_J + c tanh(τ/T_t)) with K_J its stiff rate, instead of a secant through zero.
+    fit_soft_zone: bool = False
+    #: Prior std of c [rad] (mean 0): about twice the catalogue's lost motion plus soft zone
+    #: (b + δ_t (1 − r) ≤ 0.5' + 0.7·1' ≈ 3.5e-4 rad, docs/error_models_plant.md).
+    prior_soft_offset_rad: float = 7e-4
+    #: Prior median of T_t as a deflection T_t / K̂_J [rad] (r δ_t: 0.3-0.7 × 0.5-1 arcmin) and
+    #: the prior std of log T_t.
+    soft_transition_rad: float = 1.2e-4
+    prior_log_soft_torque: float = 1.0
+    #: Also fit T_t (else it stays at its prior median). Measured on the realistic log: the
+    #: path's torques do not separate T_t from c and K_J (J2's K_J std 0.25 with it free,
+    #: unidentified; 0.12 with it held).
+    fit_soft_torque: bool = False
+    #: The log sees a joint's stiff rate when its rough torque exceeds ``soft_excitation``
+    #: T_t on at least ``soft_min_fraction`` of the fit samples; otherwise it sees only its
+    #: low-torque stiffness (reported; K_J flagged not identifiable).
+    soft_excitation: float = 3.0
+    soft_min_fraction: float = 0.05
 
     def validate(self, prefix: str = "calibration") -> None:
         p = f"{prefix}." if prefix else ""
         for f in dc.fields(self):
             value = getattr(self, f.name)
-            if f.name in ("fit_drives", "use_ringing"):
+            if f.name in ("fit_drives", "use_ringing", "fit_soft_zone", "fit_soft_torque"):
                 continue
             if f.name == "oversampling":
                 if not (isinstance(value, int) and value >= 1):
@@ -167,11 +202,14 @@ class CalibrationConfig:
         if self.identifiable_ratio >= 1.0:
             raise ConfigError(f"{p}identifiable_ratio must be < 1, got "
                               f"{self.identifiable_ratio!r}")
+        if self.soft_min_fraction >= 1.0:
+            raise ConfigError(f"{p}soft_min_fraction must be < 1, got "
+                              f"{self.soft_min_fraction!r}")
 
 
 #: Parameter blocks of θ in order: (name, size or "n" for one per joint).
 _BLOCKS = (("rpy", 3), ("xyz", 3), ("bias", 3), ("scale", 3), ("delay", 1), ("kappa", "n"),
-           ("lambda", "n"))
+           ("lambda", "n"), ("soft_c", "n"), ("soft_logT", "n"))
 
 
 def _slices(n: int) -> dict[str, slice]:
@@ -196,6 +234,17 @@ class CalibrationData:
     rows: np.ndarray               # fit sample indices
     static_samples: int
     spline: Optional[CubicSpline] = None   # through ``measured`` (made by measured_at)
+    #: The deflection is the soft-zone model's (``CalibrationConfig.fit_soft_zone``); else
+    #: the scaled rough deflection (module doc).
+    soft_zone: bool = False
+    #: For the soft-zone model (:func:`predict`): δ̂ and δ̂̇ at every sample before the fit's
+    #: low-pass (at ``trajectory_cutoff_hz``) (2, T, n), the nominal K̂_J (n), the median T_t
+    #: of the prior (n), the fit's low-pass (a function of a (T, n) array) and the period.
+    wide_deflection: Optional[np.ndarray] = None
+    stiffness0: Optional[np.ndarray] = None
+    soft_torque0: Optional[np.ndarray] = None
+    lowpass: Optional[Callable[[np.ndarray], np.ndarray]] = None
+    sample_period: float = 0.0
 
 
 @dc.dataclass
@@ -223,12 +272,22 @@ class CalibrationResult:
     residuals_before: np.ndarray
     residuals_after: np.ndarray
     diagnostics: dict
+    #: With ``CalibrationConfig.fit_soft_zone``, per joint: the soft zone's c [rad] and T_t
+    #: [N m] (``std``/``identifiable`` blocks ``soft_c``, ``soft_torque``), whether the log's
+    #: torques leave the soft zone (``soft_excitation``: else ``stiffness`` is the prior's and
+    #: flagged) and the low-torque stiffness dτ/dδ at τ = 0, 1 / (1/K_J + c/T_t). None without.
+    soft_offset: Optional[np.ndarray] = None
+    soft_torque: Optional[np.ndarray] = None
+    stiff_rate_excited: Optional[np.ndarray] = None
+    low_torque_stiffness: Optional[np.ndarray] = None
 
     def as_json(self) -> dict:
         """``calibration.json``: one key per calibrated parameter (``accel_mount``,
         ``accel_bias_m_s2``, ``accel_scale``, ``accel_delay_s``, ``stiffness_nm_rad``,
         ``damping_nms_rad``), each with ``value``, ``std`` and ``identifiable`` (all entries;
-        per axis beside)."""
+        per axis beside); with the soft-zone fit, ``stiffness_nm_rad`` is the stiff rate and
+        ``reducer_soft_zone`` holds c, T_t (value, std, identifiable), whether the log's
+        torques leave the soft zone per joint, and the low-torque stiffness."""
         def entry(value, block, std=None, scalar=False):
             ident, moved = self.identifiable[block], self.differs_from_start[block]
             std = self.std[block] if std is None else std
@@ -239,7 +298,7 @@ class CalibrationResult:
                     "identifiable_per_axis": [bool(v) for v in ident],
                     "differs_from_start": [bool(v) for v in moved]}
 
-        return {
+        record = {
             "accel_mount": {"body": self.mount.body,
                             "xyz_m": entry(self.mount.xyz, "xyz"),
                             "rpy_rad": entry(self.mount.rpy, "rpy")},
@@ -252,6 +311,14 @@ class CalibrationResult:
                                   "after": self.residual_rms_after.tolist()},
             "diagnostics": self.diagnostics,
         }
+        if self.soft_offset is not None:
+            record["reducer_soft_zone"] = {
+                "offset_rad": entry(self.soft_offset, "soft_c"),
+                "transition_torque_nm": entry(self.soft_torque, "soft_logT",
+                                              std=self.std["soft_torque"]),
+                "stiff_rate_excited": [bool(v) for v in self.stiff_rate_excited],
+                "low_torque_stiffness_nm_rad": [float(v) for v in self.low_torque_stiffness]}
+        return record
 
 
 def _zero_phase(x: np.ndarray, config: CalibrationConfig, rate: float) -> np.ndarray:
@@ -279,6 +346,9 @@ def calibration_data(log: Log, estimator: EstimatorConfig, *, q_rough: np.ndarra
     v_wide = np.gradient(q_wide, h, axis=0)
     q0 = _zero_phase(q_rough, config, rate)
     d = [_zero_phase(q_motor_link, config, rate) - q0]
+    d_wide = zero_phase_lowpass(q_motor_link, cutoff_hz=config.trajectory_cutoff_hz,
+                                sample_rate_hz=rate, order=config.filter_order) - q_wide
+    K0 = np.asarray(estimator.nominal_drives().joint_stiffness, float)
     for _ in range(3):
         d.append(np.gradient(d[-1], h, axis=0))
     edge = round(config.edge_s / h)
@@ -295,7 +365,11 @@ def calibration_data(log: Log, estimator: EstimatorConfig, *, q_rough: np.ndarra
     static = static_window(motor_position=log.channel("motor_position"), gear_ratio=N)
     return CalibrationData(t=log.t - log.t[0], measured=measured, motion=motion_all.select(rows),
                            motion_all=motion_all, deflection=np.stack([x[rows] for x in d]),
-                           deflection_all=np.stack(d), rows=rows, static_samples=static)
+                           deflection_all=np.stack(d), rows=rows, static_samples=static,
+                           soft_zone=config.fit_drives and config.fit_soft_zone,
+                           wide_deflection=np.stack([d_wide, np.gradient(d_wide, h, axis=0)]),
+                           stiffness0=K0, soft_torque0=K0 * config.soft_transition_rad,
+                           lowpass=lambda x: _zero_phase(x, config, rate), sample_period=h)
 
 
 def every_sample(data: CalibrationData) -> CalibrationData:
@@ -312,7 +386,9 @@ def predict(x: np.ndarray, data: CalibrationData, *, tau_nominal: np.ndarray) ->
     sl = _slices(n)
     motion = data.motion
     kappa, dtau_log = x[sl["kappa"]], x[sl["lambda"]] - x[sl["kappa"]]
-    if np.any(kappa != 0.0) or np.any(dtau_log != 0.0):
+    if data.soft_zone:
+        motion = motion.perturbed(**_soft_zone_perturbation(x, data, tau_nominal=tau_nominal))
+    elif np.any(kappa != 0.0) or np.any(dtau_log != 0.0):
         c = np.exp(-kappa)
         dtau = tau_nominal * np.expm1(dtau_log)           # τ − τ̂, τ = D_J / K_J
         D = data.deflection
@@ -322,6 +398,41 @@ def predict(x: np.ndarray, data: CalibrationData, *, tau_nominal: np.ndarray) ->
     R_SF = RotationMatrix(RollPitchYaw(x[sl["rpy"]])).matrix().T
     f_F = motion.specific_force(x[sl["xyz"]])
     return (f_F @ R_SF.T) * (1.0 + x[sl["scale"]]) + x[sl["bias"]]
+
+
+def soft_zone_torque(x: np.ndarray, data: CalibrationData, *, tau_nominal: np.ndarray
+                     ) -> np.ndarray:
+    """The spring torque (T, n) that the soft-zone model maps: K̂_J (δ̂ − Δτ δ̂̇) (the rough
+    deflection of the nominal drive, with the lag of the fitted τ = D_J / K_J)."""
+    sl = _slices(data.deflection.shape[2])
+    dtau = tau_nominal * np.expm1(x[sl["lambda"]] - x[sl["kappa"]])
+    W = data.wide_deflection
+    return data.stiffness0 * (W[0] - dtau * W[1])
+
+
+def soft_zone_parameters(x: np.ndarray, data: CalibrationData
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(K_J, c, T_t) per joint for θ = ``x``."""
+    sl = _slices(data.deflection.shape[2])
+    return (data.stiffness0 * np.exp(x[sl["kappa"]]), x[sl["soft_c"]],
+            data.soft_torque0 * np.exp(x[sl["soft_logT"]]))
+
+
+def _soft_zone_perturbation(x: np.ndarray, data: CalibrationData, *,
+                            tau_nominal: np.ndarray) -> dict:
+    """Δq, Δq̇, Δq̈ at the rows for the soft-zone model: δ = δ(τ) of
+    :func:`..rough.reducer_deflection` at every sample, then the fit's low-pass (a nonlinear
+    map does not commute with the filter: it acts before it, like the reducer), less the
+    filtered δ̂; Δq = −(δ − δ̂) (module doc)."""
+    K, c, T = soft_zone_parameters(x, data)
+    delta = reducer_deflection(soft_zone_torque(x, data, tau_nominal=tau_nominal),
+                               stiffness=K, offset=c, transition_torque=T)
+    m = [data.lowpass(delta)]
+    for _ in range(2):
+        m.append(np.gradient(m[-1], data.sample_period, axis=0))
+    D = data.deflection
+    dq, dv, da = (-(m[k][data.rows] - D[k]) for k in range(3))
+    return {"dq": dq, "dv": dv, "da": da}
 
 
 def measured_at(x: np.ndarray, data: CalibrationData) -> np.ndarray:
@@ -354,7 +465,7 @@ def calibrate_log(log: Log, estimator: EstimatorConfig, *, q_rough: np.ndarray,
     data = calibration_data(log, estimator, q_rough=q_rough, config=config)
     n = K0.size
     sl = _slices(n)
-    dim = sl["lambda"].stop
+    dim = sl["soft_logT"].stop
     x0 = np.zeros(dim)
     x0[sl["rpy"]] = mount0.rpy
     x0[sl["xyz"]] = mount0.xyz
@@ -362,11 +473,17 @@ def calibrate_log(log: Log, estimator: EstimatorConfig, *, q_rough: np.ndarray,
     for name, value in (("rpy", config.prior_rotation_rad), ("xyz", config.prior_lever_arm_m),
                         ("bias", config.prior_bias_m_s2), ("scale", config.prior_scale),
                         ("delay", config.prior_delay_s), ("kappa", config.prior_log_stiffness),
-                        ("lambda", config.prior_log_damping)):
+                        ("lambda", config.prior_log_damping),
+                        ("soft_c", config.prior_soft_offset_rad),
+                        ("soft_logT", config.prior_log_soft_torque)):
         prior_std[sl[name]] = value
     free = np.ones(dim, bool)
     if not config.fit_drives:
         free[sl["kappa"]] = free[sl["lambda"]] = False
+    if not (config.fit_drives and config.fit_soft_zone):
+        free[sl["soft_c"]] = False
+    if not (config.fit_drives and config.fit_soft_zone and config.fit_soft_torque):
+        free[sl["soft_logT"]] = False
 
     # Stage 1: rest. The gravity direction the reading shows against the predicted one.
     f_nominal = predict(x0, data, tau_nominal=tau0)
@@ -457,7 +574,17 @@ def calibrate_log(log: Log, estimator: EstimatorConfig, *, q_rough: np.ndarray,
     dense_before = (measured_at(x_nominal, dense)
                     - predict(x_nominal, dense, tau_nominal=tau0))
     dense_after = measured_at(x, dense) - predict(x, dense, tau_nominal=tau0)
-    if config.fit_drives and config.use_ringing:
+    if data.soft_zone:
+        # The stiff rate is seen only where the torques leave the soft zone. The ringing is
+        # not combined: it measures the local slope at the stops' static torque.
+        _, c, T = soft_zone_parameters(x, data)
+        tau = soft_zone_torque(x, data, tau_nominal=tau0)[data.rows]
+        beyond = np.mean(np.abs(tau) > config.soft_excitation * T, axis=0)
+        excited = beyond >= config.soft_min_fraction
+        ident[sl["kappa"]] &= excited
+        moved[sl["kappa"]] &= excited
+        diagnostics["soft_zone_torque_fraction_beyond"] = beyond.tolist()
+    elif config.fit_drives and config.use_ringing:
         _combine_with_ringing(log, estimator, x=x, std=std, ident=ident, moved=moved,
                               prior_mean=prior_mean, prior_std=prior_std, sl=sl, config=config,
                               diagnostics=diagnostics, say=say)
@@ -468,7 +595,14 @@ def calibrate_log(log: Log, estimator: EstimatorConfig, *, q_rough: np.ndarray,
     blocks = {name: std[s] for name, s in sl.items()}
     blocks["stiffness"] = K * std[sl["kappa"]]          # d K = K dκ
     blocks["damping"] = D * std[sl["lambda"]]
-    return CalibrationResult(
+    soft = {}
+    if data.soft_zone:
+        blocks["soft_torque"] = T * std[sl["soft_logT"]]    # d T = T d log T
+        soft = {"soft_offset": c.copy(), "soft_torque": T, "stiff_rate_excited": excited,
+                "low_torque_stiffness": 1.0 / reducer_deflection(0.0, stiffness=K, offset=c,
+                                                                 transition_torque=T,
+                                                                 derivative=1)}
+    return CalibrationResult(**soft,
         mount=mount, bias=x[sl["bias"]].copy(), scale=1.0 + x[sl["scale"]],
         delay_s=float(x[sl["delay"]][0]), stiffness=K, damping=D, std=blocks,
         identifiable={name: ident[s] for name, s in sl.items()},
@@ -557,4 +691,15 @@ def calibrated_config(config: EstimatorConfig, result: CalibrationResult) -> Est
     drives = dc.replace(drives,
                         joint_stiffness=pick("kappa", result.stiffness, drives.joint_stiffness),
                         joint_damping=pick("lambda", result.damping, drives.joint_damping))
-    return dc.replace(config.with_drives(drives), idk=idk)
+    out = dc.replace(config.with_drives(drives), idk=idk)
+    # CalibrationConfig.fit_soft_zone: the soft zone where the log shows one (c > 0,
+    # identified, significant) on a joint whose stiff rate it sees (c belongs to the K_J
+    # fitted with it; K_J itself follows the rule above).
+    use = (np.zeros(0, bool) if result.soft_offset is None else
+           ident["soft_c"] & (result.soft_offset > 0.0) & result.identifiable["kappa"])
+    if use.any():
+        c0, T0 = config.rough.soft_zone(len(drives.joint_stiffness))
+        out = dc.replace(out, rough=dc.replace(
+            out.rough, soft_zone_offset_rad=np.where(use, result.soft_offset, c0).tolist(),
+            soft_zone_torque_nm=np.where(use, result.soft_torque, T0).tolist()))
+    return out

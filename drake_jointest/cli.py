@@ -18,7 +18,9 @@ command line, or ``DRAKE_JOINTEST_TRACEBACK=1``).
 from __future__ import annotations
 
 import argparse
+import atexit
 import errno
+import gc
 import importlib
 import os
 import sys
@@ -134,6 +136,7 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Runs the command ``argv`` names; returns the exit status (0, 1, 2, 130 or 143)."""
     argv = sys.argv[1:] if argv is None else list(argv)
+    skip_final_collection()
     show_traceback = (any(a in TRACEBACK_OPTIONS for a in argv)
                       or os.environ.get(TRACEBACK_ENV, "") not in ("", "0"))
     argv = [a for a in argv if a not in TRACEBACK_OPTIONS]
@@ -168,6 +171,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{label}: internal error ({type(e).__name__}{': ' + message if message else ''}"
               f"); {_HINT}", file=sys.stderr)
         return 1
+
+
+def skip_final_collection() -> None:
+    """At the exit of the process, after every ``atexit`` handler registered from now on has
+    run, moves all objects out of the collector's reach (``gc.freeze``): the interpreter's
+    teardown then skips its full collections over the ~150 000 objects that numba and pydrake
+    leave, 0.1-0.3 s of every command. Objects still alive at exit are not promised a
+    finalizer anyway (Python's data model), and every writer here closes its files itself
+    (:func:`drake_jointest.fileio.atomic_output`). Registered once per process."""
+    global _final_collection_skipped
+    if not _final_collection_skipped:
+        atexit.register(gc.freeze)
+        _final_collection_skipped = True
+
+
+_final_collection_skipped = False
 
 
 def kept_output(args: argparse.Namespace | None) -> str:

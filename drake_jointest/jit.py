@@ -12,19 +12,59 @@ A cache that cannot be read (truncated or corrupt files) is treated as empty: th
 compiled again and the cache rewritten, never a crash. A folder that cannot be written turns
 caching off for the process. The folder is ``$DRAKE_JOINTEST_CACHE_DIR``, else
 ``$XDG_CACHE_HOME/drake_jointest`` (``~/.cache/drake_jointest``).
+
+Importing this module also defers numpy's unused submodules (:func:`defer_numpy_submodules`):
+numba's first kernel load checks for BLAS by importing ``scipy.linalg``, whose array-API layer
+touches every attribute of numpy and so would execute ``numpy.f2py`` & co. in every command.
 """
 
 from __future__ import annotations
 
 import functools
 import hashlib
+import importlib.util
 import os
+import sys
 from pathlib import Path
 
 import numba
+import numpy
 from numba.core import caching
 
 from drake_jointest import __version__
+
+#: numpy's lazily imported submodules that no kernel or command uses, but that
+#: ``scipy._lib.array_api_compat.numpy`` executes by probing ``hasattr(numpy, name)`` for every
+#: name of ``dir(numpy)`` (``numpy.f2py`` alone imports ~50-100 ms of modules,
+#: charset_normalizer among them; ``numpy.testing`` imports unittest). Not ``numpy.ma``: numba's
+#: typeof reads ``np.ma.MaskedArray`` for every array argument.
+DEFERRED_NUMPY_SUBMODULES = ("f2py", "testing", "ctypeslib", "char")
+
+
+def defer_numpy_submodules(names=DEFERRED_NUMPY_SUBMODULES) -> None:
+    """Makes each ``numpy.<name>`` not yet imported a module that executes on its first
+    attribute access (``importlib.util.LazyLoader``, the standard library's lazy import), so
+    a ``hasattr`` probe costs nothing and a real use (``numpy.testing.assert_allclose``,
+    ``import numpy.f2py``) works as before. Python 3.11's LazyLoader is not thread safe:
+    call it (importing this module does) before threads that may use these modules start."""
+    for name in names:
+        full = f"numpy.{name}"
+        if full in sys.modules:
+            continue
+        spec = importlib.util.find_spec(full)
+        if spec is None or spec.loader is None:
+            continue
+        spec.loader = importlib.util.LazyLoader(spec.loader)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[full] = module
+        spec.loader.exec_module(module)
+        # What the import system does after loading a submodule: numpy's own __getattr__
+        # (which would import it now) is no longer asked for the name.
+        setattr(numpy, name, module)
+
+
+# Before any kernel is loaded (numba's BLAS check happens at the first load, not at import).
+defer_numpy_submodules()
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 

@@ -14,7 +14,8 @@ the upper arm + forearm, so J3 is well bent (no elbow singularity), J5 is about 
 the J4/J6 wrist singularity at J5 = 0) and all joints are far from their limits.
 
 The joint trajectory comes from inverse kinematics on the rigid plant at every control sample
-(damped Newton, warm started), with q̇ = J⁻¹V and q̈ = J⁻¹(A − J̇q̇).
+(damped Newton, warm started), with q̇ = J⁻¹V and q̈ = J⁻¹(A − J̇q̇), all compiled on the plant's
+serial chain (:class:`drake_jointest.control.ik.ToolKinematics`).
 """
 
 import dataclasses as dc
@@ -179,11 +180,14 @@ def MakeSquarePathTrajectory(config: SquarePathConfig, *, robot: RigidRobot,
     a = np.zeros_like(q)
     zero3 = np.zeros(3)
     moving = np.any(v_WT != 0.0, axis=1) | np.any(a_WT != 0.0, axis=1)
+    # At rest on the previous sample's pose: nothing to solve (most samples: the dwells).
+    held = np.zeros(len(t), dtype=bool)
+    held[1:] = ~moving[1:] & np.all(p_WT[1:] == p_WT[:-1], axis=1)
     q_k = np.asarray(config.seed_q, dtype=float)
     try:
-        for k in range(len(t)):
-            if k > 0 and not moving[k] and np.array_equal(p_WT[k], p_WT[k - 1]):
-                q[k] = q[k - 1]      # at rest on the same pose: nothing to solve
+        for k, hold in enumerate(held.tolist()):
+            if hold:
+                q[k] = q[k - 1]
                 continue
             q_guess = q_k if k == 0 else q[k - 1] + time_step * v[k - 1]
             q_k = kin.solve_pose(RigidTransform(R_WT, p_WT[k]), q_guess)

@@ -79,7 +79,7 @@ from drake_jointest.estimators.prefilter import lowpass_step
 from drake_jointest.estimators.rough import declare_state_output_groups
 from drake_jointest.jit import kernel
 from drake_jointest.kinematics.chain import SerialChain
-from drake_jointest.kinematics.recursion import _cross, _rotate_z_transpose
+from drake_jointest.kinematics.recursion import cross3, rotate_z_transpose
 from drake_jointest.plant.models import DEFAULT_MODEL
 from drake_jointest.plant.rigid import MakeRigidRobot, RigidRobot
 from drake_jointest.validation import (
@@ -326,13 +326,13 @@ def _link_terms(R_JF, p_JF_J, link, d_J, q, v, T):
         c = np.cos(q[i])
         s = np.sin(q[i])
         T[i, 0], T[i, 1], T[i, 2], T[i, 3], T[i, 4] = c, s, w0, w1, w2
-        wJ = _rotate_z_transpose(c, s, w0, w1, w2 + v[i])                       # eq. (4)
+        wJ = rotate_z_transpose(c, s, w0, w1, w2 + v[i])                       # eq. (4)
         if i < link:
             r0, r1, r2 = p_JF_J[i, 0], p_JF_J[i, 1], p_JF_J[i, 2]
         else:
             r0, r1, r2 = d_J[0], d_J[1], d_J[2]
-        wxr = _cross(wJ[0], wJ[1], wJ[2], r0, r1, r2)
-        T[i, 5], T[i, 6], T[i, 7] = _cross(wJ[0], wJ[1], wJ[2], wxr[0], wxr[1], wxr[2])
+        wxr = cross3(wJ[0], wJ[1], wJ[2], r0, r1, r2)
+        T[i, 5], T[i, 6], T[i, 7] = cross3(wJ[0], wJ[1], wJ[2], wxr[0], wxr[1], wxr[2])
         if i < link:
             w0 = R_JF[i, 0, 0] * wJ[0] + R_JF[i, 1, 0] * wJ[1] + R_JF[i, 2, 0] * wJ[2]
             w1 = R_JF[i, 0, 1] * wJ[0] + R_JF[i, 1, 1] * wJ[1] + R_JF[i, 2, 1] * wJ[2]
@@ -350,13 +350,13 @@ def _accel_pass(T, R_JF, p_JF_J, link, d_J, v, start, j, store):
         c, s, w0, w1 = T[i, 0], T[i, 1], T[i, 2], T[i, 3]
         thd = v[i]
         thdd = 1.0 if i == j else 0.0
-        aJ = _rotate_z_transpose(c, s, a0 + thd * w1, a1 - thd * w0, a2 + thdd)     # eq. (5)
-        pJ = _rotate_z_transpose(c, s, p0, p1, p2)
+        aJ = rotate_z_transpose(c, s, a0 + thd * w1, a1 - thd * w0, a2 + thdd)     # eq. (5)
+        pJ = rotate_z_transpose(c, s, p0, p1, p2)
         if i < link:
             r0, r1, r2 = p_JF_J[i, 0], p_JF_J[i, 1], p_JF_J[i, 2]
         else:
             r0, r1, r2 = d_J[0], d_J[1], d_J[2]
-        axr = _cross(aJ[0], aJ[1], aJ[2], r0, r1, r2)
+        axr = cross3(aJ[0], aJ[1], aJ[2], r0, r1, r2)
         y0 = pJ[0] + axr[0] + T[i, 5]                                                # eq. (6)
         y1 = pJ[1] + axr[1] + T[i, 6]
         y2 = pJ[2] + axr[2] + T[i, 7]

@@ -112,21 +112,16 @@ def tcp_kinematics(rigid_robot: RigidRobot, q: np.ndarray, v: np.ndarray,
         chain = SerialChain.FromPlant(plant)
     except ConfigError as e:
         raise DataError(f"tcp_kinematics: {e}") from None
-    # The link the frame is rigidly on: its body's, or a chain link welded to it (a tool).
-    context = plant.CreateDefaultContext()
-    welded = {b.name() for b in plant.GetBodiesWeldedTo(frame_F.body())} | {frame_F.body().name()}
-    links = [i for i, name in enumerate(chain.body_names) if name in welded]
-    if not links:  # on the base: fixed in the world
-        p_WP = plant.CalcRelativeTransform(context, plant.world_frame(), frame_F) @ p_FoP_F
+    on_link = chain.frame_on_link(plant, frame=frame)
+    if on_link is None:  # on the base: fixed in the world
+        p_WP = plant.CalcRelativeTransform(plant.CreateDefaultContext(), plant.world_frame(),
+                                           frame_F) @ p_FoP_F
         zero = np.zeros((q.shape[0], 3))
         return TcpKinematics(p=np.tile(p_WP, (q.shape[0], 1)), v=zero,
                              a=None if a is None else zero.copy())
-    link = links[0]
-    X_BF = plant.CalcRelativeTransform(
-        context, plant.GetBodyByName(chain.body_names[link]).body_frame(), frame_F)
+    link, X_JF = on_link
     p_WP, v_WP, a_WP = chain.point_kinematics(
-        q, v, np.zeros_like(q) if a is None else a, link=link,
-        p_JP_J=chain.X_BJ[link].inverse() @ (X_BF @ p_FoP_F))
+        q, v, np.zeros_like(q) if a is None else a, link=link, p_JP_J=X_JF @ p_FoP_F)
     return TcpKinematics(p=p_WP, v=v_WP, a=None if a is None else a_WP)
 
 

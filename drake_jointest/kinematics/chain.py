@@ -123,6 +123,28 @@ class SerialChain:
                            X_BJ=tuple(RigidTransform() for _ in range(a.size)))
 
     # ---------------------------------------------------------------- queries
+    def frame_on_link(self, plant: MultibodyPlant, *,
+                      frame: str) -> tuple[int, RigidTransform] | None:
+        """Where ``plant``'s frame ``frame`` sits on this chain (built by :meth:`FromPlant`):
+        (link, X_JF), the 0-based link it is rigidly on (its body's, or a link welded to it, as
+        a tool welded to the last link) and its pose in that link's J; None for a frame fixed
+        to the base. ConfigError names a frame that is not in the model."""
+        if not plant.HasFrameNamed(frame):
+            raise ConfigError(f"frame {frame!r} is not in the model")
+        if len(self.body_names) != self.num_joints or "" in self.body_names:
+            raise ConfigError("frame_on_link needs a chain built from the plant (FromPlant)")
+        frame_F = plant.GetFrameByName(frame)
+        welded = ({b.name() for b in plant.GetBodiesWeldedTo(frame_F.body())}
+                  | {frame_F.body().name()})
+        links = [i for i, name in enumerate(self.body_names) if name in welded]
+        if not links:
+            return None
+        link = links[0]
+        X_BF = plant.CalcRelativeTransform(
+            plant.CreateDefaultContext(), plant.GetBodyByName(self.body_names[link]).body_frame(),
+            frame_F)
+        return link, self.X_BJ[link].inverse() @ X_BF
+
     def forward_recursion(self, theta, theta_dot, theta_ddot) -> tuple[np.ndarray, ...]:
         """(w, a, p) of F_0..F_n, each (n+1, 3), eq. (4)-(6); p includes -g (§2.1)."""
         n = self.num_joints

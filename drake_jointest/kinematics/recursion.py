@@ -30,13 +30,13 @@ from drake_jointest.jit import kernel
 
 
 @kernel
-def _rotate_z_transpose(c, s, v0, v1, v2):
+def rotate_z_transpose(c, s, v0, v1, v2):
     """Rz(theta)^T v with c = cos(theta), s = sin(theta)."""
     return c * v0 + s * v1, -s * v0 + c * v1, v2
 
 
 @kernel
-def _cross(a0, a1, a2, b0, b1, b2):
+def cross3(a0, a1, a2, b0, b1, b2):
     return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
 
 
@@ -46,19 +46,19 @@ def _joint_rates(w, a, p, theta, theta_dot, theta_ddot):
     c = np.cos(theta)
     s = np.sin(theta)
     # eq. (4): w' = w + thd z0 ;  eq. (5): a' = a + thdd z0 + thd (w x z0), w x z0 = (w1, -w0, 0)
-    wJ = _rotate_z_transpose(c, s, w[0], w[1], w[2] + theta_dot)
-    aJ = _rotate_z_transpose(c, s, a[0] + theta_dot * w[1], a[1] - theta_dot * w[0],
+    wJ = rotate_z_transpose(c, s, w[0], w[1], w[2] + theta_dot)
+    aJ = rotate_z_transpose(c, s, a[0] + theta_dot * w[1], a[1] - theta_dot * w[0],
                              a[2] + theta_ddot)
-    pJ = _rotate_z_transpose(c, s, p[0], p[1], p[2])
+    pJ = rotate_z_transpose(c, s, p[0], p[1], p[2])
     return wJ, aJ, pJ
 
 
 @kernel
 def _point_acceleration(wJ, aJ, pJ, r0, r1, r2):
     """p_J + a_J x r + w_J x (w_J x r): eq. (6) for a point r of link i (in J_i)."""
-    axr = _cross(aJ[0], aJ[1], aJ[2], r0, r1, r2)
-    wxr = _cross(wJ[0], wJ[1], wJ[2], r0, r1, r2)
-    wwr = _cross(wJ[0], wJ[1], wJ[2], wxr[0], wxr[1], wxr[2])
+    axr = cross3(aJ[0], aJ[1], aJ[2], r0, r1, r2)
+    wxr = cross3(wJ[0], wJ[1], wJ[2], r0, r1, r2)
+    wwr = cross3(wJ[0], wJ[1], wJ[2], wxr[0], wxr[1], wxr[2])
     return (pJ[0] + axr[0] + wwr[0], pJ[1] + axr[1] + wwr[1], pJ[2] + axr[2] + wwr[2])
 
 
@@ -101,21 +101,21 @@ def measurement_jacobian_into(w, a, p, theta, theta_dot, theta_ddot, d, out):
     s = np.sin(theta)
     wJ, aJ, pJ = _joint_rates(w, a, p, theta, theta_dot, theta_ddot)
     d0, d1, d2 = d[0], d[1], d[2]
-    wxd = _cross(wJ[0], wJ[1], wJ[2], d0, d1, d2)
+    wxd = cross3(wJ[0], wJ[1], wJ[2], d0, d1, d2)
     # d/dtheta
     dw = (wJ[1], -wJ[0], 0.0)
-    da_x_d = _cross(aJ[1], -aJ[0], 0.0, d0, d1, d2)
-    dw_x_wxd = _cross(dw[0], dw[1], dw[2], wxd[0], wxd[1], wxd[2])
-    dwxd = _cross(dw[0], dw[1], dw[2], d0, d1, d2)
-    w_x_dwxd = _cross(wJ[0], wJ[1], wJ[2], dwxd[0], dwxd[1], dwxd[2])
+    da_x_d = cross3(aJ[1], -aJ[0], 0.0, d0, d1, d2)
+    dw_x_wxd = cross3(dw[0], dw[1], dw[2], wxd[0], wxd[1], wxd[2])
+    dwxd = cross3(dw[0], dw[1], dw[2], d0, d1, d2)
+    w_x_dwxd = cross3(wJ[0], wJ[1], wJ[2], dwxd[0], dwxd[1], dwxd[2])
     col0 = (pJ[1] + da_x_d[0] + dw_x_wxd[0] + w_x_dwxd[0],
             -pJ[0] + da_x_d[1] + dw_x_wxd[1] + w_x_dwxd[1],
             da_x_d[2] + dw_x_wxd[2] + w_x_dwxd[2])
     # d/dtheta_dot: dw_J = z, da_J = Rz^T (w x z)
-    daJ = _rotate_z_transpose(c, s, w[1], -w[0], 0.0)
-    t1 = _cross(daJ[0], daJ[1], daJ[2], d0, d1, d2)
+    daJ = rotate_z_transpose(c, s, w[1], -w[0], 0.0)
+    t1 = cross3(daJ[0], daJ[1], daJ[2], d0, d1, d2)
     t2 = (-wxd[1], wxd[0], 0.0)                      # z x (w_J x d)
-    t3 = _cross(wJ[0], wJ[1], wJ[2], -d1, d0, 0.0)   # w_J x (z x d)
+    t3 = cross3(wJ[0], wJ[1], wJ[2], -d1, d0, 0.0)   # w_J x (z x d)
     for k in range(3):
         out[k, 0] = col0[k]
         out[k, 1] = t1[k] + t2[k] + t3[k]
@@ -194,59 +194,173 @@ def imu_signals_batch(R_JF, p_JF_J, g0, D, theta, theta_dot, theta_ddot):
 
 
 @kernel
-def point_kinematics_batch(R_WF0, p_WF0, R_JF, p_JF_J, link, p_JP_J, q, v, a):
-    """Position, velocity and acceleration (gravity not included) in the world of a point P
-    fixed on link ``link`` (0-based: the child of joint ``link``; P at ``p_JP_J`` from J's
-    origin, in J) for joint trajectories q, v, a (T, n): per sample the velocity and
+def chain_point_state(R_WF0, p_WF0, R_JF, p_JF_J, link, p_JP_J, q, v, a, R, RJ, J):
+    """Position, velocity, acceleration (gravity not included), angular velocity and angular
+    acceleration in the world of a point P fixed on link ``link`` (0-based: the child of joint
+    ``link``; P at ``p_JP_J`` from J's origin, in J) at one state q, v, a (n,): the velocity and
     acceleration recursion of the chain in world axes, w_i = w_{i-1} + z_i q̇_i,
     α_i = α_{i-1} + z_i q̈_i + q̇_i w_{i-1} × z_i, and for a point r fixed on link i from a
     point o of it, v = v_o + w_i × r, a = a_o + α_i × r + w_i × (w_i × r): the J q̇ and
-    J q̈ + J̇ q̇ of eq. (14) without forming J. Returns (p, v, a), each (T, 3)."""
+    J q̈ + J̇ q̇ of eq. (14) without forming J. Returns (p, v, a, w, α), 3-tuples each.
+
+    ``R`` and ``RJ`` are (3, 3) scratch; on return ``RJ`` is R_WJ of link ``link``. If ``J`` has
+    n columns it receives P's spatial-velocity Jacobian (6, n), rows [ω; v]: column i ≤ link is
+    [z_i; z_i × (p − o_i)] with o_i on joint i's axis, the others 0; a (6, 0) ``J`` skips it.
+    """
+    jacobian = J.shape[1] > 0
+    R[:, :] = R_WF0
+    o0, o1, o2 = p_WF0[0], p_WF0[1], p_WF0[2]
+    vo0 = vo1 = vo2 = 0.0
+    ao0 = ao1 = ao2 = 0.0
+    w0 = w1 = w2 = 0.0
+    al0 = al1 = al2 = 0.0
+    for i in range(link + 1):
+        z0, z1, z2 = R[0, 2], R[1, 2], R[2, 2]                # joint i's axis (F_{i-1} z)
+        if jacobian:                                          # o: F_{i-1}'s origin, on the axis
+            J[0, i], J[1, i], J[2, i] = z0, z1, z2
+            J[3, i], J[4, i], J[5, i] = o0, o1, o2
+        th, thd, thdd = q[i], v[i], a[i]
+        c0, c1, c2 = cross3(w0, w1, w2, z0, z1, z2)
+        w0, w1, w2 = w0 + z0 * thd, w1 + z1 * thd, w2 + z2 * thd
+        al0, al1, al2 = (al0 + z0 * thdd + thd * c0, al1 + z1 * thdd + thd * c1,
+                         al2 + z2 * thdd + thd * c2)
+        c = np.cos(th)
+        s = np.sin(th)
+        for r in range(3):                                    # R_WJ = R_WF Rz(theta)
+            RJ[r, 0] = c * R[r, 0] + s * R[r, 1]
+            RJ[r, 1] = -s * R[r, 0] + c * R[r, 1]
+            RJ[r, 2] = R[r, 2]
+        if i < link:
+            x, y, zz = p_JF_J[i, 0], p_JF_J[i, 1], p_JF_J[i, 2]
+        else:
+            x, y, zz = p_JP_J[0], p_JP_J[1], p_JP_J[2]
+        r0 = RJ[0, 0] * x + RJ[0, 1] * y + RJ[0, 2] * zz
+        r1 = RJ[1, 0] * x + RJ[1, 1] * y + RJ[1, 2] * zz
+        r2 = RJ[2, 0] * x + RJ[2, 1] * y + RJ[2, 2] * zz
+        wr0, wr1, wr2 = cross3(w0, w1, w2, r0, r1, r2)
+        ar0, ar1, ar2 = cross3(al0, al1, al2, r0, r1, r2)
+        ww0, ww1, ww2 = cross3(w0, w1, w2, wr0, wr1, wr2)
+        o0, o1, o2 = o0 + r0, o1 + r1, o2 + r2
+        vo0, vo1, vo2 = vo0 + wr0, vo1 + wr1, vo2 + wr2
+        ao0, ao1, ao2 = ao0 + ar0 + ww0, ao1 + ar1 + ww1, ao2 + ar2 + ww2
+        if i < link:
+            for r in range(3):                                # R_WF_i = R_WJ R_JF
+                for col in range(3):
+                    R[r, col] = (RJ[r, 0] * R_JF[i, 0, col] + RJ[r, 1] * R_JF[i, 1, col]
+                                 + RJ[r, 2] * R_JF[i, 2, col])
+    if jacobian:
+        for i in range(J.shape[1]):
+            if i > link:
+                for r in range(6):
+                    J[r, i] = 0.0
+                continue
+            J[3, i], J[4, i], J[5, i] = cross3(J[0, i], J[1, i], J[2, i], o0 - J[3, i],
+                                               o1 - J[4, i], o2 - J[5, i])
+    return (o0, o1, o2), (vo0, vo1, vo2), (ao0, ao1, ao2), (w0, w1, w2), (al0, al1, al2)
+
+
+@kernel
+def point_kinematics_batch(R_WF0, p_WF0, R_JF, p_JF_J, link, p_JP_J, q, v, a):
+    """p_WP, v_WP, a_WP (each (T, 3); gravity not included) of a point P fixed on link
+    ``link`` for joint trajectories q, v, a (T, n): :func:`chain_point_state` per sample."""
     T = q.shape[0]
     P = np.empty((T, 3))
     V = np.empty((T, 3))
     A = np.empty((T, 3))
     R = np.empty((3, 3))
     RJ = np.empty((3, 3))
+    no_jacobian = np.empty((6, 0))
     for k in range(T):
-        R[:, :] = R_WF0
-        o0, o1, o2 = p_WF0[0], p_WF0[1], p_WF0[2]
-        vo0 = vo1 = vo2 = 0.0
-        ao0 = ao1 = ao2 = 0.0
-        w0 = w1 = w2 = 0.0
-        al0 = al1 = al2 = 0.0
-        for i in range(link + 1):
-            z0, z1, z2 = R[0, 2], R[1, 2], R[2, 2]                # joint i's axis (F_{i-1} z)
-            th, thd, thdd = q[k, i], v[k, i], a[k, i]
-            c0, c1, c2 = _cross(w0, w1, w2, z0, z1, z2)
-            w0, w1, w2 = w0 + z0 * thd, w1 + z1 * thd, w2 + z2 * thd
-            al0, al1, al2 = (al0 + z0 * thdd + thd * c0, al1 + z1 * thdd + thd * c1,
-                             al2 + z2 * thdd + thd * c2)
-            c = np.cos(th)
-            s = np.sin(th)
-            for r in range(3):                                    # R_WJ = R_WF Rz(theta)
-                RJ[r, 0] = c * R[r, 0] + s * R[r, 1]
-                RJ[r, 1] = -s * R[r, 0] + c * R[r, 1]
-                RJ[r, 2] = R[r, 2]
-            if i < link:
-                x, y, zz = p_JF_J[i, 0], p_JF_J[i, 1], p_JF_J[i, 2]
-            else:
-                x, y, zz = p_JP_J[0], p_JP_J[1], p_JP_J[2]
-            r0 = RJ[0, 0] * x + RJ[0, 1] * y + RJ[0, 2] * zz
-            r1 = RJ[1, 0] * x + RJ[1, 1] * y + RJ[1, 2] * zz
-            r2 = RJ[2, 0] * x + RJ[2, 1] * y + RJ[2, 2] * zz
-            wr0, wr1, wr2 = _cross(w0, w1, w2, r0, r1, r2)
-            ar0, ar1, ar2 = _cross(al0, al1, al2, r0, r1, r2)
-            ww0, ww1, ww2 = _cross(w0, w1, w2, wr0, wr1, wr2)
-            o0, o1, o2 = o0 + r0, o1 + r1, o2 + r2
-            vo0, vo1, vo2 = vo0 + wr0, vo1 + wr1, vo2 + wr2
-            ao0, ao1, ao2 = ao0 + ar0 + ww0, ao1 + ar1 + ww1, ao2 + ar2 + ww2
-            if i < link:
-                for r in range(3):                                # R_WF_i = R_WJ R_JF
-                    for col in range(3):
-                        R[r, col] = (RJ[r, 0] * R_JF[i, 0, col] + RJ[r, 1] * R_JF[i, 1, col]
-                                     + RJ[r, 2] * R_JF[i, 2, col])
-        P[k, 0], P[k, 1], P[k, 2] = o0, o1, o2
-        V[k, 0], V[k, 1], V[k, 2] = vo0, vo1, vo2
-        A[k, 0], A[k, 1], A[k, 2] = ao0, ao1, ao2
+        p, vp, ap, _, _ = chain_point_state(R_WF0, p_WF0, R_JF, p_JF_J, link, p_JP_J, q[k],
+                                            v[k], a[k], R, RJ, no_jacobian)
+        P[k, 0], P[k, 1], P[k, 2] = p
+        V[k, 0], V[k, 1], V[k, 2] = vp
+        A[k, 0], A[k, 1], A[k, 2] = ap
     return P, V, A
+
+
+@kernel
+def frame_kinematics_into(R_WF0, p_WF0, R_JF, p_JF_J, link, R_JT, p_JT_J, q, v, R_WT, p_WT,
+                          J, bias):
+    """For a frame T fixed on link ``link`` (pose ``R_JT``, ``p_JT_J`` in that link's J) at
+    state q, v (n,): its pose R_WT (3, 3), p_WT (3,), its spatial-velocity Jacobian J (6, n),
+    rows [ω_WT; v_WTo] (Drake's ``CalcJacobianSpatialVelocity`` with kV), and its bias
+    acceleration J̇q̇ (6,), rows [α; a] at q̈ = 0 (``CalcBiasSpatialAcceleration``)."""
+    R = np.empty((3, 3))
+    RJ = np.empty((3, 3))
+    p, _, ap, _, alp = chain_point_state(R_WF0, p_WF0, R_JF, p_JF_J, link, p_JT_J, q, v,
+                                         np.zeros(q.shape[0]), R, RJ, J)
+    for r in range(3):
+        p_WT[r] = p[r]
+        bias[r] = alp[r]
+        bias[3 + r] = ap[r]
+        for col in range(3):
+            R_WT[r, col] = (RJ[r, 0] * R_JT[0, col] + RJ[r, 1] * R_JT[1, col]
+                            + RJ[r, 2] * R_JT[2, col])
+
+
+@kernel
+def rotation_error_into(R_WD, R_WT, out):
+    """The rotation vector (axis·angle, world frame) that takes R_WT onto R_WD, into ``out``
+    (3,): the log map of R_err = R_WD R_WTᵀ, accurate near the identity, where Newton works."""
+    E = np.empty((3, 3))
+    for r in range(3):
+        for col in range(3):
+            E[r, col] = (R_WD[r, 0] * R_WT[col, 0] + R_WD[r, 1] * R_WT[col, 1]
+                         + R_WD[r, 2] * R_WT[col, 2])
+    cos_angle = min(1.0, max(-1.0, 0.5 * (E[0, 0] + E[1, 1] + E[2, 2] - 1.0)))
+    angle = np.arccos(cos_angle)
+    scale = 0.5 if angle < 1e-8 else 0.5 * angle / np.sin(angle)
+    out[0] = scale * (E[2, 1] - E[1, 2])
+    out[1] = scale * (E[0, 2] - E[2, 0])
+    out[2] = scale * (E[1, 0] - E[0, 1])
+
+
+@kernel
+def solve_frame_pose(R_WF0, p_WF0, R_JF, p_JF_J, link, R_JT, p_JT_J, R_WD, p_WD, q, tol,
+                     max_iterations, damping):
+    """Damped Newton on the 6-D pose error e = [log(R_WD R_WTᵀ); p_WD − p_WT] of the frame of
+    :func:`frame_kinematics_into`, in place on q (the seed): the Levenberg-Marquardt step
+    dq = Jᵀ(JJᵀ + λI)⁻¹e until max|e| < tol. Returns (converged, max|e| at the last q
+    evaluated)."""
+    n = q.shape[0]
+    R_WT = np.empty((3, 3))
+    p_WT = np.empty(3)
+    J = np.empty((6, n))
+    bias = np.empty(6)
+    e = np.empty(6)
+    zero = np.zeros(n)
+    error = np.inf
+    for _ in range(max_iterations):
+        frame_kinematics_into(R_WF0, p_WF0, R_JF, p_JF_J, link, R_JT, p_JT_J, q, zero, R_WT,
+                              p_WT, J, bias)
+        rotation_error_into(R_WD, R_WT, e[:3])
+        for r in range(3):
+            e[3 + r] = p_WD[r] - p_WT[r]
+        error = np.max(np.abs(e))
+        if error < tol:
+            return True, error
+        M = J @ J.T
+        for r in range(6):
+            M[r, r] += damping
+        # λ tiny: Newton away from singularities, bounded near them.
+        q += J.T @ np.linalg.solve(M, e)
+    return False, error
+
+
+@kernel
+def frame_joint_rates(R_WF0, p_WF0, R_JF, p_JF_J, link, R_JT, p_JT_J, q, V_WT, A_WT, v, a):
+    """q̇ = J⁻¹V and q̈ = J⁻¹(A − J̇q̇) (square J; Chen & Tomizuka eq. (4)-(5) read backwards
+    with the full 6-row Jacobian) of the frame of :func:`frame_kinematics_into` for its spatial
+    velocity V and acceleration A, rows [ω; v] and [α; a], into v and a."""
+    n = q.shape[0]
+    R_WT = np.empty((3, 3))
+    p_WT = np.empty(3)
+    J = np.empty((6, n))
+    bias = np.empty(6)
+    frame_kinematics_into(R_WF0, p_WF0, R_JF, p_JF_J, link, R_JT, p_JT_J, q, np.zeros(n),
+                          R_WT, p_WT, J, bias)
+    v[:] = np.linalg.solve(J, V_WT)                                        # eq. (4)
+    frame_kinematics_into(R_WF0, p_WF0, R_JF, p_JF_J, link, R_JT, p_JT_J, q, v, R_WT, p_WT,
+                          J, bias)
+    a[:] = np.linalg.solve(J, A_WT - bias)                                 # eq. (5)

@@ -292,10 +292,11 @@ _I_WIDTH, _I_QDD, _I_LINK, _I_DROP, _I_DEFLECTION, _I_ALIGN, _I_DELAY = range(7)
 # offsets (len(OUTPUTS) + 1), the hidden-state offsets (12 segments + 1), the integer
 # parameters, then the offsets of the float array's segments; the float64 one holds the
 # segments _F_SEGMENTS in that order (the prefilter's sos (sections, 6) and zi (sections, 2),
-# the rough stage's per-joint (7, n), the chain's R_JF (n, 3, 3) and p_JF_J (n, 3), [g_F0,
-# d_J, R_JS] (5, 3), the KKF's parameters, one scratch value for the IDK's saturation flag).
+# the rough stage's rows RoughKernelArguments.per_joint (rows, n), the chain's R_JF (n, 3, 3)
+# and p_JF_J (n, 3), [g_F0, d_J, R_JS] (5, 3), the KKF's parameters, one scratch value for
+# the IDK's saturation flag).
 _F_SEGMENTS = ("float", "sos", "zi", "rough", "R_JF", "p_JF_J", "sensor", "kkf", "scratch")
-_NY, _NX, _NI = len(OUTPUTS) + 1, _XI + 2, 7
+_NY, _NX, _NI = len(OUTPUTS) + 1, _XI + 2, _I_DELAY + 1
 _IF = _NY + _NX + _NI
 
 
@@ -354,7 +355,7 @@ def _estimator_step(Y, X, u, I, F, run_kkf):
     fl = F[fo[0]:fo[1]]
     sos = F[fo[1]:fo[2]].reshape(((fo[2] - fo[1]) // 6, 6))
     zi = F[fo[2]:fo[3]].reshape(((fo[3] - fo[2]) // 2, 2))
-    rough_p = F[fo[3]:fo[4]].reshape((9, n))
+    rough_p = F[fo[3]:fo[4]].reshape(((fo[4] - fo[3]) // n, n))  # RoughKernelArguments.per_joint
     R_JF = F[fo[4]:fo[5]].reshape((n, 3, 3))
     p_JF_J = F[fo[5]:fo[6]].reshape((n, 3))
     S = F[fo[6]:fo[7]].reshape((5, 3))

@@ -346,8 +346,12 @@ def calibration_data(log: Log, estimator: EstimatorConfig, *, q_rough: np.ndarra
     v_wide = np.gradient(q_wide, h, axis=0)
     q0 = _zero_phase(q_rough, config, rate)
     d = [_zero_phase(q_motor_link, config, rate) - q0]
-    d_wide = zero_phase_lowpass(q_motor_link, cutoff_hz=config.trajectory_cutoff_hz,
-                                sample_rate_hz=rate, order=config.filter_order) - q_wide
+    soft_zone = config.fit_drives and config.fit_soft_zone
+    wide_deflection = None
+    if soft_zone:  # δ̂ at the wide band, for the soft zone's nonlinear map before the filter
+        d_wide = zero_phase_lowpass(q_motor_link, cutoff_hz=config.trajectory_cutoff_hz,
+                                    sample_rate_hz=rate, order=config.filter_order) - q_wide
+        wide_deflection = np.stack([d_wide, np.gradient(d_wide, h, axis=0)])
     K0 = np.asarray(estimator.nominal_drives().joint_stiffness, float)
     for _ in range(3):
         d.append(np.gradient(d[-1], h, axis=0))
@@ -366,8 +370,7 @@ def calibration_data(log: Log, estimator: EstimatorConfig, *, q_rough: np.ndarra
     return CalibrationData(t=log.t - log.t[0], measured=measured, motion=motion_all.select(rows),
                            motion_all=motion_all, deflection=np.stack([x[rows] for x in d]),
                            deflection_all=np.stack(d), rows=rows, static_samples=static,
-                           soft_zone=config.fit_drives and config.fit_soft_zone,
-                           wide_deflection=np.stack([d_wide, np.gradient(d_wide, h, axis=0)]),
+                           soft_zone=soft_zone, wide_deflection=wide_deflection,
                            stiffness0=K0, soft_torque0=K0 * config.soft_transition_rad,
                            lowpass=lambda x: _zero_phase(x, config, rate), sample_period=h)
 

@@ -9,10 +9,15 @@ joints J5, J6 carry almost no load with the tool hanging down, so N⁻¹q_m is a
 
 import numpy as np
 import pytest
+from pydrake.systems.analysis import Simulator
 
 from drake_jointest.estimators.load_side import EstimatorConfig
 from drake_jointest.experiments.metrics import commanded_motion, joint_rms, stop_window
-from drake_jointest.station.estimation_diagram import estimate_from_log
+from drake_jointest.station.estimation_diagram import (
+    MakeEstimationDiagram,
+    estimate_from_log,
+    run_estimation,
+)
 
 LOADED_JOINTS = [0, 1, 2, 3]
 
@@ -94,6 +99,29 @@ def test_outputs_are_aligned_with_the_samples(square_path_log):
         return np.sqrt(np.mean(e[moving] ** 2))
 
     assert rms(0) < rms(1) and rms(0) < rms(-1)
+
+
+def test_named_output_ports_read_what_the_estimates_vector_holds(square_path_log):
+    """The replay's estimator has only ``estimates`` (the split into named ports is left
+    out there); with the named ports the run is the same and every port reads its slice."""
+    log = square_path_log.window(square_path_log.t[0], square_path_log.t[0] + 0.6)
+    diagram, handles = MakeEstimationDiagram(config=EstimatorConfig(), source="log", log=log)
+    assert handles.estimator.num_output_ports() == 1 and handles.estimator.ports == {}
+    plain = run_estimation(diagram, handles, num_samples=handles.grid.num_ticks)
+    diagram, handles = MakeEstimationDiagram(config=EstimatorConfig(), source="log", log=log,
+                                             named_outputs=True)
+    named = run_estimation(diagram, handles, num_samples=handles.grid.num_ticks)
+    for name, value in plain.outputs.items():
+        np.testing.assert_array_equal(named.outputs[name], value, err_msg=name)
+    simulator = Simulator(diagram)
+    simulator.AdvanceTo(0.4)
+    estimator = handles.estimator
+    context = estimator.GetMyContextFromRoot(simulator.get_context())
+    estimates = estimator.GetOutputPort("estimates").Eval(context)
+    assert set(estimator.ports) == set(estimator.output_slices)
+    for name, port in estimator.ports.items():
+        np.testing.assert_array_equal(port.Eval(context),
+                                      estimates[estimator.output_slices[name]], err_msg=name)
 
 
 def test_stop_window_starts_with_the_last_motion(square_path_log):

@@ -1,5 +1,8 @@
 """Package-level contracts: models load, configs reject bad input, outputs are atomic."""
 
+import os
+import shutil
+
 import numpy as np
 import pytest
 
@@ -7,7 +10,8 @@ from drake_jointest.cli import main
 from drake_jointest.config import load_config
 from drake_jointest.fileio import OutputExistsError, atomic_output, write_text_atomic
 from drake_jointest.plant.drives import DriveParameters
-from drake_jointest.plant.rigid import MakeRigidRobot
+from drake_jointest.plant.models import model_path
+from drake_jointest.plant.rigid import MakeRigidRobot, SharedRigidRobot
 from drake_jointest.validation import ConfigError
 
 
@@ -22,6 +26,25 @@ def test_fanuc_rigid_model_kinematics():
     total_mass = sum(plant.get_body(b).default_mass() for b in plant.GetBodyIndices(
         robot.joints[0].model_instance()))
     assert 200.0 < total_mass < 240.0
+
+
+def test_shared_rigid_robot_is_parsed_once_per_file_version(tmp_path):
+    """Estimator stages share one parsed plant per model file; an edited file is parsed
+    again (not a stale plant), and MakeRigidRobot still gives a plant of one's own."""
+    shared = SharedRigidRobot("fanuc_m16ib20")
+    assert SharedRigidRobot(str(model_path("fanuc_m16ib20"))) is shared
+    assert MakeRigidRobot("fanuc_m16ib20").plant is not shared.plant
+    assert shared.chain is shared.chain and shared.chain.num_joints == 6
+    source = model_path("planar_2link")
+    folder = tmp_path / "planar"
+    shutil.copytree(source.parent, folder)
+    copy = folder / source.name
+    first = SharedRigidRobot(str(copy))
+    assert first.num_joints == 2 and SharedRigidRobot(str(copy)) is first
+    text = copy.read_text()
+    copy.write_text(text.replace("</robot>", "<!-- edited -->\n</robot>"))
+    os.utime(copy, ns=(copy.stat().st_atime_ns, copy.stat().st_mtime_ns + 10**9))
+    assert SharedRigidRobot(str(copy)) is not first
 
 
 def test_drive_parameters_reject_nonpositive_gear_ratio():

@@ -78,10 +78,9 @@ from drake_jointest.estimators.gating import (
 from drake_jointest.estimators.prefilter import lowpass_step
 from drake_jointest.estimators.rough import declare_state_output_groups
 from drake_jointest.jit import kernel
-from drake_jointest.kinematics.chain import SerialChain
 from drake_jointest.kinematics.recursion import cross3, rotate_z_transpose
 from drake_jointest.plant.models import DEFAULT_MODEL
-from drake_jointest.plant.rigid import MakeRigidRobot, RigidRobot
+from drake_jointest.plant.rigid import RigidRobot, SharedRigidRobot
 from drake_jointest.validation import (
     ConfigError,
     require_finite,
@@ -735,6 +734,7 @@ class SensorKinematics:
             bodies = sorted(plant.get_body(BodyIndex(i)).name() for i in range(plant.num_bodies()))
             raise ConfigError(f"{prefix}.body = {mount.body!r} is neither a body nor a frame "
                               f"of the model (bodies: {bodies})")
+        self.robot = robot
         self.plant = plant
         self.num_joints = robot.num_joints
         self.context = plant.CreateDefaultContext()
@@ -790,7 +790,7 @@ class SensorChain:
     kernels (:attr:`arrays`), so a step needs no plant query (module doc "Kinematics")."""
 
     def __init__(self, *, kinematics: SensorKinematics, prefix: str):
-        chain = SerialChain.FromPlant(kinematics.plant)  # ConfigError unless a serial chain
+        chain = kinematics.robot.chain  # ConfigError unless a serial chain
         plant, body = kinematics.plant, kinematics.body
         # The chain link that carries S: S's body itself or the link it is welded to.
         welded = {b.name() for b in plant.GetBodiesWeldedTo(body)} | {body.name()}
@@ -819,15 +819,15 @@ class SensorChain:
 
 
 class KinematicStage(LeafSystem):
-    """Common construction of the IDK stage and its variants: a rigid plant of its own with a
-    sensor frame, the damped solver of eq. (15) for ``jacobian`` (a SensorKinematics method
+    """Common construction of the IDK stage and its variants: the model's shared rigid plant
+    with a context of its own and a sensor frame, the damped solver of eq. (15) for ``jacobian`` (a SensorKinematics method
     name), and the sample period."""
 
     def __init__(self, *, model: str, mount: SensorMount, damping: DampingConfig,
                  time_step: float, jacobian: str, prefix: str):
         super().__init__()
         require_positive(f"{prefix}.time_step", time_step)
-        self._kin = SensorKinematics(robot=MakeRigidRobot(model), mount=mount,
+        self._kin = SensorKinematics(robot=SharedRigidRobot(model), mount=mount,
                                      prefix=f"{prefix}.mount")
         self._n = self._kin.num_joints
         self._dt = float(time_step)

@@ -677,7 +677,7 @@ class LoadSideEstimator(Diagram):
         - motor_acceleration_desired (only with rough.use_desired_acceleration)
         output_ports:
         - estimates
-        - q_rough
+        - q_rough (the named outputs only with named_outputs)
         - v_rough
         - a_estimate
         - q_estimate
@@ -701,31 +701,40 @@ class LoadSideEstimator(Diagram):
     at its range): 1.
     ``estimates`` is all of them concatenated (:attr:`output_slices`). Every output holds the
     estimate for the sensor sample read at the latest tick (:attr:`latency_ticks`). Inside,
-    a ``Multiplexer`` ("stack") stacks the sensor inputs into the core's one ``sensors`` port.
+    a ``Multiplexer`` ("stack") stacks the sensor inputs into the core's one ``sensors`` port
+    and a ``Demultiplexer`` ("split") gives the named outputs. ``named_outputs`` False leaves
+    the split out (only ``estimates``, :attr:`output_slices` says where each output is): its
+    ports' caches are invalidated at every tick even when nothing reads them, ~0.8 µs a tick,
+    6 % of a replay (measured), so a diagram that logs ``estimates`` alone goes without.
     """
 
-    def __init__(self, *, config: EstimatorConfig, time_step: float, prefilter: bool = True):
+    def __init__(self, *, config: EstimatorConfig, time_step: float, prefilter: bool = True,
+                 named_outputs: bool = True):
         super().__init__()
         builder = DiagramBuilder()
         core = builder.AddNamedSystem("core", LoadSideEstimatorCore(
             config=config, time_step=time_step, prefilter=prefilter))
-        sizes = [s.stop - s.start for s in core.output_slices.values()]
-        split = builder.AddNamedSystem("split", Demultiplexer(sizes))
-        builder.Connect(core.get_output_port(), split.get_input_port())
+        if named_outputs:
+            sizes = [s.stop - s.start for s in core.output_slices.values()]
+            split = builder.AddNamedSystem("split", Demultiplexer(sizes))
+            builder.Connect(core.get_output_port(), split.get_input_port())
         stack = builder.AddNamedSystem("stack", Multiplexer(list(core.input_sizes.values())))
         builder.Connect(stack.get_output_port(), core.get_input_port())
         for i, name in enumerate(core.input_sizes):
             builder.ExportInput(stack.get_input_port(i), name)
         builder.ExportOutput(core.get_output_port(), "estimates")
-        for i, name in enumerate(core.output_slices):
-            builder.ExportOutput(split.get_output_port(i), name)
+        if named_outputs:
+            for i, name in enumerate(core.output_slices):
+                builder.ExportOutput(split.get_output_port(i), name)
         builder.BuildInto(self)
         self.core = core
         self.config = config
         self.time_step = float(time_step)
-        #: Output name → its port (every output of :data:`OUTPUTS`).
-        self.ports: dict[str, OutputPort] = {name: self.GetOutputPort(name)
-                                             for name in core.output_slices}
+        #: Output name → its port (every output of :data:`OUTPUTS`; none without
+        #: ``named_outputs``).
+        self.ports: dict[str, OutputPort] = ({name: self.GetOutputPort(name)
+                                              for name in core.output_slices}
+                                             if named_outputs else {})
         #: Output name → slice of the ``estimates`` vector.
         self.output_slices = dict(core.output_slices)
         #: Per output: sample periods from a sensor sample to its estimate (1 for all).
@@ -790,12 +799,14 @@ class LoadSideEstimator(Diagram):
 
 def AddLoadSideEstimator(builder: DiagramBuilder, *, config: EstimatorConfig, time_step: float,
                          sensor_ports: Mapping[str, OutputPort], prefilter: bool = True,
-                         name: str = "estimator") -> LoadSideEstimator:
+                         named_outputs: bool = True, name: str = "estimator"
+                         ) -> LoadSideEstimator:
     """Adds the causal load-side estimator named ``name``, reading ``sensor_ports``
     (sensor-bus names), and returns it.
 
     ``prefilter`` False skips the online low-pass (used for the offline path, which filters
-    with a zero-phase filter instead). Raises ConfigError naming a missing sensor port.
+    with a zero-phase filter instead); ``named_outputs`` False gives the ``estimates`` port
+    only (see :class:`LoadSideEstimator`). Raises ConfigError naming a missing sensor port.
     """
     config.validate("estimator")
     require_positive("estimator.time_step", time_step)
@@ -805,7 +816,7 @@ def AddLoadSideEstimator(builder: DiagramBuilder, *, config: EstimatorConfig, ti
         raise ConfigError(f"the estimator needs sensor ports {missing}; the source has "
                           f"{sorted(sensor_ports)}")
     estimator = builder.AddNamedSystem(name, LoadSideEstimator(
-        config=config, time_step=time_step, prefilter=prefilter))
+        config=config, time_step=time_step, prefilter=prefilter, named_outputs=named_outputs))
     for port_name in required:
         builder.Connect(sensor_ports[port_name], estimator.GetInputPort(port_name))
     return estimator

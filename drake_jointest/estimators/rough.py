@@ -82,7 +82,7 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from drake_jointest.jit import kernel
 from drake_jointest.plant.drives import DriveParameters, load_drive_parameters
 from drake_jointest.plant.models import DEFAULT_MODEL
-from drake_jointest.plant.rigid import MakeRigidRobot
+from drake_jointest.plant.rigid import SharedRigidRobot
 from drake_jointest.validation import (
     ConfigError,
     require_choice,
@@ -282,7 +282,7 @@ class MotorSideRoughEstimator(LeafSystem):
         config.validate("rough")
         require_positive("rough.time_step", time_step)
         drives = config.nominal_drives(model)
-        n = MakeRigidRobot(model).num_joints
+        n = SharedRigidRobot(model).num_joints
         drives.validate("rough.drives", num_joints=n)
         p = drives.arrays()
         self._n = n

@@ -210,11 +210,13 @@ def log_sample_grid(log: Log, *, channels: Optional[list[str]] = None,
 
 def MakeEstimationDiagram(*, config: EstimatorConfig, source: str, log: Log | None = None,
                           scenario: Scenario | None = None, prefilter: bool = True,
-                          rate_hz: Optional[float] = None
+                          rate_hz: Optional[float] = None, named_outputs: bool = False
                           ) -> tuple[Diagram, EstimationHandles]:
     """Builds the estimator fed by ``source`` = "sim" (``scenario``) or "log" (``log``,
     replayed on :func:`log_sample_grid` with ``rate_hz``). ``config`` is completed from the
-    source (:func:`configure_for_log`, :func:`configure_for_scenario`)."""
+    source (:func:`configure_for_log`, :func:`configure_for_scenario`). A sink logs the
+    estimator's ``estimates`` vector; its named output ports exist only with
+    ``named_outputs`` (they cost ~0.8 µs a tick, :class:`LoadSideEstimator`)."""
     builder = DiagramBuilder()
     grid = None
     if source == "log":
@@ -245,7 +247,8 @@ def MakeEstimationDiagram(*, config: EstimatorConfig, source: str, log: Log | No
     else:
         raise ConfigError(f"source must be 'sim' or 'log', got {source!r}")
     estimator = AddLoadSideEstimator(builder, config=config, time_step=time_step,
-                                     sensor_ports=ports, prefilter=prefilter)
+                                     sensor_ports=ports, prefilter=prefilter,
+                                     named_outputs=named_outputs)
     logger = _log_outputs(builder, estimator, time_step)
     diagram = builder.Build()
     diagram.set_name(f"estimation_from_{source}")

@@ -1,4 +1,5 @@
-"""Shared fixtures: one simulated square-path run (and its estimates) per test session."""
+"""Shared fixtures: the rigid FANUC robot and one simulated square-path run (and its
+estimates) per test session."""
 
 import pytest
 from hypothesis import settings
@@ -7,6 +8,16 @@ from hypothesis import settings
 # (a failure is then reproducible, and CI cannot go red by chance).
 settings.register_profile("derandomized", derandomize=True, print_blob=True)
 settings.load_profile("derandomized")
+
+
+@pytest.fixture(scope="session")
+def robot():
+    """The rigid FANUC M-16iB/20 (a finalized plant, for kinematics and dynamics queries),
+    parsed once: its users (tests/test_ik.py, tests/test_trajectory.py) only query it, each
+    query on a context of its own, and never add it to a diagram."""
+    from drake_jointest.plant.rigid import MakeRigidRobot
+
+    return MakeRigidRobot("fanuc_m16ib20")
 
 
 @pytest.fixture(scope="session")

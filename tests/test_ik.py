@@ -25,11 +25,6 @@ H = 1e-3
 SHORT = SquarePathConfig(static_time=0.05, corner_dwell=0.02, final_hold=0.05)
 
 
-@pytest.fixture(scope="module")
-def robot():
-    return MakeRigidRobot("fanuc_m16ib20")
-
-
 class DrakeTool:
     """The same quantities from the plant's queries (the reference)."""
 

@@ -3,6 +3,7 @@ the IDK's run-time kinematics are the forward recursion's passes, to the bit (th
 of the per-tick kernel reorder no arithmetic)."""
 
 import dataclasses as dc
+import math
 
 import numpy as np
 import pytest
@@ -25,20 +26,55 @@ from drake_jointest.station.scenario import load_scenario
 DT = 1e-3
 
 
-def recursion_constraint(arrays, q, v, f_S):
-    """A, b of eq. (14), (16) by link + 2 full passes of recursion.propagate_link and
-    measurement_into (q̈ = 0, then q̈ = e_j), called from Python one link at a time."""
+def kernel_link(R_JF, r, w, a, p, theta, theta_dot, theta_ddot):
+    """One link of the recursion by its kernels: propagate_link to F_i's (w, a, p) with
+    ``R_JF``, measurement_into to the specific force at r when ``R_JF`` is None."""
+    if R_JF is None:
+        out = np.empty(3)
+        measurement_into(w, a, p, theta, theta_dot, theta_ddot, r, out)
+        return out
+    w2, a2, p2 = np.empty(3), np.empty(3), np.empty(3)
+    propagate_link(R_JF, r, w, a, p, theta, theta_dot, theta_ddot, w2, a2, p2)
+    return w2, a2, p2
+
+
+def python_link(R_JF, r, w, a, p, theta, theta_dot, theta_ddot):
+    """:func:`kernel_link` in plain Python floats: eq. (4)-(6) in the operation order the
+    kernels have always had, written out here once more so that a change of the order in
+    recursion's building blocks (shared by propagate_link, measurement_into and the IDK's
+    passes, which then still agree with each other) changes bits against it. math.cos and
+    math.sin are the C library's, as numba's are."""
+    r, w, a, p = (np.asarray(x, float).tolist() for x in (r, w, a, p))
+    c, s = math.cos(theta), math.sin(theta)
+
+    def rz_t(v0, v1, v2):
+        return c * v0 + s * v1, -s * v0 + c * v1, v2
+
+    def cross(x, y):
+        return x[1] * y[2] - x[2] * y[1], x[2] * y[0] - x[0] * y[2], x[0] * y[1] - x[1] * y[0]
+
+    wJ = rz_t(w[0], w[1], w[2] + theta_dot)                                        # eq. (4)
+    aJ = rz_t(a[0] + theta_dot * w[1], a[1] - theta_dot * w[0], a[2] + theta_ddot)  # eq. (5)
+    pJ = rz_t(p[0], p[1], p[2])
+    axr, wwr = cross(aJ, r), cross(wJ, cross(wJ, r))
+    y = np.array([pJ[k] + axr[k] + wwr[k] for k in range(3)])                      # eq. (6)
+    if R_JF is None:
+        return y
+    R = np.asarray(R_JF, float).tolist()
+    return tuple(np.array([R[0][k] * x[0] + R[1][k] * x[1] + R[2][k] * x[2] for k in range(3)])
+                 for x in (wJ, aJ, y))
+
+
+def recursion_constraint(arrays, q, v, f_S, link_step=kernel_link):
+    """A, b of eq. (14), (16) by link + 2 full passes of the recursion (q̈ = 0, then
+    q̈ = e_j), one ``link_step`` (:func:`kernel_link`, :func:`python_link`) a link."""
     R_JF, p_JF_J, g_F0, link, d_J, R_JS = arrays
 
     def h(qdd):
         w, a, p = np.zeros(3), np.zeros(3), -np.asarray(g_F0, float)
         for i in range(link):
-            w2, a2, p2 = np.empty(3), np.empty(3), np.empty(3)
-            propagate_link(R_JF[i], p_JF_J[i], w, a, p, q[i], v[i], qdd[i], w2, a2, p2)
-            w, a, p = w2, a2, p2
-        out = np.empty(3)
-        measurement_into(w, a, p, q[link], v[link], qdd[link], d_J, out)
-        return out
+            w, a, p = link_step(R_JF[i], p_JF_J[i], w, a, p, q[i], v[i], qdd[i])
+        return link_step(None, d_J, w, a, p, q[link], v[link], qdd[link])
 
     n = q.shape[0]
     h0 = h(np.zeros(n))
@@ -56,15 +92,33 @@ def recursion_constraint(arrays, q, v, f_S):
                                                  SensorMount(body="link_3", xyz=[0.2, 0, 0]), 3),
                                                 ("planar_2link", PLANAR_TIP, 4)])
 def test_chain_constraint_is_the_recursions_passes_bit_for_bit(model, mount, seed):
+    """The IDK's passes (the q̈-independent terms once, each column from its own link) equal
+    full passes of the recursion's kernels, and both equal eq. (4)-(6) written out in
+    Python: the shared building blocks of kinematics/recursion.py changed no bit."""
     idk, _ = make_idk(model=model, mount=mount)
     n = idk.num_joints
     for k in range(5):
         q, v, _ = random_state(seed * 10 + k, n)
         f_S = np.random.default_rng(seed * 10 + k).normal(0.0, 5.0, 3)
         A, b = idk.chain.constraint(q, v, f_S)
-        A_ref, b_ref = recursion_constraint(idk.chain.arrays, q, v, f_S)
-        np.testing.assert_array_equal(A, A_ref)
-        np.testing.assert_array_equal(b, b_ref)
+        for link_step in (kernel_link, python_link):
+            A_ref, b_ref = recursion_constraint(idk.chain.arrays, q, v, f_S, link_step)
+            np.testing.assert_array_equal(A, A_ref, err_msg=link_step.__name__)
+            np.testing.assert_array_equal(b, b_ref, err_msg=link_step.__name__)
+
+
+def test_recursion_kernels_are_eq_4_6_in_their_operation_order():
+    """propagate_link and measurement_into equal :func:`python_link` to the bit on random
+    links and states (the IDK test above covers only the mounts' chains)."""
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        R_JF = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+        r, w, a, p = rng.normal(0.0, 3.0, (4, 3))
+        x = tuple(rng.normal(0.0, 4.0, 3))
+        for R in (R_JF, None):
+            for got, want in zip(np.atleast_2d(kernel_link(R, r, w, a, p, *x)),
+                                 np.atleast_2d(python_link(R, r, w, a, p, *x))):
+                np.testing.assert_array_equal(got, want)
 
 
 def stages_in_sequence(channels: dict, *, config: EstimatorConfig) -> dict:

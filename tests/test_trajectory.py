@@ -16,17 +16,11 @@ from drake_jointest.control.trajectory import (
     SquarePathConfig,
     min_jerk,
 )
-from drake_jointest.plant.rigid import MakeRigidRobot
 from drake_jointest.validation import ConfigError
 
 H = 1e-3
 # Short dwell and hold: the geometry and the rates are those of the default run.
 CONFIG = SquarePathConfig(static_time=0.1, corner_dwell=0.05, final_hold=0.1)
-
-
-@pytest.fixture(scope="module")
-def robot():
-    return MakeRigidRobot("fanuc_m16ib20")
 
 
 @pytest.fixture(scope="module")

@@ -78,7 +78,13 @@ from drake_jointest.estimators.gating import (
 from drake_jointest.estimators.prefilter import lowpass_step
 from drake_jointest.estimators.rough import declare_state_output_groups
 from drake_jointest.jit import kernel
-from drake_jointest.kinematics.recursion import cross3, rotate_z_transpose
+from drake_jointest.kinematics.recursion import (
+    centripetal_term,
+    joint_acceleration,
+    joint_angular_velocity,
+    point_acceleration,
+    rotate_into_F,
+)
 from drake_jointest.plant.models import DEFAULT_MODEL
 from drake_jointest.plant.rigid import RigidRobot, SharedRigidRobot
 from drake_jointest.validation import (
@@ -312,64 +318,54 @@ def _damped_constrained_lsq(A, b, prior, eps2, lam2_max, drop):
 
 @kernel
 def _link_terms(R_JF, p_JF_J, link, d_J, q, v, T):
-    """The q̈-independent part of the forward recursion (propagate_link, measurement_into of
-    :mod:`~drake_jointest.kinematics.recursion`, eq. 4-6) for links 0..``link`` into the rows
-    of ``T`` (link + 1, 14): cos θ_i, sin θ_i, ω of F_{i−1} (3), ω_J×(ω_J×r_i) (3) with r_i
-    the offset of F_i (of S on the sensor's link, ``d_J``); columns 8-13 are left for the
-    q̈ = 0 pass (:func:`_accel_pass`). ω and the centripetal term do not depend on q̈, so the
-    link + 2 passes of eq. (14) share them; every value is the recursion's own, operation for
-    operation (tests/test_load_side_fused.py compares the constraint with recursion's passes
-    bit for bit)."""
-    w0 = w1 = w2 = 0.0
+    """The q̈-independent part of the forward recursion of
+    :mod:`~drake_jointest.kinematics.recursion` (eq. 4-6) for links 0..``link`` into the rows
+    of ``T`` (link + 1, 17): cos θ_i, sin θ_i, ω of F_{i−1} (3), ω_J×(ω_J×r_i) (3), columns
+    8-13 left for the α, p of the q̈ = 0 pass (:func:`_accel_pass`), and r_i (3), the offset
+    of F_i (of S on the sensor's link, ``d_J``), chosen once here so that the passes read it
+    from ``T`` (a helper choosing between the two arrays in each pass cost 17 % of the fused
+    kernel, measured: numba's reference counts of arrays passed to a callee that branches
+    stay in the loop). ω and the centripetal term do not depend on q̈, so the link + 2 passes
+    of eq. (14) share them. Each step is one of the recursion's building blocks, the ones its
+    propagate_link and measurement_into are made of, so the values are the recursion's to the
+    bit (tests/test_load_side_fused.py)."""
+    w = (0.0, 0.0, 0.0)
     for i in range(link + 1):
         c = np.cos(q[i])
         s = np.sin(q[i])
-        T[i, 0], T[i, 1], T[i, 2], T[i, 3], T[i, 4] = c, s, w0, w1, w2
-        wJ = rotate_z_transpose(c, s, w0, w1, w2 + v[i])                       # eq. (4)
+        T[i, 0], T[i, 1], T[i, 2], T[i, 3], T[i, 4] = c, s, w[0], w[1], w[2]
+        wJ = joint_angular_velocity(c, s, w, v[i])                                 # eq. (4)
         if i < link:
-            r0, r1, r2 = p_JF_J[i, 0], p_JF_J[i, 1], p_JF_J[i, 2]
+            r = (p_JF_J[i, 0], p_JF_J[i, 1], p_JF_J[i, 2])
         else:
-            r0, r1, r2 = d_J[0], d_J[1], d_J[2]
-        wxr = cross3(wJ[0], wJ[1], wJ[2], r0, r1, r2)
-        T[i, 5], T[i, 6], T[i, 7] = cross3(wJ[0], wJ[1], wJ[2], wxr[0], wxr[1], wxr[2])
+            r = (d_J[0], d_J[1], d_J[2])
+        T[i, 14], T[i, 15], T[i, 16] = r
+        T[i, 5], T[i, 6], T[i, 7] = centripetal_term(wJ, r)                        # eq. (6)
         if i < link:
-            w0 = R_JF[i, 0, 0] * wJ[0] + R_JF[i, 1, 0] * wJ[1] + R_JF[i, 2, 0] * wJ[2]
-            w1 = R_JF[i, 0, 1] * wJ[0] + R_JF[i, 1, 1] * wJ[1] + R_JF[i, 2, 1] * wJ[2]
-            w2 = R_JF[i, 0, 2] * wJ[0] + R_JF[i, 1, 2] * wJ[1] + R_JF[i, 2, 2] * wJ[2]
+            w = rotate_into_F(R_JF[i], wJ)
 
 
 @kernel
-def _accel_pass(T, R_JF, p_JF_J, link, d_J, v, start, j, store):
-    """The q̈-dependent part of the recursion from link ``start`` (its F_{start−1} state
-    α, p in ``T[start, 8:14]``) with q̈ = e_j (``j`` < 0: q̈ = 0) to the specific force at S
-    (returned, 3 scalars); ``store`` writes each link's α, p into ``T[i + 1, 8:14]``."""
-    a0, a1, a2 = T[start, 8], T[start, 9], T[start, 10]
-    p0, p1, p2 = T[start, 11], T[start, 12], T[start, 13]
+def _accel_pass(T, R_JF, link, v, start, j, store):
+    """The q̈-dependent part of the recursion (eq. 5-6 with the centripetal terms of
+    :func:`_link_terms`) from link ``start`` (its F_{start−1} state α, p in
+    ``T[start, 8:14]``) with q̈ = e_j (``j`` < 0: q̈ = 0) to the specific force at S (returned,
+    3 scalars); ``store`` writes each link's α, p into ``T[i + 1, 8:14]``."""
+    a = (T[start, 8], T[start, 9], T[start, 10])
+    p = (T[start, 11], T[start, 12], T[start, 13])
     for i in range(start, link + 1):
-        c, s, w0, w1 = T[i, 0], T[i, 1], T[i, 2], T[i, 3]
-        thd = v[i]
         thdd = 1.0 if i == j else 0.0
-        aJ = rotate_z_transpose(c, s, a0 + thd * w1, a1 - thd * w0, a2 + thdd)     # eq. (5)
-        pJ = rotate_z_transpose(c, s, p0, p1, p2)
-        if i < link:
-            r0, r1, r2 = p_JF_J[i, 0], p_JF_J[i, 1], p_JF_J[i, 2]
-        else:
-            r0, r1, r2 = d_J[0], d_J[1], d_J[2]
-        axr = cross3(aJ[0], aJ[1], aJ[2], r0, r1, r2)
-        y0 = pJ[0] + axr[0] + T[i, 5]                                                # eq. (6)
-        y1 = pJ[1] + axr[1] + T[i, 6]
-        y2 = pJ[2] + axr[2] + T[i, 7]
+        aJ, pJ = joint_acceleration(T[i, 0], T[i, 1], (T[i, 2], T[i, 3], T[i, 4]), a, p, v[i],
+                                    thdd)                                          # eq. (5)
+        y = point_acceleration(aJ, pJ, (T[i, 14], T[i, 15], T[i, 16]),
+                               (T[i, 5], T[i, 6], T[i, 7]))                        # eq. (6)
         if i == link:
-            return y0, y1, y2
-        a0 = R_JF[i, 0, 0] * aJ[0] + R_JF[i, 1, 0] * aJ[1] + R_JF[i, 2, 0] * aJ[2]
-        a1 = R_JF[i, 0, 1] * aJ[0] + R_JF[i, 1, 1] * aJ[1] + R_JF[i, 2, 1] * aJ[2]
-        a2 = R_JF[i, 0, 2] * aJ[0] + R_JF[i, 1, 2] * aJ[1] + R_JF[i, 2, 2] * aJ[2]
-        p0 = R_JF[i, 0, 0] * y0 + R_JF[i, 1, 0] * y1 + R_JF[i, 2, 0] * y2
-        p1 = R_JF[i, 0, 1] * y0 + R_JF[i, 1, 1] * y1 + R_JF[i, 2, 1] * y2
-        p2 = R_JF[i, 0, 2] * y0 + R_JF[i, 1, 2] * y1 + R_JF[i, 2, 2] * y2
+            return y
+        a = rotate_into_F(R_JF[i], aJ)
+        p = rotate_into_F(R_JF[i], y)
         if store:
-            T[i + 1, 8], T[i + 1, 9], T[i + 1, 10] = a0, a1, a2
-            T[i + 1, 11], T[i + 1, 12], T[i + 1, 13] = p0, p1, p2
+            T[i + 1, 8], T[i + 1, 9], T[i + 1, 10] = a
+            T[i + 1, 11], T[i + 1, 12], T[i + 1, 13] = p
     return 0.0, 0.0, 0.0
 
 
@@ -384,16 +380,16 @@ def _chain_constraint(R_JF, p_JF_J, g_F0, link, d_J, R_JS, q, v, f_S):
     state there (the links before j see q̈ = 0 in both): the recursion's values at a fraction
     of its cost (measured: 0.5 µs a tick, against 4.7 of the 9.2 µs tick before)."""
     n = q.shape[0]
-    T = np.empty((link + 1, 14))
+    T = np.empty((link + 1, 17))
     _link_terms(R_JF, p_JF_J, link, d_J, q, v, T)
     T[0, 8], T[0, 9], T[0, 10] = 0.0, 0.0, 0.0
     for k in range(3):
         T[0, 11 + k] = -g_F0[k]  # gravity folded into the base acceleration: specific force
     h0 = np.empty(3)
-    h0[0], h0[1], h0[2] = _accel_pass(T, R_JF, p_JF_J, link, d_J, v, 0, -1, True)
+    h0[0], h0[1], h0[2] = _accel_pass(T, R_JF, link, v, 0, -1, True)
     A = np.zeros((3, n))
     for j in range(link + 1):
-        h = _accel_pass(T, R_JF, p_JF_J, link, d_J, v, j, j, False)
+        h = _accel_pass(T, R_JF, link, v, j, j, False)
         for k in range(3):
             A[k, j] = h[k] - h0[k]                                                 # eq. (14)
     b = np.empty(3)

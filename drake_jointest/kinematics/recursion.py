@@ -20,6 +20,16 @@ expressed in ``F_{i-1}``. The accelerometer of joint i measures (eq. 9-10, with 
 
 Everything is written with scalars so one call costs well under a microsecond; the functions
 are compiled (:func:`drake_jointest.jit.kernel`, cached on disk) and callable from Python.
+
+A link's step is made of building blocks that take and return 3-tuples, split by what depends
+on q̈: :func:`joint_angular_velocity` (eq. 4) and :func:`centripetal_term` do not,
+:func:`joint_acceleration` (eq. 5) and :func:`point_acceleration` (eq. 6) do, and
+:func:`rotate_into_F` expresses a result in F_i. :func:`propagate_link` and
+:func:`measurement_into` are these blocks in sequence; the IDK's constraint
+(:mod:`drake_jointest.estimators.idk`, eq. 14 of Chen & Tomizuka) computes the q̈-independent
+ones once for all its Jacobian columns. One home for each formula: the two agree to the bit
+because they run the same operations in the same order. The blocks are inlined where they are
+called (LLVM; tuples pass by value), so they cost nothing over writing them out.
 """
 
 from __future__ import annotations
@@ -41,25 +51,69 @@ def cross3(a0, a1, a2, b0, b1, b2):
 
 
 @kernel
+def joint_angular_velocity(c, s, w, theta_dot):
+    """ω_J = Rz^T (ω + θ̇ z) of eq. (4) in J_i, from ω (3-tuple) of F_{i-1} and c = cos θ,
+    s = sin θ. It does not depend on q̈, so a caller that needs many q̈ for one (q, q̇) (the
+    Jacobian columns of Chen & Tomizuka's eq. 14) computes it once."""
+    return rotate_z_transpose(c, s, w[0], w[1], w[2] + theta_dot)                # eq. (4)
+
+
+@kernel
+def centripetal_term(wJ, r):
+    """ω_J × (ω_J × r), the part of eq. (6) for a point r of link i (3-tuples, in J_i) that
+    does not depend on q̈ (shared like :func:`joint_angular_velocity`)."""
+    wxr = cross3(wJ[0], wJ[1], wJ[2], r[0], r[1], r[2])
+    return cross3(wJ[0], wJ[1], wJ[2], wxr[0], wxr[1], wxr[2])
+
+
+@kernel
+def joint_acceleration(c, s, w, a, p, theta_dot, theta_ddot):
+    """α_J and p_J in J_i: eq. (5), α' = α + θ̈ z + θ̇ ω × z with ω × z = (ω1, −ω0, 0), and the
+    linear acceleration p of F_{i-1}'s origin rotated into J_i (ω, α, p: 3-tuples of F_{i-1}).
+    The q̈-dependent half of a link's step; :func:`point_acceleration` finishes it."""
+    aJ = rotate_z_transpose(c, s, a[0] + theta_dot * w[1], a[1] - theta_dot * w[0],
+                            a[2] + theta_ddot)                                     # eq. (5)
+    pJ = rotate_z_transpose(c, s, p[0], p[1], p[2])
+    return aJ, pJ
+
+
+@kernel
+def point_acceleration(aJ, pJ, r, centripetal):
+    """p_J + α_J × r + ω_J × (ω_J × r): eq. (6) for a point r of link i (in J_i), with the
+    centripetal term precomputed (:func:`centripetal_term`); the sum in this order, which
+    every caller's bits depend on."""
+    axr = cross3(aJ[0], aJ[1], aJ[2], r[0], r[1], r[2])
+    return (pJ[0] + axr[0] + centripetal[0], pJ[1] + axr[1] + centripetal[1],
+            pJ[2] + axr[2] + centripetal[2])                                       # eq. (6)
+
+
+@kernel
+def rotate_into_F(R_JF, v):
+    """R_JF^T v: a vector (3-tuple) of J_i expressed in F_i (R_JF (3, 3), the constant offset
+    of the frame convention above)."""
+    return (R_JF[0, 0] * v[0] + R_JF[1, 0] * v[1] + R_JF[2, 0] * v[2],
+            R_JF[0, 1] * v[0] + R_JF[1, 1] * v[1] + R_JF[2, 1] * v[2],
+            R_JF[0, 2] * v[0] + R_JF[1, 2] * v[1] + R_JF[2, 2] * v[2])
+
+
+@kernel
 def _joint_rates(w, a, p, theta, theta_dot, theta_ddot):
-    """w_J, a_J, p_J of eq. (4)-(5) in J_i (before the constant offset of F_i)."""
+    """w_J, a_J, p_J of eq. (4)-(5) in J_i (before the constant offset of F_i), from the
+    arrays (3,) w, a, p of F_{i-1}."""
     c = np.cos(theta)
     s = np.sin(theta)
-    # eq. (4): w' = w + thd z0 ;  eq. (5): a' = a + thdd z0 + thd (w x z0), w x z0 = (w1, -w0, 0)
-    wJ = rotate_z_transpose(c, s, w[0], w[1], w[2] + theta_dot)
-    aJ = rotate_z_transpose(c, s, a[0] + theta_dot * w[1], a[1] - theta_dot * w[0],
-                             a[2] + theta_ddot)
-    pJ = rotate_z_transpose(c, s, p[0], p[1], p[2])
+    wJ = joint_angular_velocity(c, s, (w[0], w[1], w[2]), theta_dot)               # eq. (4)
+    aJ, pJ = joint_acceleration(c, s, (w[0], w[1], w[2]), (a[0], a[1], a[2]),
+                                (p[0], p[1], p[2]), theta_dot, theta_ddot)         # eq. (5)
     return wJ, aJ, pJ
 
 
 @kernel
-def _point_acceleration(wJ, aJ, pJ, r0, r1, r2):
-    """p_J + a_J x r + w_J x (w_J x r): eq. (6) for a point r of link i (in J_i)."""
-    axr = cross3(aJ[0], aJ[1], aJ[2], r0, r1, r2)
-    wxr = cross3(wJ[0], wJ[1], wJ[2], r0, r1, r2)
-    wwr = cross3(wJ[0], wJ[1], wJ[2], wxr[0], wxr[1], wxr[2])
-    return (pJ[0] + axr[0] + wwr[0], pJ[1] + axr[1] + wwr[1], pJ[2] + axr[2] + wwr[2])
+def _link_point(w, a, p, theta, theta_dot, theta_ddot, r):
+    """w_J, a_J of :func:`_joint_rates` and the acceleration of the point r (3-tuple, in J_i)
+    of link i: eq. (4)-(6)."""
+    wJ, aJ, pJ = _joint_rates(w, a, p, theta, theta_dot, theta_ddot)
+    return wJ, aJ, point_acceleration(aJ, pJ, r, centripetal_term(wJ, r))         # eq. (6)
 
 
 @kernel
@@ -68,19 +122,23 @@ def propagate_link(R_JF, p_JF_J, w, a, p, theta, theta_dot, theta_ddot, w_out, a
 
     Writes into ``w_out``, ``a_out``, ``p_out`` (which may alias the inputs).
     """
-    wJ, aJ, pJ = _joint_rates(w, a, p, theta, theta_dot, theta_ddot)
-    pF = _point_acceleration(wJ, aJ, pJ, p_JF_J[0], p_JF_J[1], p_JF_J[2])  # eq. (6)
-    for k in range(3):  # express in F_i: v_F = R_JF^T v_J
-        w_out[k] = R_JF[0, k] * wJ[0] + R_JF[1, k] * wJ[1] + R_JF[2, k] * wJ[2]
-        a_out[k] = R_JF[0, k] * aJ[0] + R_JF[1, k] * aJ[1] + R_JF[2, k] * aJ[2]
-        p_out[k] = R_JF[0, k] * pF[0] + R_JF[1, k] * pF[1] + R_JF[2, k] * pF[2]
+    wJ, aJ, yJ = _link_point(w, a, p, theta, theta_dot, theta_ddot,
+                             (p_JF_J[0], p_JF_J[1], p_JF_J[2]))                    # eq. (6)
+    # Expressed in F_i, all three before the first write: the outputs may alias R_JF, so a
+    # write in between makes the compiler load R_JF again (39 loads instead of 21), and
+    # the larger step was not inlined into forward_recursion_into, whose row views W[i]...
+    # then kept numba's reference counts (measured, 6 links: 0.60 -> 0.19 µs a row there,
+    # imu_signals_batch 0.37 -> 0.30).
+    wF, aF, pF = rotate_into_F(R_JF, wJ), rotate_into_F(R_JF, aJ), rotate_into_F(R_JF, yJ)
+    w_out[0], w_out[1], w_out[2] = wF
+    a_out[0], a_out[1], a_out[2] = aF
+    p_out[0], p_out[1], p_out[2] = pF
 
 
 @kernel
 def measurement_into(w, a, p, theta, theta_dot, theta_ddot, d, out):
     """h of eq. (10)/(A.1) written into ``out`` (3,): specific force at S_i in S_i."""
-    wJ, aJ, pJ = _joint_rates(w, a, p, theta, theta_dot, theta_ddot)
-    y = _point_acceleration(wJ, aJ, pJ, d[0], d[1], d[2])
+    _, _, y = _link_point(w, a, p, theta, theta_dot, theta_ddot, (d[0], d[1], d[2]))
     out[0] = y[0]
     out[1] = y[1]
     out[2] = y[2]

@@ -10,6 +10,13 @@ torques, whether they are logged at the joint or at the motor (gear ratios of th
 nominal drives). The delimiter and a
 decimal comma are detected unless declared.
 
+``link_imus`` maps one IMU per link (Wang et al. 2013): per IMU its 3 gyro and 3
+accelerometer columns (axes x, y, z of the IMU frame S) and its mount, for all IMUs their rate
+and a column that marks the rows holding a new IMU sample (a sample counter or a 0/1 flag).
+They become the channels and meta every source of link IMUs gives (:func:`link_imu_channels`,
+shared with the bag importer): ``link_gyro`` (the gyro axis z of each IMU), ``link_accel``,
+``meta["link_imus"]``, ``meta["rates"]`` and, with a sample column, ``meta["sample_rows"]``.
+
 The whole file is parsed and checked before a Log is returned, so a bad file never yields a
 partial log. Every problem is a :class:`~drake_jointest.validation.DataError` naming the file,
 the line and the column.
@@ -30,6 +37,11 @@ import numpy as np
 
 from drake_jointest.config import dump_config, load_config
 from drake_jointest.logs.format import DEFAULT_UNITS, Log, make_meta, validate_log
+from drake_jointest.logs.held_samples import (
+    RATE_TOLERANCE,
+    changed_rows,
+    rows_from_counter,
+)
 from drake_jointest.logs.units import (
     INPUT_UNITS,
     SIDES,
@@ -45,6 +57,14 @@ from drake_jointest.validation import ConfigError, DataError, require_choice
 MAX_CSV_BYTES = 1 << 30
 #: Field separators the detection chooses from (the header line decides).
 DELIMITERS = (",", ";", "\t", "|")
+#: The gyro axis of a link IMU: z of its frame S, mounted along the joint axis
+#: (sensors.config.ImuConfig). An importer keeps this axis of a 3-axis gyro in link_gyro.
+GYRO_AXIS = 2
+#: How a column marks the rows with a new link IMU sample: "counter", a value that changes
+#: on those rows (a sequence number, the IMU's own time stamp); "flag", 1 on those rows, else 0.
+SAMPLE_MARKERS = ("counter", "flag")
+#: The channels that link_imus makes.
+LINK_IMU_CHANNELS = ("link_gyro", "link_accel")
 _DECIMAL_COMMA = re.compile(r"^\s*[+-]?\d+,\d*([eE][+-]?\d+)?\s*$")
 
 
@@ -125,6 +145,73 @@ class AccelMountDeclaration:
         return {"body": self.body, "xyz_m": list(self.xyz_m), "rpy_rad": list(self.rpy_rad)}
 
 
+def check_link_imu_mounts(prefix: str, mounts: Sequence[Optional[AccelMountDeclaration]]
+                          ) -> None:
+    """ConfigError unless every link IMU has a mount or none has (``meta["link_imus"]``
+    lists them all: an estimator cannot use some)."""
+    given = [m is not None for m in mounts]
+    if any(given) and not all(given):
+        raise ConfigError(f"{prefix}: give a mount for every IMU or for none (missing for "
+                          f"{[i for i, g in enumerate(given) if not g]})")
+
+
+@dc.dataclass
+class CsvLinkImu:
+    """One link IMU's columns: its gyro and its accelerometer, 3 columns each (the x, y, z
+    axes of the IMU frame S; z, the gyro axis, is along the joint axis), read as any channel
+    (unit, sign, scale, offset per axis), and the pose X_BS of S on its link."""
+
+    gyro: CsvChannel = dc.field(default_factory=CsvChannel)
+    accel: CsvChannel = dc.field(default_factory=CsvChannel)
+    mount: Optional[AccelMountDeclaration] = None
+
+    def validate(self, prefix: str) -> None:
+        for name, si in (("gyro", "rad/s"), ("accel", "m/s^2")):
+            channel, where = getattr(self, name), f"{prefix}.{name}"
+            if len(channel.columns) != 3:
+                raise ConfigError(f"{where}.columns must list 3 columns (the x, y, z axes of "
+                                  f"the IMU frame), got {len(channel.columns)}: "
+                                  f"{channel.columns}")
+            channel.validate(where)
+            channel.conversion().validate_as(where, si)
+            if channel.side != "motor":
+                raise ConfigError(f"{where}.side {channel.side!r} applies to motor_position "
+                                  f"and motor_torque only")
+        if self.mount is not None:
+            self.mount.validate(f"{prefix}.mount")
+
+
+@dc.dataclass
+class CsvLinkImus:
+    """The link IMUs of a recording, in the log's IMU order (link_gyro column i,
+    link_accel columns 3i..3i+2), all sampled on one clock."""
+
+    imus: list[CsvLinkImu] = dc.field(default_factory=list)
+    #: Their sampling rate [Hz]; 0 = not declared (then measured from sample_column, if any).
+    rate_hz: float = 0.0
+    #: The column that marks the rows holding a new IMU sample ("" = none: the estimators
+    #: infer the rows from where the held values change, logs/held_samples.py).
+    sample_column: str = ""
+    #: How it marks them: one of SAMPLE_MARKERS.
+    sample_marker: str = "counter"
+
+    def validate(self, prefix: str) -> None:
+        if not self.imus:
+            raise ConfigError(f"{prefix}.imus must list at least one IMU, got []")
+        for i, imu in enumerate(self.imus):
+            imu.validate(f"{prefix}.imus[{i}]")
+        check_link_imu_mounts(f"{prefix}.imus", [imu.mount for imu in self.imus])
+        if not (math.isfinite(self.rate_hz) and self.rate_hz >= 0.0):
+            raise ConfigError(f"{prefix}.rate_hz must be >= 0 (0 = not declared), got "
+                              f"{self.rate_hz!r}")
+        require_choice(f"{prefix}.sample_marker", self.sample_marker, SAMPLE_MARKERS)
+
+    def columns(self) -> list[str]:
+        """Every CSV column the IMUs read."""
+        names = [c for imu in self.imus for c in (*imu.gyro.columns, *imu.accel.columns)]
+        return names + ([self.sample_column] if self.sample_column else [])
+
+
 @dc.dataclass
 class CsvColumnMap:
     """Maps the columns of a CSV file to log channels (see docs/column_map.md)."""
@@ -150,6 +237,8 @@ class CsvColumnMap:
     rated_torque_nm: list[float] = dc.field(default_factory=list)
     #: The end-effector accelerometer's mount (meta["accel_mount"]), if known.
     accel_mount: Optional[AccelMountDeclaration] = None
+    #: One IMU per link (link_gyro, link_accel, meta["link_imus"]), if recorded.
+    link_imus: Optional[CsvLinkImus] = None
 
     def validate(self, prefix: str = "") -> None:
         p = f"{prefix}." if prefix else ""
@@ -176,7 +265,13 @@ class CsvColumnMap:
                               f"{self.rated_torque_nm!r}")
         if self.accel_mount is not None:
             self.accel_mount.validate(f"{p}accel_mount")
-        if not self.channels:
+        if self.link_imus is not None:
+            self.link_imus.validate(f"{p}link_imus")
+            twice = [name for name in LINK_IMU_CHANNELS if name in self.channels]
+            if twice:
+                raise ConfigError(f"{p}channels.{twice[0]}: {twice[0]} is made by link_imus; "
+                                  f"map it in one place")
+        elif not self.channels:
             raise ConfigError(f"{p}channels must map at least one channel, got {{}}")
         for name, channel in self.channels.items():
             where = f"{p}channels.{name}"
@@ -341,6 +436,110 @@ def import_meta(column_map: CsvColumnMap, **extra) -> dict:
     return {**declared, **extra}
 
 
+def link_imu_channels(gyro: Sequence[np.ndarray], accel: Sequence[np.ndarray], *,
+                      mounts: Sequence[Optional[AccelMountDeclaration]],
+                      rate_hz: Optional[float] = None,
+                      sample_rows: Optional[np.ndarray] = None
+                      ) -> tuple[dict[str, np.ndarray], dict[str, float], dict]:
+    """The link IMUs of an imported log, as every source gives them (the CSV and bag
+    importers call this; the simulator's log has the same channels and rates, and its
+    scenario in meta["config"] for the mounts): (channels, rates, meta entries).
+
+    ``gyro[i]`` (T, 1): IMU i's rate about its gyro axis [rad/s], column i of ``link_gyro``;
+    ``accel[i]`` (T, 3): its specific force in its frame S [m/s²], columns 3i..3i+2 of
+    ``link_accel``. ``rate_hz`` (if known) is both channels' meta["rates"] entry;
+    ``sample_rows`` (if known) both channels' meta["sample_rows"]. ``mounts`` (every IMU's
+    or none) become meta["link_imus"] = {"imus": [{"body", "xyz", "rpy"}], "rate_hz"}, the
+    nominal IMUs as :func:`~drake_jointest.experiments.imu_arm.link_imus_of_log` reads them
+    (data-sheet noise: ImuConfig's defaults)."""
+    channels = {"link_gyro": np.hstack(list(gyro)), "link_accel": np.hstack(list(accel))}
+    rates = dict.fromkeys(channels, float(rate_hz)) if rate_hz else {}
+    meta: dict = {}
+    if mounts and all(m is not None for m in mounts):
+        meta["link_imus"] = {"imus": [{"body": m.body, "xyz": list(m.xyz_m),
+                                       "rpy": list(m.rpy_rad)} for m in mounts]}
+        if rate_hz:
+            meta["link_imus"]["rate_hz"] = float(rate_hz)
+    if sample_rows is not None:
+        rows = np.asarray(sample_rows, dtype=np.int64)
+        meta["sample_rows"] = dict.fromkeys(channels, rows)
+    return channels, rates, meta
+
+
+def _rows_from_flags(flags: np.ndarray, *, name: str, row) -> np.ndarray:
+    """Row 0 (it holds the first sample the log has) and the rows flagged 1; DataError
+    naming the row of a flag that is not 0 or 1."""
+    bad = np.flatnonzero((flags != 0.0) & (flags != 1.0))   # NaN too
+    if bad.size:
+        i = int(bad[0])
+        raise DataError(f"{name}: {row(i)}: a sample flag must be 0 or 1, got "
+                        f"{float(flags[i])!r} (sample_marker: counter for a sequence number)")
+    return np.flatnonzero(np.r_[True, flags[1:] != 0.0]).astype(np.int64)
+
+
+def _link_imu_sample_rows(path: Path, spec: CsvLinkImus, values: np.ndarray,
+                          column: dict[str, np.ndarray], line_numbers: np.ndarray
+                          ) -> np.ndarray:
+    """The rows that ``spec.sample_column`` marks, checked against the IMU ``values``
+    (T, 6k; raw or SI): a held value changes only on a marked row."""
+    name = f"{path}: column {spec.sample_column!r}"
+
+    def row(i: int) -> str:
+        return f"line {line_numbers[i]}"
+
+    marks = column[spec.sample_column]
+    rows = (rows_from_counter(marks, name=name, row=row) if spec.sample_marker == "counter"
+            else _rows_from_flags(marks, name=name, row=row))
+    unmarked = np.setdiff1d(changed_rows(values), rows)
+    if unmarked.size:
+        i = int(unmarked[0])
+        raise DataError(f"{name}: {row(i)}: the link IMU values change, but the "
+                        f"{spec.sample_marker} marks no new sample there ({unmarked.size} such "
+                        f"rows): the column does not mark these IMUs' samples")
+    return rows
+
+
+def _link_imu_rate(path: Path, spec: CsvLinkImus, t: np.ndarray,
+                   rows: Optional[np.ndarray]) -> Optional[float]:
+    """The IMUs' rate: declared, else measured over the marked rows, else None. A declared
+    rate the marked rows contradict (by more than a MEMS clock's few %) is refused."""
+    changes = rows[1:] if rows is not None else np.zeros(0, dtype=np.int64)
+    measured = None
+    # (a time column that is not increasing is refused with its own reason by validate_log)
+    if changes.size >= 2 and np.all(np.diff(t) > 0.0):
+        # Row 0 holds a sample taken at an unknown instant before the log: counted from the
+        # first change, the span holds changes.size - 1 periods (to a row at either end).
+        span = float(t[changes[-1]] - t[changes[0]])
+        measured = (changes.size - 1) / span
+    declared = spec.rate_hz or None
+    if declared and measured is not None:
+        tolerance = RATE_TOLERANCE + float(np.median(np.diff(t))) / span
+        if abs(measured / declared - 1.0) > tolerance:
+            raise DataError(f"{path}: column {spec.sample_column!r} marks {changes.size} new "
+                            f"link IMU samples in {span:.6g} s ({measured:.6g} Hz), but "
+                            f"link_imus.rate_hz is {declared:g} Hz: off by more than "
+                            f"{100 * RATE_TOLERANCE:g} %")
+    return declared or measured
+
+
+def _import_link_imus(path: Path, spec: CsvLinkImus, column: dict[str, np.ndarray],
+                      t: np.ndarray, line_numbers: np.ndarray
+                      ) -> tuple[dict[str, np.ndarray], dict[str, float], dict]:
+    """:func:`link_imu_channels` of the map's link IMUs."""
+    gyro, accel = [], []
+    for i, imu in enumerate(spec.imus):
+        for channel, out, name in ((imu.gyro, gyro, "gyro"), (imu.accel, accel, "accel")):
+            raw = np.column_stack([column[c] for c in channel.columns])
+            out.append(channel.conversion().convert(raw, f"link_imus.imus[{i}].{name}"))
+    rows = None
+    if spec.sample_column:
+        rows = _link_imu_sample_rows(path, spec, np.hstack(gyro + accel), column,
+                                     line_numbers)
+    return link_imu_channels([g[:, GYRO_AXIS:GYRO_AXIS + 1] for g in gyro], accel,
+                             mounts=[imu.mount for imu in spec.imus],
+                             rate_hz=_link_imu_rate(path, spec, t, rows), sample_rows=rows)
+
+
 def import_csv(path: str | os.PathLike, column_map: CsvColumnMap, *,
                required: Sequence[str] = (), expected_rate_hz: float | None = None,
                allow_gaps: bool = False, allow_nonfinite: bool = False,
@@ -362,6 +561,8 @@ def import_csv(path: str | os.PathLike, column_map: CsvColumnMap, *,
                else column_map.decimal)
     wanted = [column_map.time_column] + [c for ch in column_map.channels.values()
                                          for c in ch.columns]
+    if column_map.link_imus is not None:
+        wanted += column_map.link_imus.columns()
     missing = [name for name in dict.fromkeys(wanted) if name not in header]
     if missing:
         raise DataError(f"{path}: missing columns {missing}; the header has {header}")
@@ -377,11 +578,18 @@ def import_csv(path: str | os.PathLike, column_map: CsvColumnMap, *,
         if ch.side == "joint":
             y = to_motor_side(name, y, side=ch.side, gear_ratio=gear_ratios(column_map.model))
         channels[name] = y
-    meta = make_meta(units={name: column_map.si_unit(name) for name in channels},
-                     model=column_map.model or None, source=str(path),
-                     column_map=dump_config(column_map),
+    units = {name: column_map.si_unit(name) for name in channels}
+    rates: dict[str, float] = {}
+    imu_meta: dict = {}
+    if column_map.link_imus is not None:
+        imu_channels, rates, imu_meta = _import_link_imus(path, column_map.link_imus, column, t,
+                                                          line_numbers)
+        channels.update(imu_channels)
+        units.update({name: DEFAULT_UNITS[name] for name in imu_channels})
+    meta = make_meta(units=units, rates=rates, model=column_map.model or None,
+                     source=str(path), column_map=dump_config(column_map),
                      csv={"delimiter": delimiter, "decimal": decimal},
-                     **import_meta(column_map))
+                     **import_meta(column_map), **imu_meta)
     log = Log(t=t, channels=channels, meta=meta)
     validate_log(log, required=required, expected_rate_hz=expected_rate_hz,
                  allow_gaps=allow_gaps, allow_nonfinite=allow_nonfinite,

@@ -6,7 +6,14 @@ Members of the archive:
 * one float64 array per channel, shape (T, width) (the sensor bus, ground truth, extras);
 * ``meta``: a 0-d unicode array holding a JSON object with at least
   ``{"format": "drake_jointest.log", "version": 1, "units": {channel: unit}}``, and usually
-  ``rates``, ``model`` and ``config`` (YAML text of the run's config).
+  ``rates``, ``model`` and ``config`` (YAML text of the run's config);
+* ``meta["sample_rows"]`` (optional): per channel of a sensor slower than the rows, the rows
+  that hold a new sample (:meth:`Log.sample_rows`), written as {"encoding":
+  SAMPLE_ROWS_ENCODING, "count", "data"}: the row differences as little-endian int64,
+  zlib-compressed, base64. A fixed-rate sensor's differences repeat: an hour of 75 Hz IMU
+  rows on a 1 kHz log takes 14 k characters where a JSON list took 2.3 M, and 1 kHz IMUs'
+  rows 56 k where the list's 31 M went over the reader's ``meta`` limit. Files with plain
+  lists still load; in memory the rows are int64 arrays.
 
 :func:`load_log` checks every member's ``.npy`` header (dtype, shape, size against the zip
 directory) before reading any data, so a corrupt, truncated or hostile file is refused with a
@@ -18,6 +25,8 @@ demand): the estimator reads 3-4 of a simulated log's ~15 channels, ~0.12 of its
 
 from __future__ import annotations
 
+import base64
+import binascii
 import dataclasses as dc
 import json
 import math
@@ -66,6 +75,8 @@ RENAMED_CHANNELS = {"a_motor_desired": "motor_acceleration_desired"}
 #: A channel name is also the archive member name and a Drake port name.
 _CHANNEL_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _RESERVED = ("t", "meta")
+#: How :func:`save_log` writes recorded sample rows into the meta JSON (module doc).
+SAMPLE_ROWS_ENCODING = "delta-int64-zlib-base64"
 
 #: Largest array (bytes of data) the reader accepts: 2 GiB, i.e. 268M float64 values, or more
 #: than 12 h of 100 channels at 1 kHz. Larger declared shapes are refused from the header alone.
@@ -168,8 +179,11 @@ class Log:
         meta = dict(self.meta)
         if isinstance(meta.get("sample_rows"), dict):
             new_index = np.cumsum(mask) - 1
-            meta["sample_rows"] = {k: [int(new_index[r]) for r in rows if mask[r]]
-                                   for k, rows in meta["sample_rows"].items()}
+            renumbered = {}
+            for name, rows in meta["sample_rows"].items():
+                rows = check_sample_rows(name, rows, self.num_samples)
+                renumbered[name] = new_index[rows[mask[rows]]]
+            meta["sample_rows"] = renumbered
         return Log(t=self.t[mask], channels={k: v[mask] for k, v in self.channels.items()},
                    meta=meta)
 
@@ -184,13 +198,7 @@ class Log:
         T = self.num_samples
         recorded = (self.meta.get("sample_rows") or {}).get(name)
         if recorded is not None:
-            rows = np.asarray(recorded)
-            if rows.ndim != 1 or (rows.size and (not np.issubdtype(rows.dtype, np.integer)
-                                                 or rows.min() < 0 or rows.max() >= T
-                                                 or np.any(np.diff(rows) <= 0))):
-                raise DataError(f"meta['sample_rows'][{name!r}] must be strictly increasing "
-                                f"row indices in [0, {T})")
-            return rows.astype(np.int64)
+            return check_sample_rows(name, recorded, T)
         rate = (self.meta.get("rates") or {}).get(name)
         if T < 2 or not isinstance(rate, (int, float)) or not rate > 0 \
                 or rate * self.sample_period > 1.0 - 1e-6:
@@ -224,6 +232,23 @@ def make_meta(*, units: Mapping[str, str] | None = None, rates: Mapping[str, flo
 
 # --------------------------------------------------------------------------------------------
 # Validation (shared by the reader, the writer and the CSV importer).
+
+def check_sample_rows(name: str, rows, num_samples: int, where: str = "") -> np.ndarray:
+    """Channel ``name``'s recorded sample rows (a list or an integer array) as int64,
+    DataError (starting with ``where``, naming ``meta['sample_rows'][name]``) unless they are
+    strictly increasing row indices in [0, num_samples)."""
+    what = (f"{where}: " if where else "") + f"meta['sample_rows'][{name!r}]"
+    array = np.asarray(rows)
+    if array.ndim != 1 or (array.size and not np.issubdtype(array.dtype, np.integer)):
+        raise DataError(f"{what} must be a 1-D list of integer row indices, got dtype "
+                        f"{array.dtype} shape {array.shape}")
+    array = array.astype(np.int64, copy=False)
+    if array.size and (array[0] < 0 or array[-1] >= num_samples
+                       or np.any(np.diff(array) <= 0)):
+        raise DataError(f"{what} must be strictly increasing row indices in "
+                        f"[0, {num_samples})")
+    return array
+
 
 def _check_time(t: np.ndarray, where: str) -> np.ndarray:
     if t.ndim != 1:
@@ -321,10 +346,13 @@ def save_log(path: str | os.PathLike, log: Log, *, force: bool = False) -> Path:
 
     The log is validated first (gaps and non-finite samples are kept: they are data; as in
     :func:`validate_log`, ``t`` and integer channels become float64 and ``log.report`` is set).
-    Units of known channels default to SI. Returns the path.
+    Units of known channels default to SI. ``meta["sample_rows"]`` is written compressed
+    (module doc). Returns the path.
     """
     validate_log(log, allow_gaps=True, allow_nonfinite=True, source=str(path))
     meta = dict(log.meta)
+    if meta.get("sample_rows") is not None:
+        meta["sample_rows"] = _encoded_sample_rows(meta["sample_rows"], log, str(path))
     meta["format"], meta["version"] = FORMAT_NAME, FORMAT_VERSION
     units = {name: DEFAULT_UNITS[name] for name in log.channels if name in DEFAULT_UNITS}
     units.update(meta.get("units", {}))
@@ -337,6 +365,50 @@ def save_log(path: str | os.PathLike, log: Log, *, force: bool = False) -> Path:
     with atomic_output(path, force=force, suffix=".npz") as tmp:
         np.savez(tmp, **arrays)
     return Path(path)
+
+
+def _encoded_sample_rows(recorded, log: Log, where: str) -> dict[str, dict]:
+    """``meta["sample_rows"]`` (validated) in the file's encoding (module doc)."""
+    if not isinstance(recorded, Mapping):
+        raise DataError(f"{where}: meta['sample_rows'] must map channel names to rows, got "
+                        f"{type(recorded).__name__}")
+    encoded = {}
+    for name, rows in recorded.items():
+        if name not in log.channels:
+            raise DataError(f"{where}: meta['sample_rows'] names {name!r}, which is no channel "
+                            f"of the log; channels: {sorted(log.channels)}")
+        rows = check_sample_rows(name, rows, log.num_samples, where)
+        steps = np.diff(rows, prepend=0).astype("<i8")
+        encoded[name] = {"encoding": SAMPLE_ROWS_ENCODING, "count": int(rows.size),
+                         "data": base64.b64encode(zlib.compress(steps.tobytes(), 9)).decode()}
+    return encoded
+
+
+def _decoded_sample_rows(record, name: str, num_samples: int, where: str):
+    """Channel ``name``'s rows as the file holds them: a list (files written before the
+    encoding) as is, an encoded record decoded (its size bounded by the log's length before
+    anything is decompressed). DataError naming the channel for anything else."""
+    if not isinstance(record, Mapping):
+        return record
+    what = f"{where}: meta['sample_rows'][{name!r}]"
+    if set(record) != {"encoding", "count", "data"} or \
+            record["encoding"] != SAMPLE_ROWS_ENCODING:
+        raise DataError(f"{what} must be a list of rows or {{'encoding': "
+                        f"{SAMPLE_ROWS_ENCODING!r}, 'count', 'data'}}, got keys "
+                        f"{sorted(record)}")
+    count, data = record["count"], record["data"]
+    if not isinstance(count, int) or isinstance(count, bool) or not 0 <= count <= num_samples:
+        raise DataError(f"{what}['count'] must be an integer in [0, {num_samples}], got "
+                        f"{count!r}")
+    try:
+        raw = base64.b64decode(data, validate=True) if isinstance(data, str) else None
+        inflater = zlib.decompressobj()
+        steps = None if raw is None else inflater.decompress(raw, 8 * count + 1)
+    except (binascii.Error, zlib.error) as e:
+        raise DataError(f"{what}['data'] is not {SAMPLE_ROWS_ENCODING} data: {e}") from None
+    if steps is None or len(steps) != 8 * count or not inflater.eof:
+        raise DataError(f"{what}['data'] must hold {count} rows ({SAMPLE_ROWS_ENCODING})")
+    return np.cumsum(np.frombuffer(steps, dtype="<i8"))
 
 
 # --------------------------------------------------------------------------------------------
@@ -416,6 +488,24 @@ def _read_some_arrays(path: Path, wanted) -> tuple[dict[str, np.ndarray], list[s
         return {name: npz[name] for name in read}, [n for n in names if n not in read]
 
 
+def _recorded_sample_rows(meta: dict, arrays: dict, unread: list[str], where: str) -> dict:
+    """Takes ``meta["sample_rows"]`` out of ``meta``: {channel read: rows as the file holds
+    them (see :func:`_decoded_sample_rows`)}. DataError for rows of a channel the file does
+    not have."""
+    recorded = meta.pop("sample_rows", None)
+    if recorded is None:
+        return {}
+    if not isinstance(recorded, dict):
+        raise DataError(f"{where}: 'meta.sample_rows' must be an object (channel: rows), got "
+                        f"{type(recorded).__name__}")
+    in_file = {*arrays, *unread}
+    for name in recorded:
+        if name not in in_file:
+            raise DataError(f"{where}: sample rows recorded for {name!r}, which is no channel "
+                            f"of the file; channels: {sorted(in_file)}")
+    return {name: rows for name, rows in recorded.items() if name in arrays}
+
+
 def load_log(path: str | os.PathLike, *, required: Sequence[str] = (),
              expected_rate_hz: float | None = None, rate_tolerance: float = 0.01,
              allow_gaps: bool = False, allow_nonfinite: bool = False,
@@ -455,6 +545,7 @@ def load_log(path: str | os.PathLike, *, required: Sequence[str] = (),
         raise DataError(f"{path}: no 'meta' array (members: {sorted([*arrays, *unread])})")
     meta = _parse_meta(arrays.pop("meta"), str(path))
     t = arrays.pop("t")
+    recorded = _recorded_sample_rows(meta, arrays, unread, str(path))
     for old_name, name in RENAMED_CHANNELS.items():
         if old_name in arrays and name not in arrays:
             arrays[name] = arrays.pop(old_name)
@@ -468,6 +559,12 @@ def load_log(path: str | os.PathLike, *, required: Sequence[str] = (),
                  rate_tolerance=rate_tolerance, allow_gaps=allow_gaps,
                  allow_nonfinite=allow_nonfinite, source=str(path))
     log.report.unread_channels = unread
+    if recorded:
+        T = log.num_samples
+        log.meta["sample_rows"] = {
+            RENAMED_CHANNELS.get(name, name): check_sample_rows(
+                name, _decoded_sample_rows(rows, name, T, str(path)), T, str(path))
+            for name, rows in recorded.items()}
     if sanity_checks:  # the unit checks of logs/sanity.py (the commands' default)
         from drake_jointest.logs.sanity import check_log
 

@@ -19,11 +19,16 @@ a CSV file, or an older npz, may not. :func:`infer_sample_rows` finds them from 
 
 The inference needs at least 4 rows per period (the interval between two changes then counts
 its samples unambiguously); faster sensors are left to the recorded rows or the clock rule.
+
+Where a source knows which sample each row holds (a sensor's sequence counter logged next to
+its values, the index of the message a bag's resampling held), :func:`rows_from_counter`
+gives the rows exactly: the importers record them (``meta["sample_rows"]``).
 """
 
 from __future__ import annotations
 
 import math
+from typing import Callable
 
 import numpy as np
 
@@ -49,6 +54,30 @@ def changed_rows(values: np.ndarray) -> np.ndarray:
     a, b = y[1:], y[:-1]
     same = (a == b) | (np.isnan(a) & np.isnan(b))
     return np.flatnonzero(~np.all(same, axis=1)) + 1
+
+
+def rows_from_counter(counter: np.ndarray, *, name: str,
+                      row: Callable[[int], str] = lambda i: f"row {i}") -> np.ndarray:
+    """The rows holding a new sample, from a per-row counter of the samples (T,): row 0 (it
+    holds the first sample the log has) and every row where the counter differs from the row
+    before. The counter identifies the sample a row holds (a sequence number, the sensor's
+    own time stamp, a held message's index), so it never decreases: DataError naming
+    ``name`` and the row (``row(i)``, e.g. "line 12" of a CSV file) where it does, or where
+    it is not finite."""
+    c = np.asarray(counter, dtype=float).reshape(-1)
+    bad = np.flatnonzero(~np.isfinite(c))
+    if bad.size:
+        i = int(bad[0])
+        raise DataError(f"{name}: {row(i)}: the sample counter is not finite "
+                        f"({float(c[i])!r})")
+    back = np.flatnonzero(np.diff(c) < 0.0)
+    if back.size:
+        i = int(back[0]) + 1
+        raise DataError(f"{name}: {row(i)}: the sample counter goes back "
+                        f"({float(c[i - 1])!r} -> {float(c[i])!r}): a counter names the "
+                        f"sample each row holds and never decreases (a wrapped or reset "
+                        f"counter, or not a counter?)")
+    return np.flatnonzero(np.r_[True, np.diff(c) != 0.0]).astype(np.int64)
 
 
 def infer_sample_rows(t: np.ndarray, values: np.ndarray, *, rate_hz: float,

@@ -71,6 +71,9 @@ def read_sensor_log(path: str | os.PathLike, *, columns: Optional[str] = None,
         dropped = [name for name in log.channels if name not in keep]
         for name in dropped:
             del log.channels[name]
+        if isinstance(log.meta.get("sample_rows"), dict):  # as load_log: rows of channels read
+            log.meta["sample_rows"] = {k: v for k, v in log.meta["sample_rows"].items()
+                                       if k in log.channels}
         if log.report is not None:
             log.report.unread_channels = dropped
             log.report.extra_channels = [n for n in log.report.extra_channels if n in keep]

@@ -50,8 +50,15 @@ from typing import Optional, Sequence
 import numpy as np
 
 from drake_jointest.config import dump_config, load_config
-from drake_jointest.logs.csv_import import AccelMountDeclaration, gear_ratios
+from drake_jointest.logs.csv_import import (
+    GYRO_AXIS,
+    AccelMountDeclaration,
+    check_link_imu_mounts,
+    gear_ratios,
+    link_imu_channels,
+)
 from drake_jointest.logs.format import DEFAULT_UNITS, Log, make_meta, validate_log
+from drake_jointest.logs.held_samples import rows_from_counter
 from drake_jointest.logs.units import SIDES, AxisConversion, to_motor_side
 from drake_jointest.validation import ConfigError, DataError, require_choice
 
@@ -159,10 +166,7 @@ class BagTopicMap:
             if link.topic in topics:
                 raise ConfigError(f"{p}link_imus[{i}].topic {link.topic!r} is mapped twice")
             topics.append(link.topic)
-        mounts = [link.mount is not None for link in self.link_imus]
-        if any(mounts) and not all(mounts):
-            raise ConfigError(f"{p}link_imus: give a mount for every IMU or for none (missing "
-                              f"for {[i for i, m in enumerate(mounts) if not m]})")
+        check_link_imu_mounts(f"{p}link_imus", [link.mount for link in self.link_imus])
 
     def imu_topic(self, role: str):
         """The ImuTopic or LinkImuTopic of ``role`` ("imu" or "link_imu_<i>")."""
@@ -351,8 +355,8 @@ def import_bag(path: str | os.PathLike, topic_map: BagTopicMap, *,
                 raise DataError(f"{path}: topic {topic}: the messages carry no angular "
                                 f"velocity (angular_velocity_covariance[0] = -1), needed for "
                                 f"link_gyro")
-            gyro = spec.angular_velocity.convert(held["angular_velocity"][:, 2:3],
-                                                 f"{role}.angular_velocity")
+            gyro = spec.angular_velocity.convert(
+                held["angular_velocity"][:, GYRO_AXIS:GYRO_AXIS + 1], f"{role}.angular_velocity")
             accel = spec.linear_acceleration.convert(held["linear_acceleration"],
                                                      f"{role}.linear_acceleration")
             links.append((gyro, accel, index))
@@ -365,23 +369,21 @@ def import_bag(path: str | os.PathLike, topic_map: BagTopicMap, *,
                 channel_rates["ee_gyro"] = rates[role]
     extra = {}
     if links:
-        channels["link_gyro"] = np.hstack([g for g, _, _ in links])
-        channels["link_accel"] = np.hstack([a for _, a, _ in links])
         link_rates = [rates[f"{LINK_ROLE}{i}"] for i in range(len(links))]
-        # The slowest IMU: Log.sample_rows' rule must not invent samples of a slower one.
-        channel_rates["link_gyro"] = channel_rates["link_accel"] = min(link_rates)
         # The rows that hold a new sample, exactly (the rule of a clock from t = 0 would
-        # guess them); one list for the channels, so only when every IMU's rows agree (IMUs
-        # on their own clocks: the IMU estimators refuse the channel, imu_arm.imu_sample_ticks).
-        new_rows = [np.flatnonzero(np.r_[True, np.diff(index) != 0]) for _, _, index in links]
-        if all(np.array_equal(r, new_rows[0]) for r in new_rows):
-            rows = [int(r) for r in new_rows[0]]
-            extra["sample_rows"] = {"link_gyro": rows, "link_accel": rows}
-        if topic_map.link_imus[0].mount is not None:
-            extra["link_imus"] = {
-                "imus": [{"body": link.mount.body, "xyz": list(link.mount.xyz_m),
-                          "rpy": list(link.mount.rpy_rad)} for link in topic_map.link_imus],
-                "rate_hz": min(link_rates)}
+        # guess them): where the held message changes. One list for the channels, so only
+        # when every IMU's rows agree (IMUs on their own clocks: the IMU estimators refuse
+        # the channel, imu_arm.imu_sample_ticks).
+        new_rows = [rows_from_counter(index, name=topic_map.imu_topic(f"{LINK_ROLE}{i}").topic)
+                    for i, (_, _, index) in enumerate(links)]
+        same = all(np.array_equal(r, new_rows[0]) for r in new_rows)
+        # The slowest IMU's rate: Log.sample_rows' rule must not invent samples of a slower one.
+        imu_channels, imu_rates, extra = link_imu_channels(
+            [g for g, _, _ in links], [a for _, a, _ in links],
+            mounts=[link.mount for link in topic_map.link_imus], rate_hz=min(link_rates),
+            sample_rows=new_rows[0] if same else None)
+        channels.update(imu_channels)
+        channel_rates.update(imu_rates)
     if topic_map.imu is not None and topic_map.imu.mount is not None:
         extra["accel_mount"] = topic_map.imu.mount.as_meta()
     if topic_map.rated_torque_nm:

@@ -42,7 +42,9 @@ INPUT_UNITS: dict[str, tuple[str, float]] = {
     "rev": ("rad", 2.0 * math.pi),
     "counts": ("rad", math.nan),
     "rad/s": ("rad/s", 1.0),
+    "mrad/s": ("rad/s", 1e-3),
     "deg/s": ("rad/s", _DEG),
+    "mdeg/s": ("rad/s", 1e-3 * _DEG),  # MEMS gyro data sheets: sensitivity in mdps / LSB
     "rpm": ("rad/s", 2.0 * math.pi / 60.0),
     "rad/s^2": ("rad/s^2", 1.0),
     "deg/s^2": ("rad/s^2", _DEG),
@@ -64,7 +66,8 @@ INPUT_UNITS: dict[str, tuple[str, float]] = {
 UNIT_ALIASES = {"N·m": "N*m", "Nm": "N*m", "N.m": "N*m", "mN·m": "mN*m", "mNm": "mN*m",
                 "m/s²": "m/s^2", "m/s2": "m/s^2", "rad/s²": "rad/s^2", "deg/s²": "deg/s^2",
                 "degree": "deg", "degrees": "deg", "radian": "rad", "count": "counts",
-                "ticks": "counts", "sec": "s", "usec": "us"}
+                "ticks": "counts", "sec": "s", "usec": "us", "dps": "deg/s", "°/s": "deg/s",
+                "deg/sec": "deg/s", "rad/sec": "rad/s", "mdps": "mdeg/s"}
 #: Where a joint-side quantity becomes motor-side: position x N, torque / N.
 SIDES = ("motor", "joint")
 

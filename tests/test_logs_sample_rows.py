@@ -1,0 +1,195 @@
+"""Recorded sample rows in the npz: compressed row differences inside ``meta``, not JSON
+lists; files written the old way still load; select, window and channel selection keep them
+right; bad rows are refused naming the channel."""
+
+import base64
+import json
+import zlib
+
+import numpy as np
+import pytest
+
+from drake_jointest.logs.format import (
+    MAX_META_CHARS,
+    SAMPLE_ROWS_ENCODING,
+    Log,
+    load_log,
+    make_meta,
+    save_log,
+)
+from drake_jointest.validation import DataError
+
+T = 2000
+EVERY = 13    # a 77 Hz IMU on 1 kHz rows
+
+
+def imu_log(num_samples=T, every=EVERY) -> Log:
+    rng = np.random.default_rng(8)
+    rows = np.arange(0, num_samples, every)
+    return Log(t=np.arange(num_samples) * 1e-3, channels={
+        "motor_position": rng.normal(size=(num_samples, 2)),
+        "link_gyro": rng.normal(size=(num_samples, 2)),
+        "link_accel": rng.normal(size=(num_samples, 6))},
+        meta=make_meta(rates={"link_gyro": 1e3 / every, "link_accel": 1e3 / every},
+                       sample_rows={"link_gyro": rows.tolist(), "link_accel": rows}))
+
+
+def save_old_format(path, log: Log):
+    """The writer before: the rows as JSON lists inside ``meta``."""
+    meta = {**log.meta, "units": {}, "sample_rows": {
+        name: np.asarray(rows).tolist() for name, rows in log.meta["sample_rows"].items()}}
+    np.savez(path, t=log.t, meta=np.array(json.dumps(meta), dtype=np.str_), **log.channels)
+    return path
+
+
+def members(path):
+    with np.load(path) as npz:
+        return {name: npz[name] for name in npz.files}
+
+
+def stored_rows(path) -> dict:
+    return json.loads(str(members(path)["meta"]))["sample_rows"]
+
+
+def test_rows_are_compressed_inside_meta(tmp_path):
+    log = imu_log()
+    rows = np.arange(0, T, EVERY)
+    path = save_log(tmp_path / "log.npz", log)
+    # the archive keeps one member per channel plus t and meta (the format's contract)
+    assert set(members(path)) == {"t", "meta", "motor_position", "link_gyro", "link_accel"}
+    for name, record in stored_rows(path).items():
+        assert record["encoding"] == SAMPLE_ROWS_ENCODING and record["count"] == rows.size
+        assert len(record["data"]) < 100   # 154 rows of one repeated difference
+    assert log.meta["sample_rows"]["link_gyro"] == rows.tolist()   # the caller's log as it was
+    back = load_log(path)
+    assert back.meta["sample_rows"]["link_accel"].dtype == np.int64
+    np.testing.assert_array_equal(back.sample_rows("link_gyro"), rows)
+    # select and window renumber them as before (rows dropped with their samples)
+    part = back.window(0.1, 0.5)
+    kept = rows[(rows >= 100) & (rows <= 500)] - 100
+    np.testing.assert_array_equal(part.sample_rows("link_gyro"), kept)
+    np.testing.assert_array_equal(part.select(np.arange(part.num_samples) % 2 == 0)
+                                  .sample_rows("link_accel"), kept[kept % 2 == 0] // 2)
+    # and are written again in the encoding
+    np.testing.assert_array_equal(load_log(save_log(tmp_path / "part.npz", part))
+                                  .sample_rows("link_accel"), kept)
+
+
+def test_irregular_rows_round_trip(tmp_path):
+    rng = np.random.default_rng(3)
+    rows = np.sort(rng.choice(T, size=300, replace=False))
+    log = imu_log()
+    log.meta["sample_rows"] = {"link_gyro": rows}
+    back = load_log(save_log(tmp_path / "log.npz", log))
+    np.testing.assert_array_equal(back.sample_rows("link_gyro"), rows)
+
+
+def test_a_file_written_the_old_way_still_loads(tmp_path):
+    log = imu_log()
+    rows = np.arange(0, T, EVERY)
+    path = save_old_format(tmp_path / "old.npz", log)
+    assert stored_rows(path)["link_gyro"] == rows.tolist()
+    old = load_log(path)
+    for name in ("link_gyro", "link_accel"):
+        np.testing.assert_array_equal(old.sample_rows(name), rows)
+    np.testing.assert_array_equal(old.window(0.1, 0.5).sample_rows("link_gyro"),
+                                  rows[(rows >= 100) & (rows <= 500)] - 100)
+    # re-saved, it has the encoding and the same rows
+    new = save_log(tmp_path / "new.npz", old)
+    assert stored_rows(new)["link_gyro"]["encoding"] == SAMPLE_ROWS_ENCODING
+    np.testing.assert_array_equal(load_log(new).sample_rows("link_gyro"), rows)
+
+
+@pytest.mark.parametrize("layout", ["encoded", "old"])
+def test_a_channel_selection_reads_the_rows_of_its_channels(tmp_path, layout):
+    log = imu_log()
+    path = (save_log(tmp_path / "log.npz", log) if layout == "encoded"
+            else save_old_format(tmp_path / "log.npz", log))
+    some = load_log(path, channels=["link_gyro"])
+    assert set(some.meta["sample_rows"]) == {"link_gyro"}
+    assert sorted(some.report.unread_channels) == ["link_accel", "motor_position"]
+    np.testing.assert_array_equal(some.sample_rows("link_gyro"), np.arange(0, T, EVERY))
+    none = load_log(path, channels=["motor_position"])
+    assert "sample_rows" not in none.meta
+
+
+def write_meta_rows(path, rows):
+    """The IMU log with ``meta["sample_rows"]`` replaced by ``rows`` (as the file holds it)."""
+    log = imu_log()
+    meta = {**log.meta, "sample_rows": rows}
+    np.savez(path, t=log.t, meta=np.array(json.dumps(meta), dtype=np.str_), **log.channels)
+    return path
+
+
+def encoded(rows, count=None, **changes):
+    steps = np.diff(np.asarray(rows), prepend=0).astype("<i8").tobytes()
+    record = {"encoding": SAMPLE_ROWS_ENCODING,
+              "count": len(rows) if count is None else count,
+              "data": base64.b64encode(zlib.compress(steps)).decode()}
+    record.update(changes)
+    return record
+
+
+BOMB = base64.b64encode(zlib.compress(bytes(8 * 10**7))).decode()  # 80 MB of zeros
+
+
+@pytest.mark.parametrize("rows, message", [
+    ({"link_gyro": [0, 1.5]}, r"meta\['sample_rows'\]\['link_gyro'\] must be a 1-D list of "
+                              r"integer row indices, got dtype float64"),
+    ({"link_gyro": [[0], [13]]}, r"got dtype int64 shape \(2, 1\)"),
+    ({"link_gyro": [0, 5, 5, 9]}, r"meta\['sample_rows'\]\['link_gyro'\] must be strictly "
+                                  r"increasing row indices in \[0, 2000\)"),
+    ({"link_gyro": [0, 5, T]}, r"must be strictly increasing"),
+    ({"link_gyro": encoded([0, 5, T])}, r"must be strictly increasing"),
+    ({"link_gyro": encoded([0, 5, 9], count=4)}, r"\['data'\] must hold 4 rows"),
+    ({"link_gyro": encoded([0, 5], count=T + 1)}, r"\['count'\] must be an integer in "
+                                                  r"\[0, 2000\], got 2001"),
+    ({"link_gyro": encoded([0, 5], count=2, data=BOMB)}, r"\['data'\] must hold 2 rows"),
+    ({"link_gyro": encoded([0, 5], data="not base64!")}, r"\['data'\] is not "
+                                                         r"delta-int64-zlib-base64 data"),
+    ({"link_gyro": encoded([0, 5], encoding="gzip")}, r"must be a list of rows or"),
+    ({"link_gyro": {"count": 2}}, r"must be a list of rows or"),
+    ({"ee_accel": [0, 5]}, r"sample rows recorded for 'ee_accel', which is no channel of the "
+                           r"file"),
+    ([0, 5], r"'meta.sample_rows' must be an object"),
+])
+def test_bad_rows_in_a_file_are_refused(tmp_path, rows, message):
+    path = write_meta_rows(tmp_path / "bad.npz", rows)
+    with pytest.raises(DataError, match=message) as error:
+        load_log(path)
+    assert str(path) in str(error.value)
+
+
+def test_bad_rows_are_refused_at_save(tmp_path):
+    log = imu_log()
+    log.meta["sample_rows"]["q_load"] = [0, 1]
+    with pytest.raises(DataError, match=r"meta\['sample_rows'\] names 'q_load', which is no "
+                                        r"channel of the log"):
+        save_log(tmp_path / "a.npz", log)
+    log = imu_log()
+    log.meta["sample_rows"]["link_gyro"] = [3, 2]
+    with pytest.raises(DataError, match=r"\['link_gyro'\] must be strictly increasing"):
+        save_log(tmp_path / "b.npz", log)
+    assert not any(tmp_path.iterdir())
+
+
+def test_an_hour_of_imu_rows_stays_small(tmp_path):
+    """An hour at 1 kHz: 75 Hz IMU rows (the clock's row differences 13, 13, 14, ...) and
+    1 kHz IMU rows (every row). As JSON lists the 1 kHz rows would be over the reader's
+    meta limit; encoded, both take 70 k characters (zlib's ratio tops out near 1000:1)."""
+    num = 3_600_000
+    slow = np.unique(np.ceil(np.arange(0, num / 1e3, 1 / 75.0) * 1e3).astype(np.int64))
+    slow = slow[slow < num]
+    log = Log(t=np.arange(num) * 1e-3, channels={"link_gyro": np.zeros((num, 1)),
+                                                "link_accel": np.zeros((num, 1))},
+              meta=make_meta(sample_rows={"link_gyro": slow, "link_accel": np.arange(num)}))
+    path = save_log(tmp_path / "hour.npz", log)
+    with np.load(path) as npz:
+        meta_chars = len(str(npz["meta"]))
+    assert meta_chars < 100_000
+    back = load_log(path)
+    np.testing.assert_array_equal(back.sample_rows("link_gyro"), slow)
+    np.testing.assert_array_equal(back.sample_rows("link_accel"), np.arange(num))
+    # the same rows as JSON lists: more characters than the reader accepts
+    listed = len(json.dumps({"a": slow.tolist(), "b": np.arange(num).tolist()}))
+    assert listed > MAX_META_CHARS

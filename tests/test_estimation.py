@@ -10,13 +10,19 @@ joints J5, J6 carry almost no load with the tool hanging down, so N⁻¹q_m is a
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput
 
-from drake_jointest.estimators.load_side import EstimatorConfig
+from drake_jointest.estimators.load_side import (
+    SENSOR_PORTS,
+    AddLoadSideEstimator,
+    EstimatorConfig,
+)
 from drake_jointest.experiments.metrics import commanded_motion, joint_rms, stop_window
+from drake_jointest.logs.playback import AddLogPlayback
 from drake_jointest.station.estimation_diagram import (
-    MakeEstimationDiagram,
+    configure_for_log,
     estimate_from_log,
-    run_estimation,
 )
 
 LOADED_JOINTS = [0, 1, 2, 3]
@@ -101,21 +107,28 @@ def test_outputs_are_aligned_with_the_samples(square_path_log):
     assert rms(0) < rms(1) and rms(0) < rms(-1)
 
 
-def test_named_output_ports_read_what_the_estimates_vector_holds(square_path_log):
-    """The replay's estimator has only ``estimates`` (the split into named ports is left
-    out there); with the named ports the run is the same and every port reads its slice."""
+def test_the_named_port_estimator_equals_the_replay_core(square_path_log):
+    """estimate_from_log replays into the fused core (the playback's stacked port, no
+    named-port split); LoadSideEstimator wired port by port gives the same estimates to the
+    bit, and each named port reads its slice of ``estimates``."""
     log = square_path_log.window(square_path_log.t[0], square_path_log.t[0] + 0.6)
-    diagram, handles = MakeEstimationDiagram(config=EstimatorConfig(), source="log", log=log)
-    assert handles.estimator.num_output_ports() == 1 and handles.estimator.ports == {}
-    plain = run_estimation(diagram, handles, num_samples=handles.grid.num_ticks)
-    diagram, handles = MakeEstimationDiagram(config=EstimatorConfig(), source="log", log=log,
-                                             named_outputs=True)
-    named = run_estimation(diagram, handles, num_samples=handles.grid.num_ticks)
-    for name, value in plain.outputs.items():
-        np.testing.assert_array_equal(named.outputs[name], value, err_msg=name)
-    simulator = Simulator(diagram)
-    simulator.AdvanceTo(0.4)
-    estimator = handles.estimator
+    config, _ = configure_for_log(EstimatorConfig(), log)
+    replay = estimate_from_log(log, config)
+    builder = DiagramBuilder()
+    playback = AddLogPlayback(builder, log=log, channels=list(SENSOR_PORTS), period=1e-3)
+    estimator = AddLoadSideEstimator(
+        builder, config=config, time_step=1e-3,
+        sensor_ports={name: playback.GetOutputPort(name) for name in SENSOR_PORTS})
+    sink = LogVectorOutput(estimator.GetOutputPort("estimates"), builder, publish_period=1e-3)
+    simulator = Simulator(builder.Build())
+    simulator.Initialize()
+    estimator.warm_start(simulator.get_mutable_context())
+    T = log.num_samples
+    simulator.AdvanceTo(estimator.run_time(T))
+    named = estimator.outputs_for_samples(sink.FindLog(simulator.get_context()),
+                                          num_samples=T)
+    for name, value in replay.outputs.items():
+        np.testing.assert_array_equal(named[name], value, err_msg=name)
     context = estimator.GetMyContextFromRoot(simulator.get_context())
     estimates = estimator.GetOutputPort("estimates").Eval(context)
     assert set(estimator.ports) == set(estimator.output_slices)

@@ -9,7 +9,7 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from drake_jointest.logs.format import Log
 from drake_jointest.logs.playback import AddLogPlayback, LogPlayback, sample_grid
-from drake_jointest.validation import DataError
+from drake_jointest.validation import ConfigError, DataError
 
 H = 1e-3
 DURATION = 0.05
@@ -145,12 +145,27 @@ def test_log_time_offset_and_hold_after_the_end():
 def test_channel_subset_and_unknown_channel():
     log, _ = live_run()
     playback = LogPlayback(log=log, channels=["extra"])
-    assert playback.num_output_ports() == 1
-    assert playback.get_output_port(0).get_name() == "extra"
+    assert [playback.get_output_port(i).get_name()
+            for i in range(playback.num_output_ports())] == ["extra", "stacked"]
     assert playback.get_output_port(0).size() == 2
     assert LogPlayback(log=log).channel_names == ["motor_position", "extra"]
     with pytest.raises(DataError, match=r"'link_gyro'.*motor_position"):
         LogPlayback(log=log, channels=["link_gyro"])
+    clash = Log(t=log.t, channels={"stacked": log.channels["extra"]}, meta={})
+    with pytest.raises(ConfigError, match=r"a channel named 'stacked' would clash"):
+        LogPlayback(log=clash)
+
+
+def test_stacked_port_holds_the_channels_side_by_side():
+    log, _ = live_run()
+    playback = LogPlayback(log=log, channels=["extra", "motor_position"])
+    context = playback.CreateDefaultContext()
+    for k in (0, 3, 7):
+        context.SetTime(k * H)
+        np.testing.assert_array_equal(
+            playback.GetOutputPort("stacked").Eval(context),
+            np.concatenate([playback.GetOutputPort(name).Eval(context)
+                            for name in ("extra", "motor_position")]))
 
 
 def test_playback_outputs_do_not_feed_through():

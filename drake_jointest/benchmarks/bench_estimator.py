@@ -1,8 +1,8 @@
 """Speed of the causal estimator diagram on the logged square path.
 
-Replays the 5.512 s square-path log through LogPlayback → the fused LoadSideEstimator (100 Hz
-prefilter → rough estimate → IDK → KKF bank in one update, KKF-Online) → one log sink, and
-reports the real-time factor and µs per step (median wall and process CPU time of repeated
+Replays the 5.512 s square-path log through LogPlayback's stacked port → the fused estimator
+core (100 Hz prefilter → rough estimate → IDK → KKF bank in one update, KKF-Online) → one
+log sink, as ``estimate_from_log`` does, and reports the real-time factor and µs per step (median wall and process CPU time of repeated
 runs), a split of the per-step cost (playback + sink alone, the fused update's compiled
 kernel called directly from Python and, without any call overhead, from one compiled loop
 over the rows, the same diagram with an update that does no work — the floor of a Python
@@ -22,16 +22,17 @@ import time
 import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import LogVectorOutput, Multiplexer
+from pydrake.systems.primitives import LogVectorOutput
 
 from drake_jointest.estimators.load_side import (
+    SENSOR_PORTS,
     EstimatorConfig,
     LoadSideEstimatorCore,
     _estimator_step,
 )
 from drake_jointest.experiments.methods import estimate_methods
 from drake_jointest.jit import kernel
-from drake_jointest.logs.playback import AddLogPlayback
+from drake_jointest.logs.playback import STACKED_PORT, AddLogPlayback
 from drake_jointest.station.estimation_diagram import (
     configure_for_log,
     estimate_from_log,
@@ -52,9 +53,8 @@ def _median_seconds(fn, repeats: int, clock=time.perf_counter) -> float:
 def _playback_only(log, h: float) -> None:
     """LogPlayback of the three sensor channels and one sink, as in the estimator run."""
     builder = DiagramBuilder()
-    playback = AddLogPlayback(builder, log=log, channels=["motor_position", "motor_torque",
-                                                          "ee_accel"])
-    LogVectorOutput(playback.GetOutputPort("ee_accel"), builder, publish_period=h)
+    playback = AddLogPlayback(builder, log=log, channels=list(SENSOR_PORTS))
+    LogVectorOutput(playback.GetOutputPort(STACKED_PORT), builder, publish_period=h)
     simulator = Simulator(builder.Build())
     simulator.AdvanceTo(log.t[-1] - log.t[0] + 1e-9)
 
@@ -88,15 +88,12 @@ class _EmptyUpdate(LeafSystem):
 
 
 def _empty_update(log, core: LoadSideEstimatorCore, h: float) -> None:
-    """The estimator diagram (playback → Multiplexer → update → sink) with
+    """The estimator diagram (playback's stacked port → update → sink) with
     :class:`_EmptyUpdate` in place of the core: what a Python update costs before any work."""
     builder = DiagramBuilder()
     playback = AddLogPlayback(builder, log=log, channels=list(core.input_sizes), period=h)
-    stack = builder.AddSystem(Multiplexer(list(core.input_sizes.values())))
-    for i, name in enumerate(core.input_sizes):
-        builder.Connect(playback.GetOutputPort(name), stack.get_input_port(i))
     empty = builder.AddSystem(_EmptyUpdate(core))
-    builder.Connect(stack.get_output_port(), empty.get_input_port())
+    builder.Connect(playback.GetOutputPort(STACKED_PORT), empty.get_input_port())
     LogVectorOutput(empty.get_output_port(), builder, publish_period=h)
     simulator = Simulator(builder.Build())
     simulator.AdvanceTo(log.t[-1] - log.t[0] + 1e-9)

@@ -602,10 +602,13 @@ class LoadSideEstimatorCore(LeafSystem):
              sos, zi, rough.per_joint(), idk.R_JF, idk.p_JF_J,
              np.vstack([idk.g_F0, idk.d_J, idk.R_JS]), kkf_params, np.zeros(1)])
 
-        #: Sensor-bus port name → its size, in the order of the stacked ``sensors`` input.
-        self.input_sizes = {"motor_position": n, "motor_torque": n, "ee_accel": 3}
-        if use_qdd:
-            self.input_sizes[DESIRED_ACCELERATION_PORT] = n
+        #: Sensor-bus port name → its size, in the order of the stacked ``sensors`` input
+        #: (:func:`estimator_input_ports`).
+        sizes = {"motor_position": n, "motor_torque": n, "ee_accel": 3,
+                 DESIRED_ACCELERATION_PORT: n}
+        self.input_sizes = {name: sizes[name] for name in estimator_input_ports(config)}
+        #: Per output: sample periods from a sensor sample to its estimate (1 for all).
+        self.latency_ticks = {name: 1 for name in self.output_slices}
         self._sensors = self.DeclareVectorInputPort("sensors", sum(self.input_sizes.values()))
         self._iy = self.DeclareDiscreteState(y0)
         self._ix = self.DeclareDiscreteState(x0)
@@ -651,16 +654,58 @@ class LoadSideEstimatorCore(LeafSystem):
         if _estimator_step(Y, X, self._sensors.Eval(context), *self._kernel_args, True):
             self._end_static_period(Y, X)
 
-    def warm_start(self, context: Context, sample: Mapping[str, np.ndarray], *,
+    def warm_start(self, context: Context,
+                   sample: Optional[Mapping[str, np.ndarray]] = None, *,
                    iterations: int = 3) -> None:
         """Settles the filter, rough and IDK states in ``context`` (this system's) on the
-        constant ``sample`` as if the robot had rested there; the KKF is left as is."""
+        constant sensor ``sample`` (port name → value; default: what the ``sensors`` input
+        reads in ``context``, after ``Simulator.Initialize``) as if the robot had rested
+        there before t = 0. The KKF is left as is: it initialises itself from the static
+        period (Remark 1) and must not count settling ticks as data."""
+        u = (np.array(self._sensors.Eval(context), dtype=float) if sample is None
+             else self.stack(sample))
         Y = context.get_discrete_state(self._iy).get_value().copy()
         X = context.get_discrete_state(self._ix).get_value().copy()
         for _ in range(iterations):
-            self.step(Y, X, sample, run_kkf=False)
+            self._step(Y, X, u, False)
         context.SetDiscreteState(self._iy, Y)
         context.SetDiscreteState(self._ix, X)
+
+    def run_time(self, num_samples: int) -> float:
+        """The time to advance a simulator to so that the estimate of sensor sample
+        ``num_samples`` − 1 (sampled at t = 0, h, 2h, ...) has been published."""
+        extra = max(self.latency_ticks.values())
+        return (num_samples - 1 + extra + 1e-9) * self.time_step
+
+    def outputs_for_samples(self, log: VectorLog, *, num_samples: int,
+                            names: Optional[Sequence[str]] = None) -> dict[str, np.ndarray]:
+        """Splits ``log`` (a sink on ``estimates`` publishing every period from t = 0) into
+        the named outputs (default all), row k the estimate for sensor sample k (each output
+        shifted back by its latency)."""
+        data = log.data()
+        outputs = {}
+        for name in (self.output_slices if names is None else names):
+            lag = self.latency_ticks[name]
+            if data.shape[1] < num_samples + lag:
+                raise RuntimeError(f"estimator output {name!r} has {data.shape[1]} samples, "
+                                   f"expected {num_samples + lag}: advance to run_time()")
+            width = self.output_slices[name].stop - self.output_slices[name].start
+            outputs[name] = np.empty((num_samples, width))
+        self.copy_published(data, first_tick=0, into=outputs)
+        return outputs
+
+    def copy_published(self, data: np.ndarray, *, first_tick: int,
+                       into: Mapping[str, np.ndarray]) -> None:
+        """Copies the published ``estimates`` columns ``data`` (a sink's data, ticks
+        ``first_tick``, ``first_tick`` + 1, ...) into the rows of ``into`` (output name →
+        (num_samples, width)) whose estimates they hold: tick j holds sample j − latency."""
+        m = data.shape[1]
+        for name, out in into.items():
+            lag = self.latency_ticks[name]
+            first, last = max(first_tick - lag, 0), min(first_tick + m - lag, out.shape[0])
+            if last > first:
+                j0 = first + lag - first_tick
+                out[first:last] = data[self.output_slices[name], j0:j0 + last - first].T
 
 
 class LoadSideEstimator(Diagram):
@@ -702,43 +747,40 @@ class LoadSideEstimator(Diagram):
     ``estimates`` is all of them concatenated (:attr:`output_slices`). Every output holds the
     estimate for the sensor sample read at the latest tick (:attr:`latency_ticks`). Inside,
     a ``Multiplexer`` ("stack") stacks the sensor inputs into the core's one ``sensors`` port
-    and a ``Demultiplexer`` ("split") gives the named outputs. ``named_outputs`` False leaves
-    the split out (only ``estimates``, :attr:`output_slices` says where each output is): its
-    ports' caches are invalidated at every tick even when nothing reads them, ~0.8 µs a tick,
-    6 % of a replay (measured), so a diagram that logs ``estimates`` alone goes without.
+    and a ``Demultiplexer`` ("split") gives the named outputs. A diagram that reads
+    ``estimates`` alone and can stack its sensors is faster with the core itself
+    (:func:`AddLoadSideEstimatorCore`, as the replays of
+    :mod:`drake_jointest.station.estimation_diagram`): the split's port caches are
+    invalidated at every tick even when nothing reads them, and the nesting and the stacking
+    cost too, 1.0 µs a tick together (measured, 10.35 → 9.36 µs a tick in a replay).
     """
 
-    def __init__(self, *, config: EstimatorConfig, time_step: float, prefilter: bool = True,
-                 named_outputs: bool = True):
+    def __init__(self, *, config: EstimatorConfig, time_step: float, prefilter: bool = True):
         super().__init__()
         builder = DiagramBuilder()
         core = builder.AddNamedSystem("core", LoadSideEstimatorCore(
             config=config, time_step=time_step, prefilter=prefilter))
-        if named_outputs:
-            sizes = [s.stop - s.start for s in core.output_slices.values()]
-            split = builder.AddNamedSystem("split", Demultiplexer(sizes))
-            builder.Connect(core.get_output_port(), split.get_input_port())
+        sizes = [s.stop - s.start for s in core.output_slices.values()]
+        split = builder.AddNamedSystem("split", Demultiplexer(sizes))
+        builder.Connect(core.get_output_port(), split.get_input_port())
         stack = builder.AddNamedSystem("stack", Multiplexer(list(core.input_sizes.values())))
         builder.Connect(stack.get_output_port(), core.get_input_port())
         for i, name in enumerate(core.input_sizes):
             builder.ExportInput(stack.get_input_port(i), name)
         builder.ExportOutput(core.get_output_port(), "estimates")
-        if named_outputs:
-            for i, name in enumerate(core.output_slices):
-                builder.ExportOutput(split.get_output_port(i), name)
+        for i, name in enumerate(core.output_slices):
+            builder.ExportOutput(split.get_output_port(i), name)
         builder.BuildInto(self)
         self.core = core
         self.config = config
         self.time_step = float(time_step)
-        #: Output name → its port (every output of :data:`OUTPUTS`; none without
-        #: ``named_outputs``).
-        self.ports: dict[str, OutputPort] = ({name: self.GetOutputPort(name)
-                                              for name in core.output_slices}
-                                             if named_outputs else {})
+        #: Output name → its port (every output of :data:`OUTPUTS`).
+        self.ports: dict[str, OutputPort] = {name: self.GetOutputPort(name)
+                                             for name in core.output_slices}
         #: Output name → slice of the ``estimates`` vector.
         self.output_slices = dict(core.output_slices)
         #: Per output: sample periods from a sensor sample to its estimate (1 for all).
-        self.latency_ticks = {name: 1 for name in core.output_slices}
+        self.latency_ticks = dict(core.latency_ticks)
 
     @property
     def num_joints(self) -> int:
@@ -750,63 +792,28 @@ class LoadSideEstimator(Diagram):
 
     def warm_start(self, root_context: Context,
                    sample: Optional[Mapping[str, np.ndarray]] = None) -> None:
-        """Settles the stages on the sensor ``sample`` (port name → value; default: what the
-        connected input ports read in ``root_context``, after ``Simulator.Initialize``) as if
-        the robot had rested there before t = 0. The KKF is left as is: it initialises itself
-        from the static period (Remark 1) and must not count settling ticks as data."""
-        if sample is None:
-            context = self.GetMyContextFromRoot(root_context)
-            sample = {name: self.GetInputPort(name).Eval(context)
-                      for name in self.required_ports()}
+        """:meth:`LoadSideEstimatorCore.warm_start` in ``root_context`` (default ``sample``:
+        what the connected input ports read there, after ``Simulator.Initialize``)."""
         self.core.warm_start(self.core.GetMyMutableContextFromRoot(root_context), sample)
 
     def run_time(self, num_samples: int) -> float:
-        """The time to advance a simulator to so that the estimate of sensor sample
-        ``num_samples`` − 1 (sampled at t = 0, h, 2h, ...) has been published."""
-        extra = max(self.latency_ticks.values())
-        return (num_samples - 1 + extra + 1e-9) * self.time_step
+        """:meth:`LoadSideEstimatorCore.run_time`."""
+        return self.core.run_time(num_samples)
 
     def outputs_for_samples(self, log: VectorLog, *, num_samples: int,
                             names: Optional[Sequence[str]] = None) -> dict[str, np.ndarray]:
-        """Splits ``log`` (a sink on ``estimates`` publishing every period from t = 0) into
-        the named outputs (default all), row k the estimate for sensor sample k (each output
-        shifted back by its latency)."""
-        data = log.data()
-        outputs = {}
-        for name in (self.output_slices if names is None else names):
-            lag = self.latency_ticks[name]
-            if data.shape[1] < num_samples + lag:
-                raise RuntimeError(f"estimator output {name!r} has {data.shape[1]} samples, "
-                                   f"expected {num_samples + lag}: advance to run_time()")
-            width = self.output_slices[name].stop - self.output_slices[name].start
-            outputs[name] = np.empty((num_samples, width))
-        self.copy_published(data, first_tick=0, into=outputs)
-        return outputs
-
-    def copy_published(self, data: np.ndarray, *, first_tick: int,
-                       into: Mapping[str, np.ndarray]) -> None:
-        """Copies the published ``estimates`` columns ``data`` (a sink's data, ticks
-        ``first_tick``, ``first_tick`` + 1, ...) into the rows of ``into`` (output name →
-        (num_samples, width)) whose estimates they hold: tick j holds sample j − latency."""
-        m = data.shape[1]
-        for name, out in into.items():
-            lag = self.latency_ticks[name]
-            first, last = max(first_tick - lag, 0), min(first_tick + m - lag, out.shape[0])
-            if last > first:
-                j0 = first + lag - first_tick
-                out[first:last] = data[self.output_slices[name], j0:j0 + last - first].T
+        """:meth:`LoadSideEstimatorCore.outputs_for_samples` of a sink on ``estimates``."""
+        return self.core.outputs_for_samples(log, num_samples=num_samples, names=names)
 
 
 def AddLoadSideEstimator(builder: DiagramBuilder, *, config: EstimatorConfig, time_step: float,
                          sensor_ports: Mapping[str, OutputPort], prefilter: bool = True,
-                         named_outputs: bool = True, name: str = "estimator"
-                         ) -> LoadSideEstimator:
+                         name: str = "estimator") -> LoadSideEstimator:
     """Adds the causal load-side estimator named ``name``, reading ``sensor_ports``
     (sensor-bus names), and returns it.
 
     ``prefilter`` False skips the online low-pass (used for the offline path, which filters
-    with a zero-phase filter instead); ``named_outputs`` False gives the ``estimates`` port
-    only (see :class:`LoadSideEstimator`). Raises ConfigError naming a missing sensor port.
+    with a zero-phase filter instead). Raises ConfigError naming a missing sensor port.
     """
     config.validate("estimator")
     require_positive("estimator.time_step", time_step)
@@ -816,7 +823,25 @@ def AddLoadSideEstimator(builder: DiagramBuilder, *, config: EstimatorConfig, ti
         raise ConfigError(f"the estimator needs sensor ports {missing}; the source has "
                           f"{sorted(sensor_ports)}")
     estimator = builder.AddNamedSystem(name, LoadSideEstimator(
-        config=config, time_step=time_step, prefilter=prefilter, named_outputs=named_outputs))
+        config=config, time_step=time_step, prefilter=prefilter))
     for port_name in required:
         builder.Connect(sensor_ports[port_name], estimator.GetInputPort(port_name))
     return estimator
+
+
+def AddLoadSideEstimatorCore(builder: DiagramBuilder, *, config: EstimatorConfig,
+                             time_step: float, sensors: OutputPort, prefilter: bool = True,
+                             name: str = "estimator") -> LoadSideEstimatorCore:
+    """Adds the fused estimator :class:`LoadSideEstimatorCore` named ``name``, reading the
+    stacked sensor vector ``sensors`` ([motor_position, motor_torque, ee_accel(,
+    motor_acceleration_desired)], :func:`estimator_input_ports`' order, e.g. a LogPlayback's
+    ``stacked`` port), and returns it. Raises ConfigError when the port's size is not the
+    stacked sample's."""
+    core = builder.AddNamedSystem(name, LoadSideEstimatorCore(
+        config=config, time_step=time_step, prefilter=prefilter))
+    width = core.get_input_port().size()
+    if sensors.size() != width:
+        raise ConfigError(f"the estimator's stacked sensors input {dict(core.input_sizes)} has "
+                          f"{width} values; the port {sensors.get_name()!r} has {sensors.size()}")
+    builder.Connect(sensors, core.get_input_port())
+    return core

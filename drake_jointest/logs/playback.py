@@ -50,6 +50,8 @@ from drake_jointest.validation import (
     require_positive,
 )
 
+#: The output port of every played channel stacked.
+STACKED_PORT = "stacked"
 #: A sample may sit at most this fraction of a period from its tick (the playback's default
 #: tolerance is half a period; the margin keeps the breaks away from the ticks).
 MAX_TICK_OFFSET = 0.45
@@ -180,8 +182,12 @@ class LogPlayback(Diagram):
         - <channel 0> (e.g. motor_position)
         - ...
         - <channel N-1> (e.g. ee_accel)
+        - stacked
 
-    One output port per played channel, named after it, of the channel's width. Outputs
+    One output port per played channel, named after it, of the channel's width, and
+    ``stacked``: every played channel side by side in :attr:`channel_names` order (the
+    spline's own output; a reader that wants them so, as the fused estimator core, skips a
+    Demultiplexer and a Multiplexer per tick). Outputs
     depend on time only (no inputs, no feedthrough), so the playback can sit anywhere in a
     diagram. Simulator time 0 is log time ``log_time_at_zero`` (default ``log.t[0]``); before
     the first sample and after the last, the first/last sample is held.
@@ -208,6 +214,9 @@ class LogPlayback(Diagram):
         names = list(log.channels) if channels is None else list(channels)
         if not names:
             raise ConfigError("LogPlayback.channels must name at least one channel, got []")
+        if STACKED_PORT in names:
+            raise ConfigError(f"LogPlayback: a channel named {STACKED_PORT!r} would clash with "
+                              f"the port of all channels stacked; rename it in the log")
         # Default: the median period to 12 significant digits, so that a 1 kHz log ticks at
         # exactly the estimator's 1 ms and not at 1 ms + round-off.
         self._period = float(f"{log.sample_period:.12g}") if period is None else float(period)
@@ -234,6 +243,7 @@ class LogPlayback(Diagram):
         builder.Connect(source.get_output_port(), split.get_input_port())
         for i, name in enumerate(names):
             builder.ExportOutput(split.get_output_port(i), name)
+        builder.ExportOutput(source.get_output_port(), STACKED_PORT)
         builder.BuildInto(self)
 
     @property

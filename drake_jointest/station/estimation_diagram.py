@@ -40,18 +40,23 @@ from typing import Callable, Optional
 import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort
-from pydrake.systems.primitives import Gain, LogVectorOutput, VectorLogSink
+from pydrake.systems.primitives import Gain, LogVectorOutput, Multiplexer, VectorLogSink
 
 from drake_jointest.estimators.idk import SensorMount
 from drake_jointest.estimators.load_side import (
     DESIRED_ACCELERATION_PORT,
-    AddLoadSideEstimator,
+    AddLoadSideEstimatorCore,
     EstimatorConfig,
-    LoadSideEstimator,
+    LoadSideEstimatorCore,
     estimator_input_ports,
 )
 from drake_jointest.logs.format import Log
-from drake_jointest.logs.playback import AddLogPlayback, SampleGrid, sample_grid
+from drake_jointest.logs.playback import (
+    STACKED_PORT,
+    AddLogPlayback,
+    SampleGrid,
+    sample_grid,
+)
 from drake_jointest.plant.drives import DriveParameters
 from drake_jointest.station.scenario import Scenario
 from drake_jointest.station.sim_cell import (
@@ -80,12 +85,14 @@ class EstimationHandles:
     """What :func:`MakeEstimationDiagram` built."""
 
     source: str
-    estimator: LoadSideEstimator
+    #: The fused estimator (its stacked ``sensors`` input, its ``estimates`` output; see
+    #: :class:`~drake_jointest.estimators.load_side.LoadSideEstimator` for named ports).
+    estimator: LoadSideEstimatorCore
     #: The sink on the estimator's ``estimates`` port (split by ``estimator.output_slices``).
     logger: VectorLogSink
     time_step: float
-    #: The sensor sample fed to :meth:`LoadSideEstimator.warm_start` (log source), or None
-    #: (simulation source: evaluated from the initialised context).
+    #: The sensor sample fed to :meth:`LoadSideEstimatorCore.warm_start` (log source), or
+    #: None (simulation source: evaluated from the initialised context).
     first_sample: Optional[dict[str, np.ndarray]] = None
     #: Simulation source: the simulation's own handles (drake_jointest.station.sim_cell).
     simulation: object = None
@@ -164,7 +171,7 @@ def configure_for_scenario(config: EstimatorConfig, scenario: Scenario) -> Estim
     return config
 
 
-def _log_outputs(builder: DiagramBuilder, estimator: LoadSideEstimator,
+def _log_outputs(builder: DiagramBuilder, estimator: LoadSideEstimatorCore,
                  time_step: float) -> VectorLogSink:
     sink = LogVectorOutput(estimator.GetOutputPort("estimates"), builder,
                            publish_period=time_step)
@@ -210,13 +217,14 @@ def log_sample_grid(log: Log, *, channels: Optional[list[str]] = None,
 
 def MakeEstimationDiagram(*, config: EstimatorConfig, source: str, log: Log | None = None,
                           scenario: Scenario | None = None, prefilter: bool = True,
-                          rate_hz: Optional[float] = None, named_outputs: bool = False
+                          rate_hz: Optional[float] = None
                           ) -> tuple[Diagram, EstimationHandles]:
     """Builds the estimator fed by ``source`` = "sim" (``scenario``) or "log" (``log``,
     replayed on :func:`log_sample_grid` with ``rate_hz``). ``config`` is completed from the
-    source (:func:`configure_for_log`, :func:`configure_for_scenario`). A sink logs the
-    estimator's ``estimates`` vector; its named output ports exist only with
-    ``named_outputs`` (they cost ~0.8 µs a tick, :class:`LoadSideEstimator`)."""
+    source (:func:`configure_for_log`, :func:`configure_for_scenario`). The estimator is the
+    fused core (one stacked input, one ``estimates`` output, logged by a sink): a log's
+    playback feeds it its ``stacked`` port, the simulated sensors a Multiplexer. Its values
+    are those of :class:`LoadSideEstimator`, ~1 µs a tick cheaper (no named-port split)."""
     builder = DiagramBuilder()
     grid = None
     if source == "log":
@@ -231,7 +239,7 @@ def MakeEstimationDiagram(*, config: EstimatorConfig, source: str, log: Log | No
                                   timestamp_tolerance=0.5 * grid.period,
                                   log_time_at_zero=grid.t0)
         time_step = grid.period
-        ports = {name: playback.GetOutputPort(name) for name in channels}
+        sensors = playback.GetOutputPort(STACKED_PORT)
         first = {name: log.channels[name][0] for name in channels}
         sim_handles = None
     elif source == "sim":
@@ -243,18 +251,32 @@ def MakeEstimationDiagram(*, config: EstimatorConfig, source: str, log: Log | No
         ports = dict(sim_handles.sensors.ports)
         if config.rough.use_desired_acceleration:
             ports[DESIRED_ACCELERATION_PORT] = _motor_acceleration_desired(builder, sim_handles)
+        sensors = _stacked_sensors(builder, ports, estimator_input_ports(config))
         playback, first = None, None
     else:
         raise ConfigError(f"source must be 'sim' or 'log', got {source!r}")
-    estimator = AddLoadSideEstimator(builder, config=config, time_step=time_step,
-                                     sensor_ports=ports, prefilter=prefilter,
-                                     named_outputs=named_outputs)
+    estimator = AddLoadSideEstimatorCore(builder, config=config, time_step=time_step,
+                                         sensors=sensors, prefilter=prefilter)
     logger = _log_outputs(builder, estimator, time_step)
     diagram = builder.Build()
     diagram.set_name(f"estimation_from_{source}")
     return diagram, EstimationHandles(source=source, estimator=estimator, logger=logger,
                                       time_step=time_step, first_sample=first,
                                       simulation=sim_handles, playback=playback, grid=grid)
+
+
+def _stacked_sensors(builder: DiagramBuilder, ports: dict[str, OutputPort],
+                     names: Sequence[str]) -> OutputPort:
+    """The sensor-bus ``ports`` named ``names`` stacked in that order (a Multiplexer).
+    Raises ConfigError naming a missing port."""
+    missing = [name for name in names if name not in ports]
+    if missing:
+        raise ConfigError(f"the estimator needs sensor ports {missing}; the source has "
+                          f"{sorted(ports)}")
+    stack = builder.AddNamedSystem("sensor_stack", Multiplexer([ports[n].size() for n in names]))
+    for i, name in enumerate(names):
+        builder.Connect(ports[name], stack.get_input_port(i))
+    return stack.get_output_port()
 
 
 def _motor_acceleration_desired(builder: DiagramBuilder, sim_handles) -> OutputPort:
@@ -314,7 +336,7 @@ def run_estimation(diagram: Diagram, handles: EstimationHandles, *, num_samples:
     if handles.source == "sim":
         SetInitialState(diagram, context, handles.simulation)
     simulator.Initialize()
-    estimator.warm_start(context, handles.first_sample)
+    estimator.warm_start(estimator.GetMyMutableContextFromRoot(context), handles.first_sample)
     t_end = estimator.run_time(num_samples)
     chunked = context.num_continuous_states() == 0
     stops = _advance_points(t_end, time_step=handles.time_step, chunked=chunked,

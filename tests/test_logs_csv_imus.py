@@ -350,3 +350,63 @@ def test_without_a_sample_column_the_rows_are_left_to_the_held_values(tmp_path):
     rows, ticks = imu_sample_ticks(log, "link_gyro", also=("link_accel",))
     np.testing.assert_array_equal(rows, np.arange(0, SMALL_T, 5))
     np.testing.assert_array_equal(ticks, rows)
+
+
+# ------------------------------------------------------------------ IMUs on their own clocks
+OWN_CLOCKS_MAP = SMALL_MAP.replace("  sample_column: seq\n", "").replace(
+    "      mount: {body: link_1,", "      sample_column: seq1\n      mount: {body: link_1,"
+).replace("      mount: {body: link_2,", "      sample_column: seq2\n      mount: {body: link_2,")
+
+
+def own_clocks_csv(path):
+    """60 rows at 1 kHz: IMU 1 every 5th row from row 0, IMU 2 every 6th from row 2 (its own
+    clock, 167 Hz), each with its own sequence counter."""
+    T = 60
+    rng = np.random.default_rng(7)
+    k1 = np.arange(T) // 5
+    k2 = np.maximum(np.arange(T) - 2, -1) // 6 + 1
+    held = np.hstack([rng.normal(size=(T, 6))[k1], rng.normal(size=(T, 6))[k2]])
+    header = ["t", "q1", "gx", "gy", "gz", "ax", "ay", "az", "hx", "hy", "hz", "bx", "by", "bz",
+              "seq1", "seq2"]
+    lines = [",".join(header)]
+    for r in range(T):
+        lines.append(",".join(repr(float(v)) for v in (1e-3 * r, 0.0, *held[r], k1[r],
+                                                        100 + k2[r])))
+    path.write_text("\n".join(lines) + "\n")
+    return path, held, (np.flatnonzero(np.diff(k1, prepend=-1)),
+                        np.flatnonzero(np.diff(k2, prepend=-1)))
+
+
+def test_a_sample_column_per_imu_records_rows_per_imu(tmp_path):
+    path, held, (rows1, rows2) = own_clocks_csv(tmp_path / "imu.csv")
+    column_map = load_config(CsvColumnMap, data=OWN_CLOCKS_MAP.replace("rate_hz: 200",
+                                                                       "rate_hz: 0"))
+    log = import_csv(path, column_map)
+    for name in ("link_gyro", "link_accel"):
+        assert log.has_separate_clocks(name)
+        got = log.sensor_sample_rows(name, sensors=2)
+        np.testing.assert_array_equal(got[0], rows1)
+        np.testing.assert_array_equal(got[1], rows2)
+    # the slowest IMU's measured rate (IMU 2: a sample every 6 ms)
+    assert log.meta["rates"]["link_gyro"] == pytest.approx(1000.0 / 6.0, rel=1e-9)
+    back = load_log(save_log(tmp_path / "imu.npz", log))
+    np.testing.assert_array_equal(back.sensor_sample_rows("link_accel", sensors=2)[1], rows2)
+    with pytest.raises(DataError, match=r"channel 'link_gyro': its 2 sensors are on separate "
+                                        r"clocks"):
+        back.sample_rows("link_gyro")
+    # IMU 2's column does not mark IMU 1's samples: the column is named
+    swapped = load_config(CsvColumnMap, data=OWN_CLOCKS_MAP.replace("seq1", "tmp").replace(
+        "seq2", "seq1").replace("tmp", "seq2").replace("rate_hz: 200", "rate_hz: 0"))
+    with pytest.raises(DataError, match=r"column 'seq2': line \d+: the link IMU values change, "
+                                        r"but the counter marks no new sample there"):
+        import_csv(path, swapped)
+
+
+def test_sample_columns_are_shared_or_per_imu_not_both():
+    with pytest.raises(ConfigError, match=r"link_imus: give either one sample_column for all "
+                                          r"IMUs or one per IMU .* missing for \[1\]"):
+        load_config(CsvColumnMap, data=OWN_CLOCKS_MAP.replace("      sample_column: seq2\n",
+                                                              ""))
+    with pytest.raises(ConfigError, match=r"and the shared one is 'seq'"):
+        load_config(CsvColumnMap, data=OWN_CLOCKS_MAP.replace(
+            "  rate_hz: 200\n", "  rate_hz: 200\n  sample_column: seq\n"))

@@ -136,7 +136,18 @@ BOMB = base64.b64encode(zlib.compress(bytes(8 * 10**7))).decode()  # 80 MB of ze
 @pytest.mark.parametrize("rows, message", [
     ({"link_gyro": [0, 1.5]}, r"meta\['sample_rows'\]\['link_gyro'\] must be a 1-D list of "
                               r"integer row indices, got dtype float64"),
-    ({"link_gyro": [[0], [13]]}, r"got dtype int64 shape \(2, 1\)"),
+    # a list of row lists is rows per sensor (own clocks): a 2-D entry of one is still refused
+    ({"link_gyro": [[[0]], [[13]]]}, r"\['link_gyro'\]\[0\] \(sensor 0's own clock\) must "
+                                     r"be a 1-D list of integer row indices, got dtype int64 "
+                                     r"shape \(1, 1\)"),
+    ({"link_gyro": [[0], [13], [5]]}, r"\['link_gyro'\] holds rows of 3 sensors, which do "
+                                      r"not split the channel's 2 columns evenly"),
+    ({"link_gyro": [[0, 5], [3, 2]]}, r"\['link_gyro'\]\[1\] \(sensor 1's own clock\) must "
+                                      r"be strictly increasing"),
+    ({"link_gyro": [0, [5, 9]]}, r"\['link_gyro'\] must be a 1-D list of integer row "
+                                 r"indices or one such list per sensor"),
+    ({"link_gyro": [encoded([0, 5]), encoded([0, 5], count=3)]},
+     r"\['link_gyro'\]\[1\]\['data'\] must hold 3 rows"),
     ({"link_gyro": [0, 5, 5, 9]}, r"meta\['sample_rows'\]\['link_gyro'\] must be strictly "
                                   r"increasing row indices in \[0, 2000\)"),
     ({"link_gyro": [0, 5, T]}, r"must be strictly increasing"),
@@ -193,3 +204,45 @@ def test_an_hour_of_imu_rows_stays_small(tmp_path):
     # the same rows as JSON lists: more characters than the reader accepts
     listed = len(json.dumps({"a": slow.tolist(), "b": np.arange(num).tolist()}))
     assert listed > MAX_META_CHARS
+
+
+def own_clocks_log() -> tuple[Log, list[np.ndarray]]:
+    """The IMU log with its two IMUs on their own clocks (77 Hz from row 0, 71 Hz from 5)."""
+    log = imu_log()
+    rows = [np.arange(0, T, EVERY), np.arange(5, T, 14)]
+    log.meta["sample_rows"] = {"link_gyro": rows, "link_accel": [r.tolist() for r in rows]}
+    return log, rows
+
+
+def test_rows_per_sensor_round_trip_and_renumber(tmp_path):
+    log, rows = own_clocks_log()
+    path = save_log(tmp_path / "log.npz", log)
+    stored = stored_rows(path)["link_gyro"]
+    assert [r["encoding"] for r in stored] == [SAMPLE_ROWS_ENCODING] * 2
+    back = load_log(path)
+    assert back.has_separate_clocks("link_gyro") and back.has_separate_clocks("link_accel")
+    for name in ("link_gyro", "link_accel"):
+        for got, want in zip(back.sensor_sample_rows(name, sensors=2), rows):
+            assert got.dtype == np.int64
+            np.testing.assert_array_equal(got, want)
+    part = back.window(0.1, 0.5)
+    for got, want in zip(part.sensor_sample_rows("link_gyro", sensors=2), rows):
+        np.testing.assert_array_equal(got, want[(want >= 100) & (want <= 500)] - 100)
+    # a channel selection keeps the rows of the channels read, per sensor
+    some = load_log(path, channels=["link_accel"])
+    assert set(some.meta["sample_rows"]) == {"link_accel"}
+    np.testing.assert_array_equal(some.sensor_sample_rows("link_accel", sensors=2)[1], rows[1])
+    # no one set of rows for the channel; the shared form is every sensor's
+    with pytest.raises(DataError, match=r"channel 'link_gyro': its 2 sensors are on separate "
+                                        r"clocks"):
+        back.sample_rows("link_gyro")
+    shared = load_log(save_log(tmp_path / "shared.npz", imu_log()))
+    assert not shared.has_separate_clocks("link_gyro")
+    one = shared.sensor_sample_rows("link_gyro", sensors=2)
+    assert len(one) == 2 and all(np.array_equal(r, np.arange(0, T, EVERY)) for r in one)
+    with pytest.raises(DataError, match=r"meta\['sample_rows'\]\['link_gyro'\] holds rows of "
+                                        r"2 sensors, the channel is read as 1"):
+        back.sensor_sample_rows("link_gyro", sensors=1)
+    with pytest.raises(DataError, match=r"channel 'link_accel' \(6 columns\) cannot hold 4 "
+                                        r"sensors"):
+        back.sensor_sample_rows("link_accel", sensors=4)

@@ -212,9 +212,10 @@ def link_arrays(seed=9):
     return w, f
 
 
-def write_link_bag(path, fmt):
-    """The bag of write_bag with two link IMU topics added (250 Hz, stamped 0.3 ms after
-    every fourth joint-state tick, with the end-effector IMU); IMU 2 in deg/s and g."""
+def write_link_bag(path, fmt, *, clocks=((LINK_PERIOD_NS, 300_000),) * 2):
+    """The bag of write_bag with two link IMU topics added (by default 250 Hz, stamped 0.3 ms
+    after every fourth joint-state tick, with the end-effector IMU; ``clocks`` per IMU its
+    (period, first stamp) in ns after T0); IMU 2 in deg/s and g."""
     from rosbags.highlevel import AnyReader
 
     base = write_bag(path.with_name(path.name + "_base"), fmt)
@@ -231,8 +232,9 @@ def write_link_bag(path, fmt):
     scale = [(1.0, 1.0), (np.pi / 180.0, G0)]
     for j, (topic, frame) in enumerate([("/link1/imu", "imu1"), ("/link2/imu", "imu2")]):
         w_scale, f_scale = scale[j]
+        period_ns, first_ns = clocks[j]
         for i in range(w.shape[1]):
-            ns = T0_NS + i * LINK_PERIOD_NS + 300_000
+            ns = T0_NS + i * period_ns + first_ns
             stamp = Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
             header = (Header(seq=0, stamp=stamp, frame_id=frame) if fmt == "ros1"
                       else Header(stamp=stamp, frame_id=frame))
@@ -284,6 +286,34 @@ def test_link_imus_import_to_the_arrays_they_were_made_from(tmp_path, fmt):
     imus = link_imus_of_log(log)
     assert [m.body for m in imus.imus] == ["link_1", "link_2"]
     assert imus.imus[1].xyz == [0.2, 0.0, 0.03] and imus.rate_hz == pytest.approx(250.0)
+
+
+def test_link_imus_on_their_own_clocks_record_rows_per_imu(tmp_path):
+    from drake_jointest.logs.format import load_log, save_log
+
+    # IMU 1 at 250 Hz from 0.3 ms, IMU 2 on its own board: 3.7 ms (270 Hz) from 1.1 ms
+    clocks = ((LINK_PERIOD_NS, 300_000), (3_700_000, 1_100_000))
+    log = import_bag(write_link_bag(tmp_path / "run", "sqlite3", clocks=clocks),
+                     topic_map(LINK_MAP))
+    w, _ = link_arrays()
+    t_ns = log.meta["time_origin_ns"] - T0_NS + np.round(log.t * 1e9).astype(np.int64)
+    for name in ("link_gyro", "link_accel"):
+        assert log.has_separate_clocks(name)
+    got = log.sensor_sample_rows("link_gyro", sensors=2)
+    for j, (period_ns, first_ns) in enumerate(clocks):
+        stamps = first_ns + period_ns * np.arange(w.shape[1])
+        # the latest sample stamped at or before t_k + h/2 (the importer's hold)
+        held = np.searchsorted(stamps, t_ns + H_NS // 2, side="right") - 1
+        np.testing.assert_array_equal(got[j], np.flatnonzero(np.diff(held, prepend=-1)))
+        np.testing.assert_allclose(log.channels["link_gyro"][:, j], w[j, held, 2], rtol=1e-12,
+                                   atol=1e-12)
+    assert not np.array_equal(got[0], got[1])
+    # the slowest IMU's rate for the channels (Log.sample_rows' rule invents no samples)
+    assert log.meta["rates"]["link_gyro"] == pytest.approx(250.0, rel=1e-6)
+    back = load_log(save_log(tmp_path / "run.npz", log))
+    for j in range(2):
+        np.testing.assert_array_equal(back.sensor_sample_rows("link_accel", sensors=2)[j],
+                                      got[j])
 
 
 def test_link_imu_map_refusals(tmp_path):

@@ -300,17 +300,22 @@ def jerk_noise_from_trajectory(a_desired: np.ndarray, *, dt: float, rate_hz: flo
     return np.full(a.shape[1], max(q, 1e-3))
 
 
-def static_noise_variances(link_gyro: np.ndarray, link_accel: np.ndarray
-                           ) -> tuple[np.ndarray, np.ndarray]:
+def static_noise_variances(link_gyro: np.ndarray, link_accel: np.ndarray, *,
+                           own_clocks: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """The variance of each gyro (n,) and accelerometer axis (3n,) over IMU samples taken at
     rest (the log's static start, sensor frames): at rest the reading is constant but for
     the sensor's own noise, so this measures what the data sheet states, quantization and
-    any vibration at rest included. DataError for fewer than 3 samples."""
+    any vibration at rest included. ``own_clocks``: the IMUs are on their own clocks and a
+    NaN entry is another IMU's tick
+    (:func:`~drake_jointest.experiments.imu_arm.imu_clock_samples`): each column's variance
+    is over its own samples. DataError for fewer than 3 samples."""
     g = np.asarray(link_gyro, dtype=float)
     a = np.asarray(link_accel, dtype=float)
-    if g.shape[0] < 3 or a.shape[0] != g.shape[0]:
-        raise DataError(f"the static start holds {g.shape[0]} IMU samples; its noise needs >= 3")
-    return np.var(g, axis=0, ddof=1), np.var(a, axis=0, ddof=1)
+    count = int(np.isfinite(g).sum(axis=0).min()) if own_clocks and g.size else g.shape[0]
+    if count < 3 or a.shape[0] != g.shape[0]:
+        raise DataError(f"the static start holds {count} IMU samples; its noise needs >= 3")
+    var = np.nanvar if own_clocks else np.var
+    return var(g, axis=0, ddof=1), var(a, axis=0, ddof=1)
 
 
 # ------------------------------------------------------------------------------ kernels
@@ -824,7 +829,11 @@ def run_imu_fusion(*, chain: SerialChain, mounts: JointFrameMounts, config: ImuF
     """The fused cascade over a log's encoder grid ``t`` (T,).
 
     ``imu_rows`` (M,): the tick at which IMU sample m is used; ``link_gyro`` (M, n),
-    ``link_accel`` (M, 3n) those samples in the sensor frames (rotated here). ``motor_angle``
+    ``link_accel`` (M, 3n) those samples in the sensor frames (rotated here); an IMU whose
+    entries are NaN has no sample on that tick (IMUs on their own clocks: rows m are every
+    tick where any IMU has one, :func:`~drake_jointest.experiments.imu_arm.imu_clock_samples`)
+    and its joint's IMU update is skipped there, the upstream joints' states still taken
+    from that tick. ``motor_angle``
     (T, n): q_l° of eq. (3) (None with ``config.use_motor`` False).
     ``initial_theta``, ``initial_bias`` (n,): the static start; ``sigma_gamma`` overrides the
     config (the rule's value, see :func:`jerk_noise_from_trajectory`); ``static_gyro_var``
@@ -922,7 +931,11 @@ class ImuEncoderFusion(LeafSystem):
     - ``link_gyro`` (n), ``link_accel`` (3n): the IMUs as on the sensor bus (held between
       samples). A new IMU sample is taken on the first tick strictly after j / imu_rate_hz
       (the instant sample j was taken; at the same instant the held value may be the previous
-      one), the rule of :meth:`drake_jointest.logs.format.Log.sample_rows`.
+      one), the rule of :meth:`drake_jointest.logs.format.Log.sample_rows`. With
+      ``imu_clocks_hz`` (n rates: IMUs on their own clocks, each from t = 0) the rule is
+      applied per IMU and joint i's IMU update happens on the ticks of IMU i's samples only,
+      as :func:`run_imu_fusion` fed those rows; ``imu_rate_hz`` stays the nominal rate of
+      the per-sample noise.
     - ``ee_accel`` (3): with ``ee_accel`` (an :class:`EndEffectorAccel`: its mount, noise and
       bias; its batch ``rows``/``samples`` are not used) and ``ee_rate_hz``, the end-effector
       accelerometer as on the sensor bus, its samples taken by the same rule at
@@ -940,21 +953,27 @@ class ImuEncoderFusion(LeafSystem):
                  initial_theta, initial_bias, static_window_s: float,
                  sigma_gamma=None, static_gyro_var=None, static_accel_var=None,
                  ee_accel: "EndEffectorAccel | None" = None,
-                 ee_rate_hz: float | None = None) -> None:
+                 ee_rate_hz: float | None = None,
+                 imu_clocks_hz: "list[float] | None" = None) -> None:
         LeafSystem.__init__(self)
         if (ee_accel is None) != (ee_rate_hz is None):
             raise ConfigError("ImuEncoderFusion: give ee_accel and ee_rate_hz together")
         if ee_rate_hz is not None:
             require_positive("ee_rate_hz", ee_rate_hz)
+        n = chain.num_joints
         self._data = data = _FusionData.Make(
             chain=chain, mounts=mounts, config=config, dt=time_step, imu_rate_hz=imu_rate_hz,
             initial_theta=initial_theta, initial_bias=initial_bias,
             static_window_s=static_window_s, sigma_gamma=sigma_gamma,
             static_gyro_var=static_gyro_var, static_accel_var=static_accel_var)
+        # the clock of each IMU: the one of them all, or each its own
+        self._rates = np.full(n, float(imu_rate_hz))
+        if imu_clocks_hz is not None:
+            self._rates = per_joint("imu_clocks_hz", imu_clocks_hz, n)[:, 0]
+            for i, r in enumerate(self._rates):
+                require_positive(f"imu_clocks_hz[{i}]", r)
         self._mounts = mounts
-        self._rate = float(imu_rate_hz)
         self._dt = float(time_step)
-        n = chain.num_joints
         self._n = n
         # Made once: the motor angle when it is not fused, and the NIS the system discards.
         self._no_motor = np.full(n, np.nan)
@@ -974,8 +993,8 @@ class ImuEncoderFusion(LeafSystem):
         # the accelerometer's correlated error: cross-covariance, last predicted readings
         self._Pxc = self.DeclareDiscreteState(np.zeros(n * NX * 4))
         self._y_prev = self.DeclareDiscreteState(np.full(3 * n, np.nan))
-        # ticks done, IMU and end-effector accelerometer samples taken so far
-        self._count = self.DeclareDiscreteState(np.zeros(3))
+        # ticks done, end-effector accelerometer and each IMU's samples taken so far
+        self._count = self.DeclareDiscreteState(np.zeros(2 + n))
         for name, k in (("theta", 0), ("theta_dot", 1), ("theta_ddot", 2), ("gyro_bias", 3)):
             self.DeclareVectorOutputPort(
                 name, n, lambda context, out, k=k: out.SetFromVector(
@@ -991,10 +1010,12 @@ class ImuEncoderFusion(LeafSystem):
 
     def _update(self, context, discrete_state) -> None:
         n = self._n
-        k, taken, taken_ee = discrete_state.get_vector(self._count).get_value()
+        count = discrete_state.get_vector(self._count).get_value()
+        k, taken_ee, taken = count[0], count[1], count[2:]
         t = k * self._dt
-        visible = _visible_samples(k, t, self._rate)
-        has_imu = visible > taken
+        visible = np.array([_visible_samples(k, t, r) for r in self._rates])
+        new = visible > taken
+        has_imu = bool(new.any())
         x = discrete_state.get_mutable_vector(self._x).get_mutable_value().reshape(n, NX)
         P = discrete_state.get_mutable_vector(self._P).get_mutable_value().reshape(n, NX, NX)
         Pxc = discrete_state.get_mutable_vector(self._Pxc).get_mutable_value().reshape(n, NX, 4)
@@ -1004,6 +1025,9 @@ class ImuEncoderFusion(LeafSystem):
              else self._no_motor)
         gyro = self._mounts.gyro_in_joint_frames(self._gyro.Eval(context)[None])[0]
         accel = self._mounts.accel_in_joint_frames(self._accel.Eval(context)[None])[0]
+        if has_imu and not new.all():   # IMUs on their own clocks: the others hold no sample
+            gyro = np.where(new, gyro, np.nan)
+            accel = np.where(np.repeat(new, 3), accel, np.nan)
         fusion_tick(*d.args, z, d.Rm, d.use_motor, k > 0, has_imu,
                     np.ascontiguousarray(gyro), np.ascontiguousarray(accel), d.Rg, d.Ra, x, P,
                     Pxc, y_prev, self._nis[0], self._nis[1])
@@ -1015,7 +1039,7 @@ class ImuEncoderFusion(LeafSystem):
                 ee_update(*d.args[:3], x, P, Pxc, f, *self._ee_args, self._nis_ee)
                 taken_ee = visible_ee
         discrete_state.get_mutable_vector(self._count).SetFromVector(
-            [k + 1, visible if has_imu else taken, taken_ee])
+            np.concatenate([[k + 1, taken_ee], np.where(new, visible, taken)]))
 
 
 def _visible_samples(k: float, t: float, rate: float) -> float:

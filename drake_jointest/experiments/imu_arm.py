@@ -9,6 +9,12 @@ them on the log's rows:
 between two IMU samples the IMU-only methods are carried forward with their velocity (what the
 filter predicts for that instant), EKF+Motor runs on every encoder tick.
 
+Link IMUs on their own clocks (each on its own board: the log records sample rows per IMU,
+:meth:`~drake_jointest.logs.format.Log.sensor_sample_rows`) feed EKF+Motor each IMU's
+samples on its own rows (:func:`imu_clock_samples`: joint i's IMU update where IMU i has a
+sample, the upstream joints' states from the same encoder tick); Wang's cascade (EKF, UKF),
+GYRO and ACC take every IMU's sample of one instant and are refused on such a log.
+
 Everything the filters know comes from the log's nominal side: the IMU mounts of its
 ``meta["link_imus"]`` or its scenario's ``sensors.link_imus`` (never ``meta["truth"]``), the
 data-sheet noise, the start from the static window (mean gyro = bias; the motor-side angle at
@@ -59,6 +65,9 @@ IMU_METHODS = ("EKF", "UKF", "GYRO", "ACC", "EKF+Motor", "EKF+Motor+EE")
 MOTOR_FUSED_METHODS = ("EKF+Motor", "EKF+Motor+EE")
 #: IMU channels of the sensor bus.
 IMU_CHANNELS = ("link_gyro", "link_accel")
+#: The methods that take every IMU's sample of one instant (Wang's cascade and the baselines:
+#: joint i's step reads joints 1..i-1 at the same sample): refused for IMUs on own clocks.
+ONE_INSTANT_METHODS = ("EKF", "UKF", "GYRO", "ACC")
 
 
 def has_link_imus(log: Log) -> bool:
@@ -131,6 +140,38 @@ def imu_sample_ticks(log: Log, name: str = "link_gyro", *, rate_hz: float | None
     return rows, np.maximum.accumulate(ticks)
 
 
+def has_separate_imu_clocks(log: Log) -> bool:
+    """True when the log records the link IMUs' sample rows per IMU (each on its own clock)."""
+    return any(log.has_separate_clocks(c) for c in IMU_CHANNELS if c in log.channels)
+
+
+def imu_clock_samples(log: Log, *, num_imus: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The link IMUs on their own clocks (rows per IMU, :meth:`Log.sensor_sample_rows`) as
+    the fused cascade takes them: the ticks where any IMU has a new sample (M,), and there
+    ``link_gyro`` (M, n) and ``link_accel`` (M, 3n) with IMU j's sample on the ticks of its
+    own rows and NaN on the others (the cascade skips joint j's IMU update there,
+    :func:`~drake_jointest.estimators.imu_fusion.fusion_tick`). Each sample is used on the row
+    where it shows (the recorded rows are exact). DataError naming the IMU when its gyro's
+    and accelerometer's rows differ (one sensor: they are sampled together)."""
+    gyro_rows = log.sensor_sample_rows("link_gyro", sensors=num_imus)
+    accel_rows = log.sensor_sample_rows("link_accel", sensors=num_imus)
+    for j, (g, a) in enumerate(zip(gyro_rows, accel_rows)):
+        if not np.array_equal(g, a):
+            raise DataError(f"link_gyro / link_accel: IMU {j}'s sample rows differ between the "
+                            f"channels (meta['sample_rows'][...][{j}]); its gyro and "
+                            f"accelerometer are one sensor, sampled together")
+    ticks = np.unique(np.concatenate(gyro_rows))
+    G, A = log.channel("link_gyro"), log.channel("link_accel")
+    gyro = np.full((ticks.size, G.shape[1]), np.nan)
+    accel = np.full((ticks.size, A.shape[1]), np.nan)
+    wg, wa = G.shape[1] // num_imus, A.shape[1] // num_imus
+    for j, rows in enumerate(gyro_rows):
+        m = np.searchsorted(ticks, rows)
+        gyro[m, wg * j:wg * (j + 1)] = G[rows, wg * j:wg * (j + 1)]
+        accel[m, wa * j:wa * (j + 1)] = A[rows, wa * j:wa * (j + 1)]
+    return ticks, gyro, accel
+
+
 def static_rows(log: Log) -> np.ndarray:
     """The rows of the static start: before the first commanded motion (``v_desired``), or
     before the motor encoders first move by more than a few counts."""
@@ -189,10 +230,19 @@ def imu_estimates(log: Log, *, methods, gear_ratio: np.ndarray, q_rough: np.ndar
     n = chain.num_joints
     t = np.asarray(log.t, dtype=float)
     T = t.size
-    rows, ticks = imu_sample_ticks(log, "link_gyro", rate_hz=float(imus.rate_hz),
-                                   also=("link_accel",), say=say)
-    gyro_s = log.channel("link_gyro")[rows]
-    accel_s = log.channel("link_accel")[rows]
+    separate = has_separate_imu_clocks(log)
+    if separate:
+        refused = [m for m in methods if m in ONE_INSTANT_METHODS]
+        if refused:
+            raise DataError(f"link_gyro: the link IMUs are on separate clocks (sample rows per "
+                            f"IMU); {', '.join(refused)} need every IMU's sample of one "
+                            f"instant: use EKF+Motor")
+        ticks, gyro_s, accel_s = imu_clock_samples(log, num_imus=n)
+    else:
+        rows, ticks = imu_sample_ticks(log, "link_gyro", rate_hz=float(imus.rate_hz),
+                                       also=("link_accel",), say=say)
+        gyro_s = log.channel("link_gyro")[rows]
+        accel_s = log.channel("link_accel")[rows]
     if gyro_s.shape[1] != n or accel_s.shape[1] != 3 * n:
         raise DataError(f"link_gyro / link_accel must have {n} / {3 * n} columns (one IMU per "
                         f"joint), got {gyro_s.shape[1]} / {accel_s.shape[1]}")
@@ -203,13 +253,21 @@ def imu_estimates(log: Log, *, methods, gear_ratio: np.ndarray, q_rough: np.ndar
     if q_rough is not None:
         theta0 = np.asarray(q_rough, dtype=float)[static].mean(axis=0)
     in_static = ticks <= static[-1]
-    if in_static.sum() < 2:
-        raise DataError("the static window holds fewer than 2 IMU samples")
-    bias0 = mounts.gyro_in_joint_frames(gyro_s[in_static]).mean(axis=0)   # at rest omega = beta
-    window_s = float(in_static.sum()) / rate
+    if separate:   # each IMU's own samples at rest (NaN: another IMU's tick)
+        per_imu = np.isfinite(gyro_s[in_static]).sum(axis=0)
+        if per_imu.min() < 2:
+            raise DataError(f"the static window holds fewer than 2 samples of IMU "
+                            f"{int(np.argmin(per_imu))}")
+        bias0 = np.nanmean(mounts.gyro_in_joint_frames(gyro_s[in_static]), axis=0)
+        window_s = float(per_imu.min()) / rate
+    else:
+        if in_static.sum() < 2:
+            raise DataError("the static window holds fewer than 2 IMU samples")
+        bias0 = mounts.gyro_in_joint_frames(gyro_s[in_static]).mean(axis=0)  # at rest omega = beta
+        window_s = float(in_static.sum()) / rate
     # the IMUs' noise as measured at rest (a floor on the data sheet's)
-    static_gyro_var, static_accel_var = static_noise_variances(gyro_s[in_static],
-                                                               accel_s[in_static])
+    static_gyro_var, static_accel_var = static_noise_variances(
+        gyro_s[in_static], accel_s[in_static], own_clocks=separate)
     notes = observability_warnings(chain, mounts.offsets, theta0)
     for line in notes:
         say(line)

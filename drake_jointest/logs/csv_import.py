@@ -12,7 +12,8 @@ decimal comma are detected unless declared.
 
 ``link_imus`` maps one IMU per link (Wang et al. 2013): per IMU its 3 gyro and 3
 accelerometer columns (axes x, y, z of the IMU frame S) and its mount, for all IMUs their rate
-and a column that marks the rows holding a new IMU sample (a sample counter or a 0/1 flag).
+and a column that marks the rows holding a new IMU sample (a sample counter or a 0/1 flag),
+or one such column per IMU when each IMU is on its own clock (its own board).
 They become the channels and meta every source of link IMUs gives (:func:`link_imu_channels`,
 shared with the bag importer): ``link_gyro`` (the gyro axis z of each IMU), ``link_accel``,
 ``meta["link_imus"]``, ``meta["rates"]`` and, with a sample column, ``meta["sample_rows"]``.
@@ -164,6 +165,9 @@ class CsvLinkImu:
     gyro: CsvChannel = dc.field(default_factory=CsvChannel)
     accel: CsvChannel = dc.field(default_factory=CsvChannel)
     mount: Optional[AccelMountDeclaration] = None
+    #: The column marking the rows that hold a new sample of this IMU, when each IMU is on
+    #: its own clock ("" = the IMUs' shared ``sample_column``, if any); every IMU or none.
+    sample_column: str = ""
 
     def validate(self, prefix: str) -> None:
         for name, si in (("gyro", "rad/s"), ("accel", "m/s^2")):
@@ -184,7 +188,8 @@ class CsvLinkImu:
 @dc.dataclass
 class CsvLinkImus:
     """The link IMUs of a recording, in the log's IMU order (link_gyro column i,
-    link_accel columns 3i..3i+2), all sampled on one clock."""
+    link_accel columns 3i..3i+2), sampled on one clock (``sample_column``) or each on its
+    own (every IMU's ``sample_column``)."""
 
     imus: list[CsvLinkImu] = dc.field(default_factory=list)
     #: Their sampling rate [Hz]; 0 = not declared (then measured from sample_column, if any).
@@ -205,11 +210,24 @@ class CsvLinkImus:
             raise ConfigError(f"{prefix}.rate_hz must be >= 0 (0 = not declared), got "
                               f"{self.rate_hz!r}")
         require_choice(f"{prefix}.sample_marker", self.sample_marker, SAMPLE_MARKERS)
+        own = [bool(imu.sample_column) for imu in self.imus]
+        if any(own) and (self.sample_column or not all(own)):
+            raise ConfigError(f"{prefix}: give either one sample_column for all IMUs or one "
+                              f"per IMU (imus[i].sample_column) for every IMU; per IMU it is "
+                              f"missing for {[i for i, g in enumerate(own) if not g]}"
+                              + (f" and the shared one is {self.sample_column!r}"
+                                 if self.sample_column else ""))
+
+    def sample_columns(self) -> list[str]:
+        """The sample columns: the shared one, or one per IMU (on its own clock), or none."""
+        if self.sample_column:
+            return [self.sample_column]
+        return [imu.sample_column for imu in self.imus if imu.sample_column]
 
     def columns(self) -> list[str]:
         """Every CSV column the IMUs read."""
         names = [c for imu in self.imus for c in (*imu.gyro.columns, *imu.accel.columns)]
-        return names + ([self.sample_column] if self.sample_column else [])
+        return names + self.sample_columns()
 
 
 @dc.dataclass
@@ -439,7 +457,7 @@ def import_meta(column_map: CsvColumnMap, **extra) -> dict:
 def link_imu_channels(gyro: Sequence[np.ndarray], accel: Sequence[np.ndarray], *,
                       mounts: Sequence[Optional[AccelMountDeclaration]],
                       rate_hz: Optional[float] = None,
-                      sample_rows: Optional[np.ndarray] = None
+                      sample_rows: Optional[np.ndarray | Sequence[np.ndarray]] = None
                       ) -> tuple[dict[str, np.ndarray], dict[str, float], dict]:
     """The link IMUs of an imported log, as every source gives them (the CSV and bag
     importers call this; the simulator's log has the same channels and rates, and its
@@ -448,7 +466,9 @@ def link_imu_channels(gyro: Sequence[np.ndarray], accel: Sequence[np.ndarray], *
     ``gyro[i]`` (T, 1): IMU i's rate about its gyro axis [rad/s], column i of ``link_gyro``;
     ``accel[i]`` (T, 3): its specific force in its frame S [m/s²], columns 3i..3i+2 of
     ``link_accel``. ``rate_hz`` (if known) is both channels' meta["rates"] entry;
-    ``sample_rows`` (if known) both channels' meta["sample_rows"]. ``mounts`` (every IMU's
+    ``sample_rows`` (if known) both channels' meta["sample_rows"]: one array for IMUs on one
+    clock, a list of one array per IMU for IMUs on their own clocks (Log.sensor_sample_rows).
+    ``mounts`` (every IMU's
     or none) become meta["link_imus"] = {"imus": [{"body", "xyz", "rpy"}], "rate_hz"}, the
     nominal IMUs as :func:`~drake_jointest.experiments.imu_arm.link_imus_of_log` reads them
     (data-sheet noise: ImuConfig's defaults)."""
@@ -461,7 +481,8 @@ def link_imu_channels(gyro: Sequence[np.ndarray], accel: Sequence[np.ndarray], *
         if rate_hz:
             meta["link_imus"]["rate_hz"] = float(rate_hz)
     if sample_rows is not None:
-        rows = np.asarray(sample_rows, dtype=np.int64)
+        rows = (np.asarray(sample_rows, dtype=np.int64) if isinstance(sample_rows, np.ndarray)
+                else [np.asarray(r, dtype=np.int64) for r in sample_rows])
         meta["sample_rows"] = dict.fromkeys(channels, rows)
     return channels, rates, meta
 
@@ -477,17 +498,17 @@ def _rows_from_flags(flags: np.ndarray, *, name: str, row) -> np.ndarray:
     return np.flatnonzero(np.r_[True, flags[1:] != 0.0]).astype(np.int64)
 
 
-def _link_imu_sample_rows(path: Path, spec: CsvLinkImus, values: np.ndarray,
-                          column: dict[str, np.ndarray], line_numbers: np.ndarray
-                          ) -> np.ndarray:
-    """The rows that ``spec.sample_column`` marks, checked against the IMU ``values``
-    (T, 6k; raw or SI): a held value changes only on a marked row."""
-    name = f"{path}: column {spec.sample_column!r}"
+def _link_imu_sample_rows(path: Path, spec: CsvLinkImus, sample_column: str,
+                          values: np.ndarray, column: dict[str, np.ndarray],
+                          line_numbers: np.ndarray) -> np.ndarray:
+    """The rows that ``sample_column`` marks, checked against the values of the IMUs it
+    marks (T, 6k; raw or SI): a held value changes only on a marked row."""
+    name = f"{path}: column {sample_column!r}"
 
     def row(i: int) -> str:
         return f"line {line_numbers[i]}"
 
-    marks = column[spec.sample_column]
+    marks = column[sample_column]
     rows = (rows_from_counter(marks, name=name, row=row) if spec.sample_marker == "counter"
             else _rows_from_flags(marks, name=name, row=row))
     unmarked = np.setdiff1d(changed_rows(values), rows)
@@ -499,10 +520,11 @@ def _link_imu_sample_rows(path: Path, spec: CsvLinkImus, values: np.ndarray,
     return rows
 
 
-def _link_imu_rate(path: Path, spec: CsvLinkImus, t: np.ndarray,
+def _link_imu_rate(path: Path, spec: CsvLinkImus, sample_column: str, t: np.ndarray,
                    rows: Optional[np.ndarray]) -> Optional[float]:
-    """The IMUs' rate: declared, else measured over the marked rows, else None. A declared
-    rate the marked rows contradict (by more than a MEMS clock's few %) is refused."""
+    """The IMUs' rate: declared, else measured over the rows ``sample_column`` marks, else
+    None. A declared rate the marked rows contradict (by more than a MEMS clock's few %) is
+    refused."""
     changes = rows[1:] if rows is not None else np.zeros(0, dtype=np.int64)
     measured = None
     # (a time column that is not increasing is refused with its own reason by validate_log)
@@ -515,7 +537,7 @@ def _link_imu_rate(path: Path, spec: CsvLinkImus, t: np.ndarray,
     if declared and measured is not None:
         tolerance = RATE_TOLERANCE + float(np.median(np.diff(t))) / span
         if abs(measured / declared - 1.0) > tolerance:
-            raise DataError(f"{path}: column {spec.sample_column!r} marks {changes.size} new "
+            raise DataError(f"{path}: column {sample_column!r} marks {changes.size} new "
                             f"link IMU samples in {span:.6g} s ({measured:.6g} Hz), but "
                             f"link_imus.rate_hz is {declared:g} Hz: off by more than "
                             f"{100 * RATE_TOLERANCE:g} %")
@@ -531,13 +553,22 @@ def _import_link_imus(path: Path, spec: CsvLinkImus, column: dict[str, np.ndarra
         for channel, out, name in ((imu.gyro, gyro, "gyro"), (imu.accel, accel, "accel")):
             raw = np.column_stack([column[c] for c in channel.columns])
             out.append(channel.conversion().convert(raw, f"link_imus.imus[{i}].{name}"))
-    rows = None
+    rows, rate = None, _link_imu_rate(path, spec, "", t, None)
     if spec.sample_column:
-        rows = _link_imu_sample_rows(path, spec, np.hstack(gyro + accel), column,
-                                     line_numbers)
+        rows = _link_imu_sample_rows(path, spec, spec.sample_column, np.hstack(gyro + accel),
+                                     column, line_numbers)
+        rate = _link_imu_rate(path, spec, spec.sample_column, t, rows)
+    elif spec.sample_columns():   # each IMU on its own clock: rows per IMU
+        rows = [_link_imu_sample_rows(path, spec, imu.sample_column,
+                                      np.hstack([gyro[i], accel[i]]), column, line_numbers)
+                for i, imu in enumerate(spec.imus)]
+        rates = [_link_imu_rate(path, spec, imu.sample_column, t, r)
+                 for imu, r in zip(spec.imus, rows)]
+        # the slowest IMU's (as the bag importer): no rule may invent samples of a slower one
+        rate = None if None in rates else min(rates)
     return link_imu_channels([g[:, GYRO_AXIS:GYRO_AXIS + 1] for g in gyro], accel,
-                             mounts=[imu.mount for imu in spec.imus],
-                             rate_hz=_link_imu_rate(path, spec, t, rows), sample_rows=rows)
+                             mounts=[imu.mount for imu in spec.imus], rate_hz=rate,
+                             sample_rows=rows)
 
 
 def import_csv(path: str | os.PathLike, column_map: CsvColumnMap, *,

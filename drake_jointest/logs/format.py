@@ -14,6 +14,10 @@ Members of the archive:
   rows on a 1 kHz log takes 14 k characters where a JSON list took 2.3 M, and 1 kHz IMUs'
   rows 56 k where the list's 31 M went over the reader's ``meta`` limit. Files with plain
   lists still load; in memory the rows are int64 arrays.
+  A channel of k sensors on separate clocks (link IMUs each on its own board) records a
+  list of k such row sets instead, one per sensor in column order (sensor j owning columns
+  j*w/k .. (j+1)*w/k - 1 of a channel w wide), each encoded alike
+  (:meth:`Log.sensor_sample_rows`).
 
 :func:`load_log` checks every member's ``.npy`` header (dtype, shape, size against the zip
 directory) before reading any data, so a corrupt, truncated or hostile file is refused with a
@@ -180,9 +184,10 @@ class Log:
         if isinstance(meta.get("sample_rows"), dict):
             new_index = np.cumsum(mask) - 1
             renumbered = {}
-            for name, rows in meta["sample_rows"].items():
-                rows = check_sample_rows(name, rows, self.num_samples)
-                renumbered[name] = new_index[rows[mask[rows]]]
+            for name, recorded in meta["sample_rows"].items():
+                recorded = check_recorded_rows(name, recorded, self.num_samples)
+                kept = [new_index[rows[mask[rows]]] for rows in _row_sets(recorded)]
+                renumbered[name] = kept if isinstance(recorded, list) else kept[0]
             meta["sample_rows"] = renumbered
         return Log(t=self.t[mask], channels={k: v[mask] for k, v in self.channels.items()},
                    meta=meta)
@@ -193,12 +198,18 @@ class Log:
         ``meta["sample_rows"][name]`` when recorded (validated), else the rule of a
         sensor clocked from t = 0 at ``meta["rates"][name]``: sample j, taken at j / rate,
         is first seen on the first row strictly after that time (the row at the same
-        instant may still hold the previous one), else every row."""
+        instant may still hold the previous one), else every row. DataError for a channel
+        whose sensors record rows of their own (:meth:`sensor_sample_rows`)."""
         self.channel(name)
         T = self.num_samples
         recorded = (self.meta.get("sample_rows") or {}).get(name)
         if recorded is not None:
-            return check_sample_rows(name, recorded, T)
+            recorded = check_recorded_rows(name, recorded, T)
+            if isinstance(recorded, list):
+                raise DataError(f"channel {name!r}: its {len(recorded)} sensors are on "
+                                f"separate clocks (meta['sample_rows'][{name!r}] holds rows "
+                                f"per sensor): no one set of rows (Log.sensor_sample_rows)")
+            return recorded
         rate = (self.meta.get("rates") or {}).get(name)
         if T < 2 or not isinstance(rate, (int, float)) or not rate > 0 \
                 or rate * self.sample_period > 1.0 - 1e-6:
@@ -209,6 +220,28 @@ class Log:
         rows = np.searchsorted(t, times + 1e-6 * self.sample_period, side="right")
         rows[0] = 0  # sample 0 is on the first row (the sensor is initialised with it)
         return np.unique(rows[rows < T]).astype(np.int64)
+
+    def has_separate_clocks(self, name: str) -> bool:
+        """True when channel ``name`` records sample rows per sensor (module doc)."""
+        return _is_per_sensor((self.meta.get("sample_rows") or {}).get(name))
+
+    def sensor_sample_rows(self, name: str, *, sensors: int) -> list[np.ndarray]:
+        """The rows holding a new sample of each of the ``sensors`` sensors of channel
+        ``name`` (e.g. the link IMUs, one per column group): the recorded rows per sensor,
+        else :meth:`sample_rows` (one clock) for each. DataError naming the channel when the
+        recorded rows are for another number of sensors or the width does not split."""
+        width = self.channel(name).shape[1]
+        if not (isinstance(sensors, int) and sensors >= 1 and width % sensors == 0):
+            raise DataError(f"channel {name!r} ({width} columns) cannot hold {sensors!r} "
+                            f"sensors of equal width")
+        if not self.has_separate_clocks(name):
+            return [self.sample_rows(name)] * sensors
+        recorded = check_recorded_rows(name, self.meta["sample_rows"][name],
+                                       self.num_samples, width=width)
+        if len(recorded) != sensors:
+            raise DataError(f"meta['sample_rows'][{name!r}] holds rows of {len(recorded)} "
+                            f"sensors, the channel is read as {sensors}")
+        return recorded
 
     def window(self, t_start: float = -math.inf, t_end: float = math.inf) -> "Log":
         """The samples with t_start <= t <= t_end."""
@@ -233,12 +266,20 @@ def make_meta(*, units: Mapping[str, str] | None = None, rates: Mapping[str, flo
 # --------------------------------------------------------------------------------------------
 # Validation (shared by the reader, the writer and the CSV importer).
 
-def check_sample_rows(name: str, rows, num_samples: int, where: str = "") -> np.ndarray:
+def check_sample_rows(name: str, rows, num_samples: int, where: str = "", *,
+                      sensor: int | None = None) -> np.ndarray:
     """Channel ``name``'s recorded sample rows (a list or an integer array) as int64,
-    DataError (starting with ``where``, naming ``meta['sample_rows'][name]``) unless they are
-    strictly increasing row indices in [0, num_samples)."""
+    DataError (starting with ``where``, naming ``meta['sample_rows'][name]`` and, for rows
+    per sensor, ``[sensor]`` and the sensor) unless they are strictly increasing row indices
+    in [0, num_samples)."""
     what = (f"{where}: " if where else "") + f"meta['sample_rows'][{name!r}]"
-    array = np.asarray(rows)
+    if sensor is not None:
+        what += f"[{sensor}] (sensor {sensor}'s own clock)"
+    try:
+        array = np.asarray(rows)
+    except ValueError:   # ragged: row lists mixed with rows
+        raise DataError(f"{what} must be a 1-D list of integer row indices or one such list "
+                        f"per sensor, got {type(rows).__name__} of mixed entries") from None
     if array.ndim != 1 or (array.size and not np.issubdtype(array.dtype, np.integer)):
         raise DataError(f"{what} must be a 1-D list of integer row indices, got dtype "
                         f"{array.dtype} shape {array.shape}")
@@ -248,6 +289,34 @@ def check_sample_rows(name: str, rows, num_samples: int, where: str = "") -> np.
         raise DataError(f"{what} must be strictly increasing row indices in "
                         f"[0, {num_samples})")
     return array
+
+
+def _is_per_sensor(recorded) -> bool:
+    """Rows per sensor (a list of row sets) rather than one row set (module doc)."""
+    return isinstance(recorded, (list, tuple)) and len(recorded) > 0 and all(
+        isinstance(r, (list, tuple, np.ndarray, Mapping)) for r in recorded)
+
+
+def _row_sets(recorded) -> list:
+    """The row sets of a recorded entry: each sensor's, or the one shared."""
+    return list(recorded) if _is_per_sensor(recorded) else [recorded]
+
+
+def check_recorded_rows(name: str, recorded, num_samples: int, where: str = "", *,
+                        width: int | None = None):
+    """Channel ``name``'s ``meta["sample_rows"]`` entry checked: one row set as
+    :func:`check_sample_rows` gives it, or rows per sensor (module doc) as a list of such
+    arrays, each checked naming the sensor, and (with the channel's ``width``) as many
+    sensors as split the columns evenly."""
+    if not _is_per_sensor(recorded):
+        return check_sample_rows(name, recorded, num_samples, where)
+    k = len(recorded)
+    if width is not None and width % k:
+        raise DataError((f"{where}: " if where else "") + f"meta['sample_rows'][{name!r}] "
+                        f"holds rows of {k} sensors, which do not split the channel's "
+                        f"{width} columns evenly")
+    return [check_sample_rows(name, rows, num_samples, where, sensor=j)
+            for j, rows in enumerate(recorded)]
 
 
 def _check_time(t: np.ndarray, where: str) -> np.ndarray:
@@ -377,20 +446,35 @@ def _encoded_sample_rows(recorded, log: Log, where: str) -> dict[str, dict]:
         if name not in log.channels:
             raise DataError(f"{where}: meta['sample_rows'] names {name!r}, which is no channel "
                             f"of the log; channels: {sorted(log.channels)}")
-        rows = check_sample_rows(name, rows, log.num_samples, where)
-        steps = np.diff(rows, prepend=0).astype("<i8")
-        encoded[name] = {"encoding": SAMPLE_ROWS_ENCODING, "count": int(rows.size),
-                         "data": base64.b64encode(zlib.compress(steps.tobytes(), 9)).decode()}
+        rows = check_recorded_rows(name, rows, log.num_samples, where,
+                                   width=log.channels[name].shape[1])
+        records = [_encoded_rows(r) for r in _row_sets(rows)]
+        encoded[name] = records if isinstance(rows, list) else records[0]
     return encoded
+
+
+def _encoded_rows(rows: np.ndarray) -> dict:
+    """One row set in the file's encoding (module doc)."""
+    steps = np.diff(rows, prepend=0).astype("<i8")
+    return {"encoding": SAMPLE_ROWS_ENCODING, "count": int(rows.size),
+            "data": base64.b64encode(zlib.compress(steps.tobytes(), 9)).decode()}
 
 
 def _decoded_sample_rows(record, name: str, num_samples: int, where: str):
     """Channel ``name``'s rows as the file holds them: a list (files written before the
     encoding) as is, an encoded record decoded (its size bounded by the log's length before
-    anything is decompressed). DataError naming the channel for anything else."""
+    anything is decompressed), rows per sensor each so. DataError naming the channel (and
+    the sensor) for anything else."""
+    if _is_per_sensor(record):
+        return [_decoded_rows(r, f"{where}: meta['sample_rows'][{name!r}][{j}]", num_samples)
+                for j, r in enumerate(record)]
+    return _decoded_rows(record, f"{where}: meta['sample_rows'][{name!r}]", num_samples)
+
+
+def _decoded_rows(record, what: str, num_samples: int):
+    """One row set of :func:`_decoded_sample_rows`, ``what`` naming it in errors."""
     if not isinstance(record, Mapping):
         return record
-    what = f"{where}: meta['sample_rows'][{name!r}]"
     if set(record) != {"encoding", "count", "data"} or \
             record["encoding"] != SAMPLE_ROWS_ENCODING:
         raise DataError(f"{what} must be a list of rows or {{'encoding': "
@@ -562,8 +646,9 @@ def load_log(path: str | os.PathLike, *, required: Sequence[str] = (),
     if recorded:
         T = log.num_samples
         log.meta["sample_rows"] = {
-            RENAMED_CHANNELS.get(name, name): check_sample_rows(
-                name, _decoded_sample_rows(rows, name, T, str(path)), T, str(path))
+            RENAMED_CHANNELS.get(name, name): check_recorded_rows(
+                name, _decoded_sample_rows(rows, name, T, str(path)), T, str(path),
+                width=log.channels[RENAMED_CHANNELS.get(name, name)].shape[1])
             for name, rows in recorded.items()}
     if sanity_checks:  # the unit checks of logs/sanity.py (the commands' default)
         from drake_jointest.logs.sanity import check_log

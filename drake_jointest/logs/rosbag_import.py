@@ -20,7 +20,8 @@ Read through the pure-Python ``rosbags`` library (no ROS installation). A
   along the joint axis) -> that IMU's column of ``link_gyro``, ``linear_acceleration`` -> its
   three columns of ``link_accel``, both in the message's frame; the mounts (all or none)
   become ``meta["link_imus"]``, and the rows that hold a new IMU sample
-  ``meta["sample_rows"]`` (when the IMUs share their stamps, as on one board).
+  ``meta["sample_rows"]``: one set when the IMUs share their stamps (one board), else one
+  set per IMU (each on its own clock, :meth:`~drake_jointest.logs.format.Log.sensor_sample_rows`).
 
 Time: **header stamps** by default. A driver stamps a message when the sensor was sampled;
 the bag's receive time adds the transport and the recorder's scheduling (milliseconds of
@@ -371,9 +372,8 @@ def import_bag(path: str | os.PathLike, topic_map: BagTopicMap, *,
     if links:
         link_rates = [rates[f"{LINK_ROLE}{i}"] for i in range(len(links))]
         # The rows that hold a new sample, exactly (the rule of a clock from t = 0 would
-        # guess them): where the held message changes. One list for the channels, so only
-        # when every IMU's rows agree (IMUs on their own clocks: the IMU estimators refuse
-        # the channel, imu_arm.imu_sample_ticks).
+        # guess them): where the held message changes. One set for the channels when every
+        # IMU's rows agree (one board), else one per IMU (each on its own clock).
         new_rows = [rows_from_counter(index, name=topic_map.imu_topic(f"{LINK_ROLE}{i}").topic)
                     for i, (_, _, index) in enumerate(links)]
         same = all(np.array_equal(r, new_rows[0]) for r in new_rows)
@@ -381,7 +381,7 @@ def import_bag(path: str | os.PathLike, topic_map: BagTopicMap, *,
         imu_channels, imu_rates, extra = link_imu_channels(
             [g for g, _, _ in links], [a for _, a, _ in links],
             mounts=[link.mount for link in topic_map.link_imus], rate_hz=min(link_rates),
-            sample_rows=new_rows[0] if same else None)
+            sample_rows=new_rows[0] if same else new_rows)
         channels.update(imu_channels)
         channel_rates.update(imu_rates)
     if topic_map.imu is not None and topic_map.imu.mount is not None:

@@ -27,7 +27,8 @@ and their constant arguments come from the stage systems built with the same con
 The named output ports are slices of the state output ``estimates`` (a ``Demultiplexer``
 inside this diagram: they depend on state only, so the block can sit in a feedback loop).
 Log the one ``estimates`` port and split it with :attr:`LoadSideEstimator.output_slices`
-rather than logging twelve ports.
+rather than logging twelve ports; a diagram that needs ``estimates`` alone can take the
+core itself (:func:`AddLoadSideEstimatorCore`), as the replays do.
 
 §V-B applies the low-pass "to the raw signals"; filtering the raw encoder, torque and
 accelerometer signals (rather than q̂_l°) also means the filter starts from a valid sample.
@@ -533,7 +534,8 @@ class LoadSideEstimatorCore(LeafSystem):
     motor_acceleration_desired (n, only with rough.use_desired_acceleration)]
     (:attr:`input_sizes`): one port evaluation per tick instead of one per signal (each
     evaluation from Python costs about a microsecond; :class:`LoadSideEstimator` stacks the
-    named ports with a C++ ``Multiplexer``).
+    named ports with a C++ ``Multiplexer``, a log replay feeds it a playback's ``stacked``
+    port, :func:`AddLoadSideEstimatorCore`).
     ``estimates`` (state) concatenates the outputs of :data:`OUTPUTS` (see
     :attr:`output_slices`) for the latest sensor sample. The stage systems ``rough``, ``idk``,
     ``kkf`` and ``prefilter`` are built from the same configs only to provide the kernels'

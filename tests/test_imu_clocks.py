@@ -14,13 +14,18 @@ from drake_jointest.estimators.imu_fusion import (
     run_imu_fusion,
 )
 from drake_jointest.experiments.imu_arm import (
+    IMU_CHANNELS,
+    imu_clock_rates,
     imu_clock_samples,
     imu_estimates,
+    inferred_imu_clocks,
     joint_errors_deg,
     link_imus_of_log,
+    with_imu_rows,
 )
 from drake_jointest.kinematics.chain import SerialChain
-from drake_jointest.logs.format import Log
+from drake_jointest.logs.format import Log, load_log, save_log
+from drake_jointest.logs.held_samples import changed_rows
 from drake_jointest.plant.rigid import MakeRigidRobot
 from drake_jointest.validation import DataError
 
@@ -149,10 +154,15 @@ def own_clocks_log(scenario):
     return base, with_rows(held, rows), with_rows(held, base.sample_rows("link_gyro"))
 
 
-def test_ekf_motor_on_own_clocks_stays_level_with_the_shared_clock(scenario):
+@pytest.fixture(scope="module")
+def own_clocks(scenario):
+    return own_clocks_log(scenario)
+
+
+def test_ekf_motor_on_own_clocks_stays_level_with_the_shared_clock(own_clocks):
     from drake_jointest.experiments.methods import estimate_methods
 
-    base, own, wrong = own_clocks_log(scenario)
+    base, own, wrong = own_clocks
     q = base.channel("q_load")
     runs = [estimate_methods(base, methods=["KKF-Online", "EKF+Motor"]),
             estimate_methods(own, methods=["EKF+Motor"]),
@@ -166,3 +176,70 @@ def test_ekf_motor_on_own_clocks_stays_level_with_the_shared_clock(scenario):
     assert np.all(own_rms <= 1.04 * shared), own_rms / shared
     assert np.all(own_rms <= 1.04 * kkf), own_rms / kkf
     assert wrong_rms[5] > 1.1 * shared[5] and wrong_rms[5] > 1.1 * own_rms[5], wrong_rms / shared
+
+
+def without_imu_rows(log: Log, path) -> Log:
+    """``log`` as a CSV export without a sample column, or an older npz, holds it: no rows
+    and no rates for the link IMU channels (saved and read back)."""
+    meta = dict(log.meta)
+    meta["sample_rows"] = {k: v for k, v in log.meta["sample_rows"].items()
+                           if k not in IMU_CHANNELS}
+    meta["rates"] = {k: v for k, v in log.meta["rates"].items() if k not in IMU_CHANNELS}
+    save_log(path, Log(t=log.t, channels=log.channels, meta=meta))
+    return load_log(path)
+
+
+def test_a_log_without_rows_on_own_clocks_gets_each_imus_rows(own_clocks, tmp_path):
+    # the own-clocks log without its rows: each IMU's rows inferred from its own columns
+    # equal the recorded ones, but for one repeated sample of J6's 74.5 Hz clock, which the
+    # held values put one row late (its instant 0.02 ms before a row: a repeat's row on a
+    # clock off the nominal one is known to within a row, tests/test_log_held_samples.py)
+    _, own, _ = own_clocks
+    stripped = without_imu_rows(own, tmp_path / "no_rows.npz")
+    assert not stripped.meta.get("sample_rows", {}).get("link_gyro")
+    inferred = inferred_imu_clocks(stripped, num_imus=6, rate_hz=75.0)
+    recorded = own.sensor_sample_rows("link_gyro", sensors=6)
+    for j, (rows, truth) in enumerate(zip(inferred, recorded)):
+        assert rows.size == truth.size, j
+        assert np.abs(rows - truth).max() <= 1, j
+        assert np.count_nonzero(rows != truth) == (1 if j == 5 else 0), j
+    # each IMU's own rate, measured on its rows (the rows quantize it to ~0.01 Hz)
+    np.testing.assert_allclose(imu_clock_rates(own, num_imus=6, nominal_hz=75.0), CLOCKS_HZ,
+                               atol=0.01)
+    N, q_rough = motor_side(own)
+    said = []
+    runs = [imu_estimates(log, methods=["EKF+Motor"], q_rough=q_rough, gear_ratio=N,
+                          say=said.append if log is stripped else None).fusion
+            for log in (stripped, with_imu_rows(stripped, inferred), own)]
+    assert said[0].startswith("link_gyro / link_accel: no one clock gives the IMUs' held "
+                              "values; each IMU's own do")
+    # the inferred rows take the recorded rows' path: the same numbers as the log that
+    # records them, to the bit
+    np.testing.assert_array_equal(runs[0].theta, runs[1].theta)
+    np.testing.assert_array_equal(runs[0].variance, runs[1].variance)
+    # against the recorded rows: J6's one sample a row late moves J6 by under 0.001 deg (and
+    # the joints before it not at all)
+    diff = np.degrees(np.abs(runs[0].theta - runs[2].theta)).max(axis=0)
+    assert np.all(diff[:5] == 0.0) and 0.0 < diff[5] < 1e-3, diff
+    # the one-instant methods are refused as on recorded own clocks
+    with pytest.raises(DataError, match=r"^link_gyro: the link IMUs are on separate clocks"):
+        imu_estimates(stripped, methods=["EKF"], q_rough=q_rough, gear_ratio=N)
+
+
+def test_one_irregular_imu_is_refused_naming_it(own_clocks, tmp_path):
+    # IMU 3's samples show 5 rows late now and then (beyond a row and a quarter period); the
+    # others are regular: the refusal names the channels and IMU 3
+    _, own, _ = own_clocks
+    stripped = without_imu_rows(own, tmp_path / "no_rows.npz")
+    gyro, accel = stripped.channel("link_gyro").copy(), stripped.channel("link_accel").copy()
+    shows = changed_rows(np.hstack([gyro[:, 3:4], accel[:, 9:12]]))
+    for r in shows[5:40:7]:
+        gyro[r:r + 5, 3] = gyro[r - 1, 3]
+        accel[r:r + 5, 9:12] = accel[r - 1, 9:12]
+    late = Log(t=stripped.t, channels={**stripped.channels, "link_gyro": gyro,
+                                       "link_accel": accel}, meta=stripped.meta)
+    N, q_rough = motor_side(late)
+    with pytest.raises(DataError, match=r"^link_gyro / link_accel: IMU 3: a new value on row "
+                                        r"\d+, [\d.]+ ms after the one on row \d+: not a whole "
+                                        r"number of nominal periods .*irregular sampling"):
+        imu_estimates(late, methods=["EKF+Motor"], q_rough=q_rough, gear_ratio=N)

@@ -5,7 +5,11 @@ t = 0, an irregular channel is refused naming it."""
 import numpy as np
 import pytest
 
-from drake_jointest.experiments.imu_arm import imu_sample_ticks
+from drake_jointest.experiments.imu_arm import (
+    imu_rows_of_log,
+    imu_sample_ticks,
+    inferred_imu_clocks,
+)
 from drake_jointest.logs.format import Log, make_meta
 from drake_jointest.logs.held_samples import changed_rows, infer_sample_rows
 from drake_jointest.validation import DataError
@@ -111,3 +115,50 @@ def test_the_estimator_takes_an_own_clock_where_its_values_show():
     # recorded rows win over everything
     log.meta["sample_rows"] = {"link_gyro": [0, 7, 20]}
     assert imu_sample_ticks(log, "link_gyro", rate_hz=RATE)[0].tolist() == [0, 7, 20]
+
+
+def two_imus(a, b, t):
+    """A log of two 3-axis IMUs (gyro: the first axis) of held values ``a``, ``b`` on ``t``,
+    recording no rows and no rates (a CSV export without sample columns)."""
+    return Log(t=t, channels={"link_gyro": np.hstack([a[:, :1], b[:, :1]]),
+                              "link_accel": np.hstack([a, b])}, meta=make_meta())
+
+
+def test_imus_sharing_a_clock_off_its_rate_keep_one_set_of_rows():
+    # one clock 3 % slow, two quantized IMUs at rest: each IMU's own rows place some of its
+    # repeats a row off the other's (a repeat off the nominal rate is known to within a row),
+    # but one clock gives every change of both: the rows inferred together, as before
+    t, a, truth = held_imu(10, rate=RATE * 0.97)
+    _, b, _ = held_imu(20, rate=RATE * 0.97)
+    log = two_imus(a, b, t)
+    assert inferred_imu_clocks(log, num_imus=2, rate_hz=RATE) is not None
+    same, one_clock = imu_rows_of_log(log, num_imus=2, rate_hz=RATE)
+    assert same is log and one_clock is not None
+    rows, ticks = imu_sample_ticks(log, "link_gyro", rate_hz=RATE, also=("link_accel",))
+    np.testing.assert_array_equal(one_clock[0], rows)
+    np.testing.assert_array_equal(one_clock[1], ticks)
+
+
+def test_imus_on_their_own_clocks_get_their_own_rows():
+    # two IMUs at 75 Hz on clocks 1.4 ms apart: no one clock gives both (refused together),
+    # each IMU's own columns give its rows exactly, recorded on the log per IMU and said
+    t, a, truth_a = held_imu(4, phase=0.0047)
+    _, b, truth_b = held_imu(5, phase=0.0061)
+    log = two_imus(a, b, t)
+    with pytest.raises(DataError, match=r"^link_gyro: .*several clocks in one channel"):
+        imu_sample_ticks(log, "link_gyro", rate_hz=RATE, also=("link_accel",))
+    said = []
+    own, one_clock = imu_rows_of_log(log, num_imus=2, rate_hz=RATE, say=said.append)
+    assert one_clock is None and own.has_separate_clocks("link_gyro")
+    for j, truth in enumerate((truth_a, truth_b)):
+        np.testing.assert_array_equal(own.sensor_sample_rows("link_gyro", sensors=2)[j], truth)
+        np.testing.assert_array_equal(own.sensor_sample_rows("link_accel", sensors=2)[j], truth)
+    assert len(said) == 1 and said[0].startswith("link_gyro / link_accel: no one clock gives")
+    # IMU 1 alone irregular (its samples show 5 rows late now and then): refused naming it
+    late = b.copy()
+    shows = np.concatenate([[0], changed_rows(b)])
+    for r in shows[5:40:7]:
+        late[r:r + 5] = late[r - 1]
+    with pytest.raises(DataError, match=r"^link_gyro / link_accel: IMU 1: its held values "
+                                        r"change every [\d.]+ ms .*off by more than 5 %"):
+        imu_rows_of_log(two_imus(a, late, t), num_imus=2, rate_hz=RATE)

@@ -284,20 +284,24 @@ class ImuFusionConfig:
 
 
 
-def jerk_noise_from_trajectory(a_desired: np.ndarray, *, dt: float, rate_hz: float
-                               ) -> np.ndarray:
+def jerk_noise_from_trajectory(a_desired: np.ndarray, *, dt: float,
+                               rate_hz: float | np.ndarray) -> np.ndarray:
     """sigma_gamma per joint by rule: a white jerk of density q moves the acceleration by
     q sqrt(T) (1 sigma) in T; the trajectory's peak jerk J moves it by J T. Equal over one IMU
     period T = 1 / rate_hz (the interval the accelerometer must bridge): q = J sqrt(T). The
     jerk is the difference of the desired acceleration (``a_desired`` (T, n) on a grid of
-    ``dt``), its largest over the joints is used for all."""
+    ``dt``), its largest over the joints is used for all. ``rate_hz``: one rate, or one per
+    joint (IMUs on their own clocks: joint i's accelerometer bridges IMU i's period)."""
     a = np.asarray(a_desired, dtype=float)
+    n = a.shape[1]
+    rate = per_joint("rate_hz", rate_hz, n)[:, 0]
+    require_positive("rate_hz", rate)
     jerk = np.abs(np.diff(a, axis=0)) / dt
-    peak = np.nanmax(jerk, axis=0) if jerk.shape[0] else np.zeros(a.shape[1])
+    peak = np.nanmax(jerk, axis=0) if jerk.shape[0] else np.zeros(n)
     # every joint gets the largest: the elastic modes move the joints the path barely
     # commands (the wrist) as fast as the commanded ones
-    q = float(np.max(peak, initial=0.0)) * math.sqrt(1.0 / rate_hz)
-    return np.full(a.shape[1], max(q, 1e-3))
+    q = float(np.max(peak, initial=0.0)) * np.sqrt(1.0 / rate)
+    return np.maximum(q, 1e-3)
 
 
 def static_noise_variances(link_gyro: np.ndarray, link_accel: np.ndarray, *,
@@ -752,13 +756,16 @@ class _FusionData:
 
     @staticmethod
     def Make(*, chain: SerialChain, mounts: JointFrameMounts, config: ImuFusionConfig,
-             dt: float, imu_rate_hz: float, initial_theta, initial_bias,
-             static_window_s: float, sigma_gamma=None, static_gyro_var=None,
+             dt: float, imu_rate_hz: float | np.ndarray, initial_theta, initial_bias,
+             static_window_s: float | np.ndarray, sigma_gamma=None, static_gyro_var=None,
              static_accel_var=None) -> "_FusionData":
         config.validate("config")
         require_positive("dt", dt)
-        require_positive("imu_rate_hz", imu_rate_hz)
         n = chain.num_joints
+        # one rate and static window for all the IMUs, or each its own (own clocks)
+        rate = per_joint("imu_rate_hz", imu_rate_hz, n)[:, 0]
+        require_positive("imu_rate_hz", rate)
+        window = per_joint("static_window_s", static_window_s, n)[:, 0]
         sw = per_joint("config.sigma_w", config.sigma_w, n)[:, 0]
         sb = per_joint("config.sigma_beta", config.sigma_beta, n)[:, 0]
         sa = per_joint("config.sigma_a", config.sigma_a, n, 3)
@@ -774,8 +781,8 @@ class _FusionData:
         sd = per_joint("config.motor_offset_walk", config.motor_offset_walk, n)[:, 0]
         # per-sample noise of the IMU: density * sqrt(rate) (sensors.noise's convention), or
         # the static start's measured variance where larger (quantization, vibration at rest)
-        Rg = sw ** 2 * imu_rate_hz
-        va = sa ** 2 * imu_rate_hz
+        Rg = sw ** 2 * rate
+        va = sa ** 2 * rate[:, None]
         if static_gyro_var is not None:
             Rg = np.maximum(Rg, np.broadcast_to(np.asarray(static_gyro_var, float), (n,)))
         if static_accel_var is not None:
@@ -792,7 +799,7 @@ class _FusionData:
         lever_var = np.full(n, config.mount_offset_std ** 2)
         std0 = np.asarray(config.initial_std, dtype=float)
         b_std = (np.asarray(config.initial_bias_std, dtype=float) if config.initial_bias_std
-                 is not None else sw / math.sqrt(max(static_window_s, dt)))
+                 is not None else sw / np.sqrt(np.maximum(window, dt)))
         x = np.zeros((n, NX))
         x[:, 0] = np.asarray(initial_theta, dtype=float)
         x[:, 3] = np.asarray(initial_bias, dtype=float)
@@ -818,10 +825,10 @@ class _FusionData:
 
 
 def run_imu_fusion(*, chain: SerialChain, mounts: JointFrameMounts, config: ImuFusionConfig,
-                   t: np.ndarray, imu_rows: np.ndarray, imu_rate_hz: float,
+                   t: np.ndarray, imu_rows: np.ndarray, imu_rate_hz: float | np.ndarray,
                    link_gyro: np.ndarray, link_accel: np.ndarray,
                    motor_angle: np.ndarray | None, initial_theta: np.ndarray,
-                   initial_bias: np.ndarray, static_window_s: float,
+                   initial_bias: np.ndarray, static_window_s: float | np.ndarray,
                    sigma_gamma: np.ndarray | None = None,
                    static_gyro_var: np.ndarray | None = None,
                    static_accel_var: np.ndarray | None = None,
@@ -835,6 +842,9 @@ def run_imu_fusion(*, chain: SerialChain, mounts: JointFrameMounts, config: ImuF
     and its joint's IMU update is skipped there, the upstream joints' states still taken
     from that tick. ``motor_angle``
     (T, n): q_l° of eq. (3) (None with ``config.use_motor`` False).
+    ``imu_rate_hz``: the IMUs' rate for their per-sample noise (density^2 rate), one or one
+    per IMU (own clocks: each its own); ``static_window_s``: the static start's length, one
+    or one per IMU (its samples at rest over its rate), for the initial bias std.
     ``initial_theta``, ``initial_bias`` (n,): the static start; ``sigma_gamma`` overrides the
     config (the rule's value, see :func:`jerk_noise_from_trajectory`); ``static_gyro_var``
     (n,), ``static_accel_var`` (3n,, sensor frames): the IMU samples' variance over the static

@@ -12,8 +12,12 @@ filter predicts for that instant), EKF+Motor runs on every encoder tick.
 Link IMUs on their own clocks (each on its own board: the log records sample rows per IMU,
 :meth:`~drake_jointest.logs.format.Log.sensor_sample_rows`) feed EKF+Motor each IMU's
 samples on its own rows (:func:`imu_clock_samples`: joint i's IMU update where IMU i has a
-sample, the upstream joints' states from the same encoder tick); Wang's cascade (EKF, UKF),
-GYRO and ACC take every IMU's sample of one instant and are refused on such a log.
+sample, the upstream joints' states from the same encoder tick), its per-sample noise, static
+window and jerk rule at each IMU's own measured rate (:func:`imu_clock_rates`); Wang's
+cascade (EKF, UKF), GYRO and ACC take every IMU's sample of one instant and are refused on
+such a log. A log that records no rows for the link IMUs and whose held values no one
+clock gives has them inferred per IMU (:func:`imu_rows_of_log`, :func:`inferred_imu_clocks`)
+and taken as recorded rows per IMU.
 
 Everything the filters know comes from the log's nominal side: the IMU mounts of its
 ``meta["link_imus"]`` or its scenario's ``sensors.link_imus`` (never ``meta["truth"]``), the
@@ -28,7 +32,6 @@ method per joint (docs/imu_arm.md).
 """
 
 import dataclasses as dc
-import math
 from typing import Callable, Optional
 
 import numpy as np
@@ -110,16 +113,14 @@ def imu_sample_ticks(log: Log, name: str = "link_gyro", *, rate_hz: float | None
     from t = 0 at the declared rate (:meth:`Log.sample_rows`' rule, a simulated log): then
     each sample is used on the row nearest the instant j / rate it was taken. A rate of
     fewer than 4 rows per period (the end-effector accelerometer) keeps the clock's rows."""
-    from drake_jointest.logs.held_samples import MIN_ROWS_PER_PERIOD, infer_sample_rows
+    from drake_jointest.logs.held_samples import infer_sample_rows
     say = say or (lambda line: None)
     if (log.meta.get("sample_rows") or {}).get(name) is not None:
         rows = log.sample_rows(name)
         return rows, rows.copy()
-    declared = (log.meta.get("rates") or {}).get(name)
-    if not (isinstance(declared, (int, float)) and declared > 0):
-        declared = None   # no clock (Log.sample_rows: every row)
-    nominal = declared or rate_hz
-    if nominal and 1.0 / nominal >= MIN_ROWS_PER_PERIOD * log.sample_period:
+    declared = _declared_rate(log, name)
+    nominal = _inference_rate(log, name, rate_hz=rate_hz)
+    if nominal is not None:
         values = np.hstack([log.channel(c) for c in (name, *also)])
         rows = infer_sample_rows(log.t, values, rate_hz=float(nominal), name=name)
         clock = log.sample_rows(name) if declared else None
@@ -138,6 +139,107 @@ def imu_sample_ticks(log: Log, name: str = "link_gyro", *, rate_hz: float | None
     ticks = np.clip(np.rint((times - t[0]) / log.sample_period).astype(np.int64), 0,
                     log.num_samples - 1)
     return rows, np.maximum.accumulate(ticks)
+
+
+def _declared_rate(log: Log, name: str) -> float | None:
+    """``meta["rates"][name]`` when it is a positive number (a clock from t = 0), else None
+    (no clock: Log.sample_rows gives every row)."""
+    declared = (log.meta.get("rates") or {}).get(name)
+    return declared if isinstance(declared, (int, float)) and declared > 0 else None
+
+
+def _inference_rate(log: Log, name: str, *, rate_hz: float | None) -> float | None:
+    """The nominal rate at which channel ``name``'s rows are inferred from its held values
+    (the declared one, else ``rate_hz``), None where there is none or it leaves fewer than
+    :data:`~drake_jointest.logs.held_samples.MIN_ROWS_PER_PERIOD` rows per period (the
+    intervals between changes do not count the samples there)."""
+    from drake_jointest.logs.held_samples import MIN_ROWS_PER_PERIOD
+    nominal = _declared_rate(log, name) or rate_hz
+    if nominal and 1.0 / nominal >= MIN_ROWS_PER_PERIOD * log.sample_period:
+        return float(nominal)
+    return None
+
+
+def _imu_columns(log: Log, j: int, *, num_imus: int) -> tuple[slice, slice]:
+    """IMU ``j``'s columns of ``link_gyro`` and of ``link_accel`` (sensor j owns the j-th
+    of ``num_imus`` equal column groups of each channel, docs/log_format.md)."""
+    wg = log.channel("link_gyro").shape[1] // num_imus
+    wa = log.channel("link_accel").shape[1] // num_imus
+    return slice(wg * j, wg * (j + 1)), slice(wa * j, wa * (j + 1))
+
+
+def inferred_imu_clocks(log: Log, *, num_imus: int, rate_hz: float | None = None
+                        ) -> list[np.ndarray] | None:
+    """The link IMUs' rows inferred per IMU, for a log that records none for the link IMU
+    channels: IMU j's from where its own columns (gyro and accelerometer together, one
+    sensor) change, at the nominal rate of :func:`imu_sample_ticks`
+    (:func:`~drake_jointest.logs.held_samples.infer_sample_rows`; DataError naming the
+    channels and the IMU). None where the log records rows, where the rate is too fast to
+    infer them, or where every IMU's rows are the same (one clock: :func:`imu_sample_ticks`
+    gives them as before); else the rows of each IMU, a clock of its own."""
+    from drake_jointest.logs.held_samples import infer_sample_rows
+    recorded = log.meta.get("sample_rows") or {}
+    if any(recorded.get(c) is not None for c in IMU_CHANNELS):
+        return None
+    nominal = _inference_rate(log, "link_gyro", rate_hz=rate_hz)
+    if nominal is None:
+        return None
+    for c in IMU_CHANNELS:   # the width check of recorded rows per IMU, for inferred ones
+        log.sensor_sample_rows(c, sensors=num_imus)
+    G, A = log.channel("link_gyro"), log.channel("link_accel")
+    rows = []
+    for j in range(num_imus):
+        g, a = _imu_columns(log, j, num_imus=num_imus)
+        rows.append(infer_sample_rows(log.t, np.hstack([G[:, g], A[:, a]]), rate_hz=nominal,
+                                      name=f"link_gyro / link_accel: IMU {j}"))
+    if all(np.array_equal(r, rows[0]) for r in rows[1:]):
+        return None
+    return rows
+
+
+def with_imu_rows(log: Log, rows: list[np.ndarray]) -> Log:
+    """``log`` recording ``rows`` (one row set per IMU) for both link IMU channels: the log
+    its IMUs on their own clocks would have recorded (:meth:`Log.sensor_sample_rows`)."""
+    recorded = {**(log.meta.get("sample_rows") or {}), **{c: list(rows) for c in IMU_CHANNELS}}
+    return Log(t=log.t, channels=log.channels, meta={**log.meta, "sample_rows": recorded})
+
+
+def imu_clock_rates(log: Log, *, num_imus: int, nominal_hz: float) -> np.ndarray:
+    """(n,): each link IMU's own rate as its recorded rows per IMU measure it
+    (:func:`~drake_jointest.logs.held_samples.measured_rate_hz`: the nominal one unless the
+    clock is measurably off it)."""
+    from drake_jointest.logs.held_samples import measured_rate_hz
+    return np.array([measured_rate_hz(log.t, rows, nominal_hz=nominal_hz)
+                     for rows in log.sensor_sample_rows("link_gyro", sensors=num_imus)])
+
+
+def imu_rows_of_log(log: Log, *, num_imus: int, rate_hz: float,
+                    say: Optional[Callable[[str], None]] = None
+                    ) -> tuple[Log, tuple[np.ndarray, np.ndarray] | None]:
+    """Where the link IMUs' samples are. IMUs on one clock: ``(log, (rows, ticks))`` of
+    :func:`imu_sample_ticks` (recorded, or inferred on both channels together). IMUs on
+    their own clocks: ``(log recording the rows per IMU, None)``, recorded, or, where no one
+    clock explains the held values (:func:`imu_sample_ticks` refuses them), inferred per IMU
+    (:func:`inferred_imu_clocks`, DataError naming the IMU) and said; where every IMU's rows
+    are then the same, the one-clock refusal stands. A clock shared by every IMU is tried
+    first: on one off its nominal rate, an IMU's repeated sample at rest is placed to within
+    a row, so the IMUs' own rows can differ by a row where the other IMUs' changes show it."""
+    say = say or (lambda line: None)
+    if has_separate_imu_clocks(log):
+        return log, None
+    try:
+        return log, imu_sample_ticks(log, "link_gyro", rate_hz=rate_hz, also=("link_accel",),
+                                     say=say)
+    except DataError:
+        own = inferred_imu_clocks(log, num_imus=num_imus, rate_hz=rate_hz)
+        if own is None:
+            raise
+    j = next(j for j, r in enumerate(own) if not np.array_equal(r, own[0]))
+    say(f"link_gyro / link_accel: no one clock gives the IMUs' held values; each IMU's own "
+        f"do (IMU {j}'s and IMU 0's rows first differ on row "
+        f"{int(np.setxor1d(own[j], own[0])[0])}): each IMU's samples are used on its own "
+        f"rows, as for IMUs on their own clocks")
+    return with_imu_rows(log, own), None
 
 
 def has_separate_imu_clocks(log: Log) -> bool:
@@ -164,11 +266,11 @@ def imu_clock_samples(log: Log, *, num_imus: int) -> tuple[np.ndarray, np.ndarra
     G, A = log.channel("link_gyro"), log.channel("link_accel")
     gyro = np.full((ticks.size, G.shape[1]), np.nan)
     accel = np.full((ticks.size, A.shape[1]), np.nan)
-    wg, wa = G.shape[1] // num_imus, A.shape[1] // num_imus
     for j, rows in enumerate(gyro_rows):
         m = np.searchsorted(ticks, rows)
-        gyro[m, wg * j:wg * (j + 1)] = G[rows, wg * j:wg * (j + 1)]
-        accel[m, wa * j:wa * (j + 1)] = A[rows, wa * j:wa * (j + 1)]
+        g, a = _imu_columns(log, j, num_imus=num_imus)
+        gyro[m, g] = G[rows, g]
+        accel[m, a] = A[rows, a]
     return ticks, gyro, accel
 
 
@@ -230,7 +332,8 @@ def imu_estimates(log: Log, *, methods, gear_ratio: np.ndarray, q_rough: np.ndar
     n = chain.num_joints
     t = np.asarray(log.t, dtype=float)
     T = t.size
-    separate = has_separate_imu_clocks(log)
+    log, one_clock = imu_rows_of_log(log, num_imus=n, rate_hz=float(imus.rate_hz), say=say)
+    separate = one_clock is None
     if separate:
         refused = [m for m in methods if m in ONE_INSTANT_METHODS]
         if refused:
@@ -239,14 +342,16 @@ def imu_estimates(log: Log, *, methods, gear_ratio: np.ndarray, q_rough: np.ndar
                             f"instant: use EKF+Motor")
         ticks, gyro_s, accel_s = imu_clock_samples(log, num_imus=n)
     else:
-        rows, ticks = imu_sample_ticks(log, "link_gyro", rate_hz=float(imus.rate_hz),
-                                       also=("link_accel",), say=say)
+        rows, ticks = one_clock
         gyro_s = log.channel("link_gyro")[rows]
         accel_s = log.channel("link_accel")[rows]
     if gyro_s.shape[1] != n or accel_s.shape[1] != 3 * n:
         raise DataError(f"link_gyro / link_accel must have {n} / {3 * n} columns (one IMU per "
                         f"joint), got {gyro_s.shape[1]} / {accel_s.shape[1]}")
     rate = float(imus.rate_hz)
+    # the fused cascade's per-sample noise, its static window and its jerk rule are each
+    # IMU's own clock's (the simulated IMU's noise is density * sqrt(its rate))
+    rates = imu_clock_rates(log, num_imus=n, nominal_hz=rate) if separate else rate
     static = static_rows(log)
     q_m = log.channel("motor_position")
     theta0 = (q_m[static] / gear_ratio).mean(axis=0)
@@ -259,7 +364,7 @@ def imu_estimates(log: Log, *, methods, gear_ratio: np.ndarray, q_rough: np.ndar
             raise DataError(f"the static window holds fewer than 2 samples of IMU "
                             f"{int(np.argmin(per_imu))}")
         bias0 = np.nanmean(mounts.gyro_in_joint_frames(gyro_s[in_static]), axis=0)
-        window_s = float(per_imu.min()) / rate
+        window_s = per_imu / rates   # (n,): each IMU's samples at rest over its own rate
     else:
         if in_static.sum() < 2:
             raise DataError("the static window holds fewer than 2 IMU samples")
@@ -273,7 +378,7 @@ def imu_estimates(log: Log, *, methods, gear_ratio: np.ndarray, q_rough: np.ndar
         say(line)
     if "a_desired" in log.channels:
         sigma_gamma = jerk_noise_from_trajectory(log.channels["a_desired"],
-                                                 dt=log.sample_period, rate_hz=rate)
+                                                 dt=log.sample_period, rate_hz=rates)
     else:
         sigma_gamma = None
     out = ImuArmEstimates(q={}, v={}, notes=list(notes))
@@ -284,7 +389,7 @@ def imu_estimates(log: Log, *, methods, gear_ratio: np.ndarray, q_rough: np.ndar
     base = ImuEkfConfig(rate_hz=rate)
     sg = sigma_gamma.tolist() if sigma_gamma is not None else base.sigma_gamma
     std = np.tile(np.asarray(base.initial_std, dtype=float), (n, 1))
-    std[:, 1] = np.asarray(base.sigma_w, dtype=float)[0] / math.sqrt(window_s)
+    std[:, 1] = np.asarray(base.sigma_w, dtype=float)[0] / np.sqrt(window_s)
     ekf_cfg = dc.replace(base, sigma_gamma=list(sg), initial_theta=theta0.tolist(),
                          initial_bias=bias0.tolist(), initial_theta_ddot=[0.0] * n,
                          initial_std=std.ravel().tolist())
@@ -316,7 +421,7 @@ def imu_estimates(log: Log, *, methods, gear_ratio: np.ndarray, q_rough: np.ndar
               if name == "EKF+Motor+EE" else None)
         cfg = fusion or ImuFusionConfig()
         res = run_imu_fusion(chain=chain, mounts=mounts, config=cfg, t=t, imu_rows=ticks,
-                             imu_rate_hz=rate, link_gyro=gyro_s, link_accel=accel_s,
+                             imu_rate_hz=rates, link_gyro=gyro_s, link_accel=accel_s,
                              motor_angle=q_rough, initial_theta=theta0, initial_bias=bias0,
                              static_window_s=window_s,
                              sigma_gamma=None if cfg.sigma_gamma is not None else sigma_gamma,

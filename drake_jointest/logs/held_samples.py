@@ -15,7 +15,8 @@ a CSV file, or an older npz, may not. :func:`infer_sample_rows` finds them from 
 * the clock's period is measured (the intervals of one sample, then the span) and must be
   within 5 % of the nominal one; an interval that is not a whole number of periods (to within
   one row and a quarter period: jitter) is refused naming the channel: irregular sampling,
-  another rate, or several clocks in one channel.
+  another rate, or several clocks in one channel (the link IMUs are then inferred one IMU's
+  columns at a time, :func:`~drake_jointest.experiments.imu_arm.imu_rows_of_log`).
 
 The inference needs at least 4 rows per period (the interval between two changes then counts
 its samples unambiguously); faster sensors are left to the recorded rows or the clock rule.
@@ -80,6 +81,29 @@ def rows_from_counter(counter: np.ndarray, *, name: str,
     return np.flatnonzero(np.r_[True, np.diff(c) != 0.0]).astype(np.int64)
 
 
+def clock_period(span: float, intervals: int, *, nominal: float, h: float) -> float:
+    """The period of a clock whose samples ``intervals`` periods apart are ``span`` seconds
+    apart on rows of ``h``: the rows' quantization makes the measured one uncertain by
+    h / intervals, so the ``nominal`` one unless the clock is measurably off it."""
+    measured = span / float(intervals)
+    return nominal if abs(measured - nominal) <= h / float(intervals) else measured
+
+
+def measured_rate_hz(t: np.ndarray, rows: np.ndarray, *, nominal_hz: float) -> float:
+    """The rate of a clock whose samples are on ``rows`` (one per sample, recorded or
+    :func:`infer_sample_rows`') of the log's rows ``t``, by :func:`clock_period`: from row
+    ``rows[1]`` on (row 0 holds the sample the sensor took before the log started, on no row
+    of its clock); ``nominal_hz`` with fewer than two such samples."""
+    t = np.asarray(t, dtype=float)
+    rows = np.asarray(rows, dtype=np.int64)
+    if rows.size < 3:
+        return float(nominal_hz)
+    h = float(np.median(np.diff(t)))
+    P = 1.0 / float(nominal_hz)
+    period = clock_period(float(t[rows[-1]] - t[rows[1]]), rows.size - 2, nominal=P, h=h)
+    return float(nominal_hz) if period == P else 1.0 / period
+
+
 def infer_sample_rows(t: np.ndarray, values: np.ndarray, *, rate_hz: float,
                       name: str) -> np.ndarray:
     """The rows of ``values`` (T, ...) on the rows ``t`` (T,) that hold a new sample of a
@@ -126,10 +150,7 @@ def infer_sample_rows(t: np.ndarray, values: np.ndarray, *, rate_hz: float,
     j = np.concatenate([[0], np.cumsum(k)])          # sample index of each change row
     period = P
     if j[-1] > 0:
-        measured = float(t[shown[-1]] - t[shown[0]]) / float(j[-1])
-        # the rows' quantization makes the measured period uncertain by h / j: the nominal
-        # one unless the clock is measurably off it
-        period = P if abs(measured - P) <= h / float(j[-1]) else measured
+        period = clock_period(float(t[shown[-1]] - t[shown[0]]), int(j[-1]), nominal=P, h=h)
     # the samples the changes do not show: in the gaps, before the first and after the last
     n_before = math.floor((t[shown[0]] - t[0]) / period + 1e-9) + 1
     n_after = math.floor((t[-1] - t[shown[-1]]) / period + 1e-9) + 1

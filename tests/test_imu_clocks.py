@@ -117,8 +117,9 @@ def test_the_system_with_own_clocks_equals_the_batch_run(sim_log):
     kw = dict(chain=chain, mounts=mounts, config=ImuFusionConfig(sigma_gamma=[50.0]),
               imu_rate_hz=75.0, initial_theta=z[0], initial_bias=np.zeros(6),
               static_window_s=0.3)
+    # each IMU's clock is its rate in the noise too (as imu_estimates gives the batch run)
     batch = run_imu_fusion(t=log.t, imu_rows=ticks, link_gyro=gyro, link_accel=accel,
-                           motor_angle=z, **kw)
+                           motor_angle=z, **{**kw, "imu_rate_hz": np.array(clocks)})
     data = _fusion_system_theta(log, {"motor_angle": z, "link_gyro": log.channel("link_gyro"),
                                       "link_accel": log.channel("link_accel")},
                                 imu_clocks_hz=clocks, **kw)

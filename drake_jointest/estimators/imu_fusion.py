@@ -944,8 +944,8 @@ class ImuEncoderFusion(LeafSystem):
       one), the rule of :meth:`drake_jointest.logs.format.Log.sample_rows`. With
       ``imu_clocks_hz`` (n rates: IMUs on their own clocks, each from t = 0) the rule is
       applied per IMU and joint i's IMU update happens on the ticks of IMU i's samples only,
-      as :func:`run_imu_fusion` fed those rows; ``imu_rate_hz`` stays the nominal rate of
-      the per-sample noise.
+      as :func:`run_imu_fusion` fed those rows and those rates: each IMU's clock is also its
+      rate in the per-sample noise (the static window and ``sigma_gamma`` are the caller's).
     - ``ee_accel`` (3): with ``ee_accel`` (an :class:`EndEffectorAccel`: its mount, noise and
       bias; its batch ``rows``/``samples`` are not used) and ``ee_rate_hz``, the end-effector
       accelerometer as on the sensor bus, its samples taken by the same rule at
@@ -972,7 +972,9 @@ class ImuEncoderFusion(LeafSystem):
             require_positive("ee_rate_hz", ee_rate_hz)
         n = chain.num_joints
         self._data = data = _FusionData.Make(
-            chain=chain, mounts=mounts, config=config, dt=time_step, imu_rate_hz=imu_rate_hz,
+            chain=chain, mounts=mounts, config=config, dt=time_step,
+            imu_rate_hz=imu_rate_hz if imu_clocks_hz is None else np.asarray(imu_clocks_hz,
+                                                                             dtype=float),
             initial_theta=initial_theta, initial_bias=initial_bias,
             static_window_s=static_window_s, sigma_gamma=sigma_gamma,
             static_gyro_var=static_gyro_var, static_accel_var=static_accel_var)

@@ -185,3 +185,46 @@ def test_csv_truncated_and_flipped(scratch, cut, flips):
     log = import_text(scratch, bytes(data[:cut]))
     if log is not None:
         assert np.all(np.diff(log.t) > 0) and np.all(np.isfinite(log.channels["ee_accel"]))
+
+
+def imu_rows_log(rows) -> Log:
+    return Log(t=np.arange(T) * 1e-3, channels={"link_gyro": np.zeros((T, 2))},
+               meta={"sample_rows": {"link_gyro": rows}})
+
+
+@FUZZ
+@given(st.sets(st.integers(0, T - 1)).map(sorted),
+       st.lists(st.sets(st.integers(0, T - 1), min_size=1).map(sorted), min_size=2,
+                max_size=2))
+def test_sample_rows_round_trip_exactly(scratch, shared, per_imu):
+    # the compressed encoding inside meta: any strictly increasing rows come back as they
+    # were, one set or one per IMU
+    for rows in (shared, per_imu):
+        path = save_log(scratch / "rows.npz", imu_rows_log(rows), force=True)
+        back = load_log(path).meta["sample_rows"]["link_gyro"]
+        if rows and isinstance(rows[0], list):
+            assert [r.tolist() for r in back] == rows
+        else:
+            assert back.tolist() == rows
+
+
+@FUZZ
+@given(st.integers(0, 10**6), st.integers(0, 255), st.integers(-3, 3))
+def test_a_tampered_sample_rows_record_is_a_data_error(scratch, where, byte, count_change):
+    # a byte of the encoded record's data replaced, or its count changed: the rows load
+    # exactly as written or the file is refused (DataError), never another exception
+    import json
+    rows = list(range(0, T, 7))
+    path = save_log(scratch / "rows.npz", imu_rows_log(rows), force=True)
+    with np.load(path) as npz:
+        members = {name: npz[name] for name in npz.files}
+    meta = json.loads(str(members["meta"]))
+    record = meta["sample_rows"]["link_gyro"]
+    data = bytearray(record["data"].encode())
+    data[where % len(data)] = byte
+    record["data"] = data.decode("latin-1")
+    record["count"] += count_change
+    members["meta"] = np.array(json.dumps(meta), dtype=np.str_)
+    log = load_bytes(scratch, npz_bytes(**members))
+    if log is not None:
+        assert log.meta["sample_rows"]["link_gyro"].tolist() == rows

@@ -30,7 +30,6 @@ demand): the estimator reads 3-4 of a simulated log's ~15 channels, ~0.12 of its
 from __future__ import annotations
 
 import base64
-import binascii
 import dataclasses as dc
 import json
 import math
@@ -488,7 +487,7 @@ def _decoded_rows(record, what: str, num_samples: int):
         raw = base64.b64decode(data, validate=True) if isinstance(data, str) else None
         inflater = zlib.decompressobj()
         steps = None if raw is None else inflater.decompress(raw, 8 * count + 1)
-    except (binascii.Error, zlib.error) as e:
+    except (ValueError, zlib.error) as e:  # binascii.Error, and a non-ASCII str in b64decode
         raise DataError(f"{what}['data'] is not {SAMPLE_ROWS_ENCODING} data: {e}") from None
     if steps is None or len(steps) != 8 * count or not inflater.eof:
         raise DataError(f"{what}['data'] must hold {count} rows ({SAMPLE_ROWS_ENCODING})")

@@ -62,7 +62,8 @@ def test_a_log_without_its_imu_clock_gives_the_recorded_rows_and_estimates(sim_l
     # the simulated log without its IMUs' rates (a CSV import, an older npz): the rows are
     # inferred from the held values, equal the recorded ones, and EKF+Motor on them equals
     # EKF+Motor on the log that records them, to the bit
-    from drake_jointest.experiments.imu_arm import imu_estimates, imu_sample_ticks
+    from drake_jointest.experiments.imu_arm import imu_estimates
+    from drake_jointest.logs.imu_samples import imu_sample_ticks
     rows = sim_log.sample_rows("link_gyro")
     recorded = Log(t=sim_log.t, channels=sim_log.channels, meta={
         **sim_log.meta, "sample_rows": {"link_gyro": rows.tolist(),

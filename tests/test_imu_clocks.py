@@ -14,18 +14,20 @@ from drake_jointest.estimators.imu_fusion import (
     run_imu_fusion,
 )
 from drake_jointest.experiments.imu_arm import (
-    IMU_CHANNELS,
-    imu_clock_rates,
-    imu_clock_samples,
     imu_estimates,
-    inferred_imu_clocks,
     joint_errors_deg,
     link_imus_of_log,
-    with_imu_rows,
 )
 from drake_jointest.kinematics.chain import SerialChain
 from drake_jointest.logs.format import Log, load_log, save_log
 from drake_jointest.logs.held_samples import changed_rows
+from drake_jointest.logs.imu_samples import (
+    LINK_IMU_CHANNELS,
+    imu_clock_rates,
+    imu_clock_samples,
+    inferred_imu_clocks,
+    with_imu_rows,
+)
 from drake_jointest.plant.rigid import MakeRigidRobot
 from drake_jointest.validation import DataError
 
@@ -184,8 +186,8 @@ def without_imu_rows(log: Log, path) -> Log:
     and no rates for the link IMU channels (saved and read back)."""
     meta = dict(log.meta)
     meta["sample_rows"] = {k: v for k, v in log.meta["sample_rows"].items()
-                           if k not in IMU_CHANNELS}
-    meta["rates"] = {k: v for k, v in log.meta["rates"].items() if k not in IMU_CHANNELS}
+                           if k not in LINK_IMU_CHANNELS}
+    meta["rates"] = {k: v for k, v in log.meta["rates"].items() if k not in LINK_IMU_CHANNELS}
     save_log(path, Log(t=log.t, channels=log.channels, meta=meta))
     return load_log(path)
 

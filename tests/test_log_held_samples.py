@@ -5,13 +5,13 @@ t = 0, an irregular channel is refused naming it."""
 import numpy as np
 import pytest
 
-from drake_jointest.experiments.imu_arm import (
+from drake_jointest.logs.format import Log, make_meta
+from drake_jointest.logs.held_samples import changed_rows, infer_sample_rows
+from drake_jointest.logs.imu_samples import (
     imu_rows_of_log,
     imu_sample_ticks,
     inferred_imu_clocks,
 )
-from drake_jointest.logs.format import Log, make_meta
-from drake_jointest.logs.held_samples import changed_rows, infer_sample_rows
 from drake_jointest.validation import DataError
 
 H = 1e-3       # 1 kHz rows

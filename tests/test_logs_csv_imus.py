@@ -115,7 +115,8 @@ def load_map(data) -> CsvColumnMap:
 
 def test_six_link_imus_import_to_the_simulated_channels_and_meta(tmp_path, sim_log,
                                                                  nominal_imus):
-    from drake_jointest.experiments.imu_arm import imu_sample_ticks, link_imus_of_log
+    from drake_jointest.experiments.imu_arm import link_imus_of_log
+    from drake_jointest.logs.imu_samples import imu_sample_ticks
 
     path = write_csv(tmp_path / "arm.csv", sim_log)
     log = import_csv(path, load_map(column_map(sim_log, nominal_imus)), sanity_checks=True)
@@ -341,7 +342,7 @@ def test_bad_sample_columns_name_the_line(tmp_path):
 
 
 def test_without_a_sample_column_the_rows_are_left_to_the_held_values(tmp_path):
-    from drake_jointest.experiments.imu_arm import imu_sample_ticks
+    from drake_jointest.logs.imu_samples import imu_sample_ticks
 
     column_map = load_config(CsvColumnMap, data=SMALL_MAP.replace("  sample_column: seq\n",
                                                                   ""))

@@ -311,7 +311,7 @@ def static_noise_variances(link_gyro: np.ndarray, link_accel: np.ndarray, *,
     the sensor's own noise, so this measures what the data sheet states, quantization and
     any vibration at rest included. ``own_clocks``: the IMUs are on their own clocks and a
     NaN entry is another IMU's tick
-    (:func:`~drake_jointest.experiments.imu_arm.imu_clock_samples`): each column's variance
+    (:func:`~drake_jointest.logs.imu_samples.imu_clock_samples`): each column's variance
     is over its own samples. DataError for fewer than 3 samples."""
     g = np.asarray(link_gyro, dtype=float)
     a = np.asarray(link_accel, dtype=float)
@@ -838,7 +838,7 @@ def run_imu_fusion(*, chain: SerialChain, mounts: JointFrameMounts, config: ImuF
     ``imu_rows`` (M,): the tick at which IMU sample m is used; ``link_gyro`` (M, n),
     ``link_accel`` (M, 3n) those samples in the sensor frames (rotated here); an IMU whose
     entries are NaN has no sample on that tick (IMUs on their own clocks: rows m are every
-    tick where any IMU has one, :func:`~drake_jointest.experiments.imu_arm.imu_clock_samples`)
+    tick where any IMU has one, :func:`~drake_jointest.logs.imu_samples.imu_clock_samples`)
     and its joint's IMU update is skipped there, the upstream joints' states still taken
     from that tick. ``motor_angle``
     (T, n): q_l° of eq. (3) (None with ``config.use_motor`` False).

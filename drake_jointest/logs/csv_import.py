@@ -43,6 +43,7 @@ from drake_jointest.logs.held_samples import (
     changed_rows,
     rows_from_counter,
 )
+from drake_jointest.logs.imu_samples import LINK_IMU_CHANNELS
 from drake_jointest.logs.units import (
     INPUT_UNITS,
     SIDES,
@@ -64,8 +65,6 @@ GYRO_AXIS = 2
 #: How a column marks the rows with a new link IMU sample: "counter", a value that changes
 #: on those rows (a sequence number, the IMU's own time stamp); "flag", 1 on those rows, else 0.
 SAMPLE_MARKERS = ("counter", "flag")
-#: The channels that link_imus makes.
-LINK_IMU_CHANNELS = ("link_gyro", "link_accel")
 _DECIMAL_COMMA = re.compile(r"^\s*[+-]?\d+,\d*([eE][+-]?\d+)?\s*$")
 
 

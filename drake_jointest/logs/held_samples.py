@@ -16,7 +16,7 @@ a CSV file, or an older npz, may not. :func:`infer_sample_rows` finds them from 
   within 5 % of the nominal one; an interval that is not a whole number of periods (to within
   one row and a quarter period: jitter) is refused naming the channel: irregular sampling,
   another rate, or several clocks in one channel (the link IMUs are then inferred one IMU's
-  columns at a time, :func:`~drake_jointest.experiments.imu_arm.imu_rows_of_log`).
+  columns at a time, :func:`~drake_jointest.logs.imu_samples.imu_rows_of_log`).
 
 The inference needs at least 4 rows per period (the interval between two changes then counts
 its samples unambiguously); faster sensors are left to the recorded rows or the clock rule.

@@ -1,6 +1,7 @@
 """Shared fixtures: the rigid FANUC robot and one simulated square-path run (and its
 estimates) per test session."""
 
+import numpy as np
 import pytest
 from hypothesis import settings
 
@@ -57,3 +58,34 @@ def realistic_report():
     log = simulate(load_scenario("realistic"))
     estimates = estimate_methods(log, methods=METHODS).estimates
     return log, estimates, evaluate_study(log, estimates)
+
+
+def _fusion_system_theta(log, signals, **kw):
+    """theta of an ImuEncoderFusion in a diagram fed the log rows ``signals`` (port keyword of
+    AddImuEncoderFusion -> rows) by zero-order holds; the sink publishes the state before
+    each tick's update, so row k+1 holds tick k's result."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
+    from pydrake.trajectories import PiecewisePolynomial
+
+    from drake_jointest.estimators.imu_fusion import AddImuEncoderFusion
+
+    dt = 1e-3
+    builder = DiagramBuilder()
+    sources = {name: builder.AddSystem(TrajectorySource(PiecewisePolynomial.ZeroOrderHold(
+        np.append(log.t, log.t[-1] + dt), np.vstack([y, y[-1:]]).T)))
+        for name, y in signals.items()}
+    system = AddImuEncoderFusion(builder, time_step=dt, **kw,
+                                 **{k: s.get_output_port() for k, s in sources.items()})
+    sink = LogVectorOutput(system.GetOutputPort("theta"), builder, publish_period=dt)
+    sim = Simulator(builder.Build())
+    sim.AdvanceTo(log.t[-1])
+    return sink.FindLog(sim.get_context()).data().T
+
+
+@pytest.fixture(scope="session")
+def fusion_system_theta():
+    """:func:`_fusion_system_theta`, for the tests that compare the ImuEncoderFusion system
+    with the batch run (test_imu_arm, test_imu_clocks)."""
+    return _fusion_system_theta

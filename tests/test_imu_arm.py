@@ -286,32 +286,8 @@ def _fusion_setup(sim_log, chain):
     return log, z, kw, imu
 
 
-def _fusion_system_theta(log, signals, **kw):
-    """theta of an ImuEncoderFusion in a diagram fed the log rows ``signals`` (port keyword of
-    AddImuEncoderFusion -> rows) by zero-order holds; the sink publishes the state before
-    each tick's update, so row k+1 holds tick k's result."""
-    from pydrake.systems.analysis import Simulator
-    from pydrake.systems.framework import DiagramBuilder
-    from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
-    from pydrake.trajectories import PiecewisePolynomial
-
-    from drake_jointest.estimators.imu_fusion import AddImuEncoderFusion
-
-    dt = 1e-3
-    builder = DiagramBuilder()
-    sources = {name: builder.AddSystem(TrajectorySource(PiecewisePolynomial.ZeroOrderHold(
-        np.append(log.t, log.t[-1] + dt), np.vstack([y, y[-1:]]).T)))
-        for name, y in signals.items()}
-    system = AddImuEncoderFusion(builder, time_step=dt, **kw,
-                                 **{k: s.get_output_port() for k, s in sources.items()})
-    sink = LogVectorOutput(system.GetOutputPort("theta"), builder, publish_period=dt)
-    sim = Simulator(builder.Build())
-    sim.AdvanceTo(log.t[-1])
-    return sink.FindLog(sim.get_context()).data().T
-
-
 @pytest.mark.parametrize("correlated", [False, True])
-def test_the_system_equals_the_batch_run(sim_log, chain, correlated):
+def test_the_system_equals_the_batch_run(sim_log, chain, correlated, fusion_system_theta):
     # the LeafSystem in a diagram fed the log rows by zero-order holds, against the batch
     # function fed the rows Log.sample_rows names: the same numbers (with the correlated
     # accelerometer error on too: its cross-covariance and anchor are system state)
@@ -321,7 +297,7 @@ def test_the_system_equals_the_batch_run(sim_log, chain, correlated):
         kw["config"] = dc.replace(kw["config"], accel_model_std=0.0, accel_correlated_std=0.1)
     T = log.num_samples
     batch = run_imu_fusion(**imu, **kw)
-    data = _fusion_system_theta(log, {"motor_angle": z, "link_gyro": log.channel("link_gyro"),
+    data = fusion_system_theta(log, {"motor_angle": z, "link_gyro": log.channel("link_gyro"),
                                       "link_accel": log.channel("link_accel")}, **kw)
     # the sink publishes the state before each tick's update: row k+1 holds tick k's result
     np.testing.assert_allclose(data[1:T], batch.theta[:T - 1], rtol=0, atol=1e-12)
@@ -427,7 +403,8 @@ def test_fused_cascade_takes_a_gyro_off_the_joint_axis(chain):
         joint_frame_mounts(chain, far, axis_tol=FUSED_GYRO_AXIS_TOL)
 
 
-def test_the_system_with_the_end_effector_accelerometer_equals_the_batch_run(sim_log, chain):
+def test_the_system_with_the_end_effector_accelerometer_equals_the_batch_run(
+        sim_log, chain, fusion_system_theta):
     # EKF+Motor+EE in a diagram: the end-effector accelerometer's held bus value taken on the
     # first tick strictly after each sample instant j / rate (computed here independently),
     # against the batch run fed those rows: the same numbers, and not those without it
@@ -451,7 +428,7 @@ def test_the_system_with_the_end_effector_accelerometer_equals_the_batch_run(sim
                     rows=ee_rows, samples=f[ee_rows])
     batch = run_imu_fusion(**imu, **kw, ee_accel=ee)
     without = run_imu_fusion(**imu, **kw)
-    data = _fusion_system_theta(log, {"motor_angle": z, "link_gyro": log.channel("link_gyro"),
+    data = fusion_system_theta(log, {"motor_angle": z, "link_gyro": log.channel("link_gyro"),
                                       "link_accel": log.channel("link_accel"),
                                       "ee_accel_port": f},
                                 ee_accel=ee, ee_rate_hz=ee_rate, **kw)

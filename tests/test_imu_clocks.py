@@ -103,11 +103,9 @@ def test_one_instant_methods_are_refused_on_own_clocks(sim_log, method):
         imu_estimates(log, methods=[method, "EKF+Motor"], q_rough=q_rough, gear_ratio=N)
 
 
-def test_the_system_with_own_clocks_equals_the_batch_run(sim_log):
+def test_the_system_with_own_clocks_equals_the_batch_run(sim_log, fusion_system_theta):
     # the LeafSystem with a clock per IMU (the held channels read on each IMU's own rule's
     # rows) against the batch run fed the same rows per IMU: the same numbers
-    from tests.test_imu_arm import _fusion_system_theta
-
     chain = SerialChain.FromPlant(MakeRigidRobot("fanuc_m16ib20").plant)
     log = sim_log.window(0.0, 0.3)
     clocks = [75.0, 60.0, 75.0, 50.0, 70.0, 75.0]
@@ -122,13 +120,13 @@ def test_the_system_with_own_clocks_equals_the_batch_run(sim_log):
     # each IMU's clock is its rate in the noise too (as imu_estimates gives the batch run)
     batch = run_imu_fusion(t=log.t, imu_rows=ticks, link_gyro=gyro, link_accel=accel,
                            motor_angle=z, **{**kw, "imu_rate_hz": np.array(clocks)})
-    data = _fusion_system_theta(log, {"motor_angle": z, "link_gyro": log.channel("link_gyro"),
+    data = fusion_system_theta(log, {"motor_angle": z, "link_gyro": log.channel("link_gyro"),
                                       "link_accel": log.channel("link_accel")},
                                 imu_clocks_hz=clocks, **kw)
     T = log.num_samples
     np.testing.assert_allclose(data[1:T], batch.theta[:T - 1], rtol=0, atol=1e-12)
     # and the clocks matter: the shared 75 Hz rule differs
-    shared = _fusion_system_theta(log, {"motor_angle": z, "link_gyro": log.channel("link_gyro"),
+    shared = fusion_system_theta(log, {"motor_angle": z, "link_gyro": log.channel("link_gyro"),
                                         "link_accel": log.channel("link_accel")}, **kw)
     assert np.abs(shared[1:T] - batch.theta[:T - 1]).max() > 1e-9
 

@@ -192,18 +192,23 @@ def without_imu_rows(log: Log, path) -> Log:
 
 def test_a_log_without_rows_on_own_clocks_gets_each_imus_rows(own_clocks, tmp_path):
     # the own-clocks log without its rows: each IMU's rows inferred from its own columns
-    # equal the recorded ones, but for one repeated sample of J6's 74.5 Hz clock, which the
-    # held values put one row late (its instant 0.02 ms before a row: a repeat's row on a
-    # clock off the nominal one is known to within a row, tests/test_log_held_samples.py)
+    # equal the recorded ones, but where a sample repeats the one before (no change shows
+    # it): such a sample's row on a clock off the nominal one is known to within a row
+    # (tests/test_log_held_samples.py; here one of J6's 74.5 Hz samples, 0.02 ms before a row)
     _, own, _ = own_clocks
     stripped = without_imu_rows(own, tmp_path / "no_rows.npz")
     assert not stripped.meta.get("sample_rows", {}).get("link_gyro")
     inferred = inferred_imu_clocks(stripped, num_imus=6, rate_hz=75.0)
     recorded = own.sensor_sample_rows("link_gyro", sensors=6)
+    exact = []
     for j, (rows, truth) in enumerate(zip(inferred, recorded)):
         assert rows.size == truth.size, j
         assert np.abs(rows - truth).max() <= 1, j
-        assert np.count_nonzero(rows != truth) == (1 if j == 5 else 0), j
+        y = np.column_stack([stripped.channel("link_gyro")[:, j],
+                             stripped.channel("link_accel")[:, 3 * j:3 * j + 3]])
+        for r in truth[rows != truth]:   # only a sample equal to the one before may move
+            np.testing.assert_array_equal(y[r], y[r - 1], err_msg=f"IMU {j}, row {r}")
+        exact.append(np.array_equal(rows, truth))
     # each IMU's own rate, measured on its rows (the rows quantize it to ~0.01 Hz)
     np.testing.assert_allclose(imu_clock_rates(own, num_imus=6, nominal_hz=75.0), CLOCKS_HZ,
                                atol=0.01)
@@ -218,10 +223,12 @@ def test_a_log_without_rows_on_own_clocks_gets_each_imus_rows(own_clocks, tmp_pa
     # records them, to the bit
     np.testing.assert_array_equal(runs[0].theta, runs[1].theta)
     np.testing.assert_array_equal(runs[0].variance, runs[1].variance)
-    # against the recorded rows: J6's one sample a row late moves J6 by under 0.001 deg (and
-    # the joints before it not at all)
+    # against the recorded rows: a repeated sample a row late moves its joint by under
+    # 0.001 deg, and the joints before the first such IMU not at all (the cascade runs
+    # downstream)
     diff = np.degrees(np.abs(runs[0].theta - runs[2].theta)).max(axis=0)
-    assert np.all(diff[:5] == 0.0) and 0.0 < diff[5] < 1e-3, diff
+    first = exact.index(False) if False in exact else len(exact)
+    assert np.all(diff[:first] == 0.0) and np.all(diff < 1e-3), diff
     # the one-instant methods are refused as on recorded own clocks
     with pytest.raises(DataError, match=r"^link_gyro: the link IMUs are on separate clocks"):
         imu_estimates(stripped, methods=["EKF"], q_rough=q_rough, gear_ratio=N)

@@ -187,7 +187,8 @@ def test_bad_rows_are_refused_at_save(tmp_path):
 def test_an_hour_of_imu_rows_stays_small(tmp_path):
     """An hour at 1 kHz: 75 Hz IMU rows (the clock's row differences 13, 13, 14, ...) and
     1 kHz IMU rows (every row). As JSON lists the 1 kHz rows would be over the reader's
-    meta limit; encoded, both take 70 k characters (zlib's ratio tops out near 1000:1)."""
+    meta limit; encoded, both take under a hundredth of it (measured: 70 k characters, zlib's
+    ratio tops out near 1000:1)."""
     num = 3_600_000
     slow = np.unique(np.ceil(np.arange(0, num / 1e3, 1 / 75.0) * 1e3).astype(np.int64))
     slow = slow[slow < num]
@@ -197,7 +198,7 @@ def test_an_hour_of_imu_rows_stays_small(tmp_path):
     path = save_log(tmp_path / "hour.npz", log)
     with np.load(path) as npz:
         meta_chars = len(str(npz["meta"]))
-    assert meta_chars < 100_000
+    assert meta_chars < MAX_META_CHARS / 100
     back = load_log(path)
     np.testing.assert_array_equal(back.sample_rows("link_gyro"), slow)
     np.testing.assert_array_equal(back.sample_rows("link_accel"), np.arange(num))

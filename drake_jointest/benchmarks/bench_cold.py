@@ -4,7 +4,8 @@ of ``estimate`` on a long log.
 Each command runs once as a warm-up (it fills the compiled-kernel cache of this install, see
 :mod:`drake_jointest.jit`), then ``repeats`` times timed (3; 1 with ``quick``): what every later
 command of a user costs is the median (a single run moved by 0.3 s and more with what else the
-machine ran; every run's time and the load average are in the result). ``estimate`` also runs on a long log (120 s; 30 s with ``quick``) in a process that
+machine ran; every run's time and the load average are in the result). ``estimate`` also runs
+on a long log (120 s; 30 s with ``quick``) in a process that
 reports its own peak resident memory, and on the 5.5 s log, so the growth per sample is the
 difference over the extra samples. The peak is the process's own high-water mark (``VmHWM``):
 ``getrusage``'s ``ru_maxrss``, read before, survives ``exec`` on Linux and so reported the

@@ -21,7 +21,7 @@ from drake_jointest.estimators.imu_ekf import (
     run_cascade_imu_ekf,
 )
 from drake_jointest.kinematics import SerialChain
-from drake_jointest.plant.rigid import MakeRigidRobot
+from drake_jointest.plant.rigid import SharedRigidRobot
 
 
 def _inputs(chain: SerialChain, offsets: np.ndarray, steps: int):
@@ -55,8 +55,8 @@ def _kernel_us_per_step(chain, offsets, config, steps: int) -> float:
 
 def run(quick: bool = False) -> dict:
     chains = {
-        "gimbal_2dof": SerialChain.FromPlant(MakeRigidRobot("gimbal_2dof").plant),
-        "fanuc_6dof": SerialChain.FromPlant(MakeRigidRobot("fanuc_m16ib20").plant),
+        "gimbal_2dof": SharedRigidRobot("gimbal_2dof").chain,
+        "fanuc_6dof": SharedRigidRobot("fanuc_m16ib20").chain,
     }
     seconds = 2.0 if quick else 10.0
     results = {}

@@ -19,7 +19,6 @@ import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 
 from drake_jointest.kinematics import recursion
-from drake_jointest.kinematics.chain import SerialChain
 from drake_jointest.plant.rigid import RigidRobot
 from drake_jointest.validation import ConfigError
 
@@ -37,7 +36,7 @@ class ToolKinematics:
             raise ConfigError(
                 f"the tool-pose inverse kinematics needs a 6-DOF arm, the model has "
                 f"{robot.num_joints} joints")
-        chain = SerialChain.FromPlant(plant)
+        chain = robot.chain  # ConfigError unless a serial chain
         found = chain.frame_on_link(plant, frame=frame)
         if found is None:
             raise ConfigError(f"tool frame {frame!r} is fixed to the robot's base: no joint "

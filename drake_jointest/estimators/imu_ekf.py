@@ -38,7 +38,7 @@ from drake_jointest.kinematics.recursion import (
     propagate_link,
 )
 from drake_jointest.kinematics.unscented import unscented_weights
-from drake_jointest.plant.rigid import MakeRigidRobot
+from drake_jointest.plant.rigid import SharedRigidRobot
 from drake_jointest.sensors.config import ImuConfig
 from drake_jointest.validation import (
     ConfigError,
@@ -523,7 +523,7 @@ def AddCascadeImuEkf(builder: DiagramBuilder, *, config: ImuEkfConfig,
     if (chain is None) == (model is None):
         raise ConfigError("AddCascadeImuEkf: give exactly one of chain= or model=")
     if chain is None:
-        chain = SerialChain.FromPlant(MakeRigidRobot(model).plant)
+        chain = SharedRigidRobot(model).chain
     ekf = builder.AddNamedSystem(name, CascadeImuEkf(chain=chain, sensor_offsets=sensor_offsets,
                                                      config=config))
     for port, source in ((ekf.get_input_port(0), link_gyro), (ekf.get_input_port(1), link_accel)):

@@ -971,19 +971,17 @@ class ImuEncoderFusion(LeafSystem):
         if ee_rate_hz is not None:
             require_positive("ee_rate_hz", ee_rate_hz)
         n = chain.num_joints
+        # the clock of each IMU: the one of them all, or each its own (also its noise's rate)
+        if imu_clocks_hz is None:
+            self._rates = np.full(n, float(imu_rate_hz))
+        else:
+            self._rates = per_joint("imu_clocks_hz", imu_clocks_hz, n)[:, 0]
+            require_positive("imu_clocks_hz", self._rates)
         self._data = data = _FusionData.Make(
-            chain=chain, mounts=mounts, config=config, dt=time_step,
-            imu_rate_hz=imu_rate_hz if imu_clocks_hz is None else np.asarray(imu_clocks_hz,
-                                                                             dtype=float),
+            chain=chain, mounts=mounts, config=config, dt=time_step, imu_rate_hz=self._rates,
             initial_theta=initial_theta, initial_bias=initial_bias,
             static_window_s=static_window_s, sigma_gamma=sigma_gamma,
             static_gyro_var=static_gyro_var, static_accel_var=static_accel_var)
-        # the clock of each IMU: the one of them all, or each its own
-        self._rates = np.full(n, float(imu_rate_hz))
-        if imu_clocks_hz is not None:
-            self._rates = per_joint("imu_clocks_hz", imu_clocks_hz, n)[:, 0]
-            for i, r in enumerate(self._rates):
-                require_positive(f"imu_clocks_hz[{i}]", r)
         self._mounts = mounts
         self._dt = float(time_step)
         self._n = n
@@ -1025,7 +1023,7 @@ class ImuEncoderFusion(LeafSystem):
         count = discrete_state.get_vector(self._count).get_value()
         k, taken_ee, taken = count[0], count[1], count[2:]
         t = k * self._dt
-        visible = np.array([_visible_samples(k, t, r) for r in self._rates])
+        visible = _visible_samples(k, t, self._rates)
         new = visible > taken
         has_imu = bool(new.any())
         x = discrete_state.get_mutable_vector(self._x).get_mutable_value().reshape(n, NX)
@@ -1044,7 +1042,7 @@ class ImuEncoderFusion(LeafSystem):
                     np.ascontiguousarray(gyro), np.ascontiguousarray(accel), d.Rg, d.Ra, x, P,
                     Pxc, y_prev, self._nis[0], self._nis[1])
         if self._ee is not None:
-            visible_ee = _visible_samples(k, t, self._ee_rate)
+            visible_ee = float(_visible_samples(k, t, self._ee_rate))
             if visible_ee > taken_ee:
                 m = self._ee_mount
                 f = np.asarray(self._ee.Eval(context), dtype=float) @ m.R_JS.T - m.bias
@@ -1054,10 +1052,13 @@ class ImuEncoderFusion(LeafSystem):
             np.concatenate([[k + 1, taken_ee], np.where(new, visible, taken)]))
 
 
-def _visible_samples(k: float, t: float, rate: float) -> float:
-    """Samples of a sensor clocked from t = 0 at ``rate`` visible at tick ``k`` (time ``t``):
-    sample 0 at t = 0, sample j >= 1 once t > j / rate (Log.sample_rows' rule)."""
-    return 1 + max(0, math.ceil(t * rate - 1e-9) - 1) if k > 0 else 1
+def _visible_samples(k: float, t: float, rate):
+    """Samples of a sensor clocked from t = 0 at ``rate`` (one, or an array of clocks)
+    visible at tick ``k`` (time ``t``): sample 0 at t = 0, sample j >= 1 once t > j / rate
+    (Log.sample_rows' rule)."""
+    if k <= 0:
+        return np.ones_like(np.asarray(rate, dtype=float))
+    return 1.0 + np.maximum(0.0, np.ceil(t * np.asarray(rate, dtype=float) - 1e-9) - 1.0)
 
 
 def _ee_arguments(ee: "EndEffectorAccel", config: ImuFusionConfig) -> tuple:

@@ -234,8 +234,9 @@ class RoughKernelArguments(typing.NamedTuple):
     dt: float               #: the sample period [s]
 
     def per_joint(self) -> np.ndarray:
-        """The nine per-joint arrays stacked (9, n), for a fused caller."""
-        return np.ascontiguousarray(np.stack(self[:9]))
+        """The per-joint arrays (every field but alpha and dt) stacked, one row each (rows,
+        n), for a fused caller."""
+        return np.ascontiguousarray(np.stack(self[:-2]))
 
 
 def declare_state_output_groups(system: LeafSystem, groups: list[tuple[str, int]],

@@ -67,7 +67,7 @@ from drake_jointest.logs.imu_samples import (
     imu_rows_of_log,
     imu_sample_ticks,
 )
-from drake_jointest.plant.rigid import MakeRigidRobot
+from drake_jointest.plant.rigid import SharedRigidRobot
 from drake_jointest.sensors.config import ImuConfig, LinkImusConfig
 from drake_jointest.validation import ConfigError, DataError
 
@@ -152,7 +152,7 @@ def imu_estimates(log: Log, *, methods, gear_ratio: np.ndarray, q_rough: np.ndar
         log.channel(c)
     imus = link_imus_of_log(log)
     model = log.meta.get("model", "fanuc_m16ib20")
-    chain = SerialChain.FromPlant(MakeRigidRobot(model).plant)
+    chain = SharedRigidRobot(model).chain
     # the fused cascade takes a gyro off the joint axis; Wang's filter and the baselines take
     # the gyro as the joint rate, so they keep the narrow bound (ConfigError naming the joint)
     mounts = joint_frame_mounts(chain, imus.imus, axis_tol=FUSED_GYRO_AXIS_TOL)
@@ -305,8 +305,7 @@ def imu_arm_scenario(scenario, *, lever_arm_m: float = 0.1, rate_hz: float = 75.
     (:func:`~drake_jointest.sensors.errors.draw_link_imu_errors`; None: none).
     ``duration`` None keeps the scenario's."""
     from drake_jointest.sensors.errors import draw_link_imu_errors
-    rigid = MakeRigidRobot(scenario.robot.model)
-    chain = SerialChain.FromPlant(rigid.plant)
+    chain = SharedRigidRobot(scenario.robot.model).chain
     imus = imu_configs_for_chain(chain, [[lever_arm_m, 0.0, 0.0]] * chain.num_joints)
     imus = [dc.replace(m, xyz=[float(v) for v in m.xyz], rpy=[float(v) for v in m.rpy])
             for m in imus]

@@ -70,7 +70,7 @@ from drake_jointest.estimators.imu_ekf import (
 from drake_jointest.experiments import plotting
 from drake_jointest.kinematics.chain import SerialChain
 from drake_jointest.plant.models import model_path
-from drake_jointest.plant.rigid import MakeRigidRobot
+from drake_jointest.plant.rigid import SharedRigidRobot
 from drake_jointest.sensors import G0, AddLinkImus, ImuConfig, LinkImusConfig
 from drake_jointest.validation import (
     ConfigError,
@@ -354,7 +354,7 @@ def wrap_angle(x: np.ndarray) -> np.ndarray:
 
 def nominal_chain() -> SerialChain:
     """The filter's kinematic model: the gimbal description parsed on its own."""
-    return SerialChain.FromPlant(MakeRigidRobot(MODEL).plant)
+    return SharedRigidRobot(MODEL).chain
 
 
 def static_start(chain: SerialChain, *, ekf: ImuEkfConfig, link_gyro: np.ndarray,

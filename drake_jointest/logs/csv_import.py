@@ -41,6 +41,7 @@ from drake_jointest.logs.format import DEFAULT_UNITS, Log, make_meta, validate_l
 from drake_jointest.logs.held_samples import (
     RATE_TOLERANCE,
     changed_rows,
+    measured_rate_hz,
     rows_from_counter,
 )
 from drake_jointest.logs.imu_samples import LINK_IMU_CHANNELS
@@ -520,26 +521,20 @@ def _link_imu_sample_rows(path: Path, spec: CsvLinkImus, sample_column: str,
 
 
 def _link_imu_rate(path: Path, spec: CsvLinkImus, sample_column: str, t: np.ndarray,
-                   rows: Optional[np.ndarray]) -> Optional[float]:
-    """The IMUs' rate: declared, else measured over the rows ``sample_column`` marks, else
-    None. A declared rate the marked rows contradict (by more than a MEMS clock's few %) is
-    refused."""
-    changes = rows[1:] if rows is not None else np.zeros(0, dtype=np.int64)
-    measured = None
-    # (a time column that is not increasing is refused with its own reason by validate_log)
-    if changes.size >= 2 and np.all(np.diff(t) > 0.0):
-        # Row 0 holds a sample taken at an unknown instant before the log: counted from the
-        # first change, the span holds changes.size - 1 periods (to a row at either end).
-        span = float(t[changes[-1]] - t[changes[0]])
-        measured = (changes.size - 1) / span
+                   rows: np.ndarray) -> Optional[float]:
+    """The IMUs' rate: declared, else measured over the rows ``sample_column`` marks
+    (:func:`~drake_jointest.logs.held_samples.measured_rate_hz`), else None. A declared rate
+    the marked rows contradict (by more than a MEMS clock's few %) is refused."""
     declared = spec.rate_hz or None
-    if declared and measured is not None:
-        tolerance = RATE_TOLERANCE + float(np.median(np.diff(t))) / span
-        if abs(measured / declared - 1.0) > tolerance:
-            raise DataError(f"{path}: column {sample_column!r} marks {changes.size} new "
-                            f"link IMU samples in {span:.6g} s ({measured:.6g} Hz), but "
-                            f"link_imus.rate_hz is {declared:g} Hz: off by more than "
-                            f"{100 * RATE_TOLERANCE:g} %")
+    # (a time column that is not increasing is refused with its own reason by validate_log)
+    if not np.all(np.diff(t) > 0.0):
+        return declared
+    measured = measured_rate_hz(t, rows, nominal_hz=declared)
+    if declared and abs(measured / declared - 1.0) > RATE_TOLERANCE:
+        raise DataError(f"{path}: column {sample_column!r} marks {rows.size - 1} new "
+                        f"link IMU samples in {float(t[rows[-1]] - t[rows[1]]):.6g} s "
+                        f"({measured:.6g} Hz), but link_imus.rate_hz is {declared:g} Hz: "
+                        f"off by more than {100 * RATE_TOLERANCE:g} %")
     return declared or measured
 
 
@@ -552,7 +547,7 @@ def _import_link_imus(path: Path, spec: CsvLinkImus, column: dict[str, np.ndarra
         for channel, out, name in ((imu.gyro, gyro, "gyro"), (imu.accel, accel, "accel")):
             raw = np.column_stack([column[c] for c in channel.columns])
             out.append(channel.conversion().convert(raw, f"link_imus.imus[{i}].{name}"))
-    rows, rate = None, _link_imu_rate(path, spec, "", t, None)
+    rows, rate = None, spec.rate_hz or None
     if spec.sample_column:
         rows = _link_imu_sample_rows(path, spec, spec.sample_column, np.hstack(gyro + accel),
                                      column, line_numbers)

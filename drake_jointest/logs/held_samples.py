@@ -81,25 +81,29 @@ def rows_from_counter(counter: np.ndarray, *, name: str,
     return np.flatnonzero(np.r_[True, np.diff(c) != 0.0]).astype(np.int64)
 
 
-def clock_period(span: float, intervals: int, *, nominal: float, h: float) -> float:
+def clock_period(span: float, intervals: int, *, nominal: float | None, h: float) -> float:
     """The period of a clock whose samples ``intervals`` periods apart are ``span`` seconds
     apart on rows of ``h``: the rows' quantization makes the measured one uncertain by
-    h / intervals, so the ``nominal`` one unless the clock is measurably off it."""
+    h / intervals, so the ``nominal`` one unless the clock is measurably off it (the
+    measured one without a nominal)."""
     measured = span / float(intervals)
+    if nominal is None:
+        return measured
     return nominal if abs(measured - nominal) <= h / float(intervals) else measured
 
 
-def measured_rate_hz(t: np.ndarray, rows: np.ndarray, *, nominal_hz: float) -> float:
+def measured_rate_hz(t: np.ndarray, rows: np.ndarray, *,
+                     nominal_hz: float | None) -> float | None:
     """The rate of a clock whose samples are on ``rows`` (one per sample, recorded or
     :func:`infer_sample_rows`') of the log's rows ``t``, by :func:`clock_period`: from row
     ``rows[1]`` on (row 0 holds the sample the sensor took before the log started, on no row
-    of its clock); ``nominal_hz`` with fewer than two such samples."""
+    of its clock); ``nominal_hz`` (None without one) with fewer than two such samples."""
     t = np.asarray(t, dtype=float)
     rows = np.asarray(rows, dtype=np.int64)
     if rows.size < 3:
-        return float(nominal_hz)
+        return None if nominal_hz is None else float(nominal_hz)
     h = float(np.median(np.diff(t)))
-    P = 1.0 / float(nominal_hz)
+    P = None if nominal_hz is None else 1.0 / float(nominal_hz)
     period = clock_period(float(t[rows[-1]] - t[rows[1]]), rows.size - 2, nominal=P, h=h)
     return float(nominal_hz) if period == P else 1.0 / period
 

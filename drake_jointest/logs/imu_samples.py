@@ -66,10 +66,9 @@ def imu_sample_ticks(log: Log, name: str = "link_gyro", *, rate_hz: float | None
     rows = log.sample_rows(name)
     if not declared or rows.size == log.num_samples:
         return rows, rows.copy()
-    t = np.asarray(log.t, dtype=float)
-    times = t[0] + np.arange(rows.size) / declared   # the rule gives one row per sample j
-    ticks = np.clip(np.rint((times - t[0]) / log.sample_period).astype(np.int64), 0,
-                    log.num_samples - 1)
+    # the rule gives one row per sample j, taken at j / rate after the first row
+    ticks = np.clip(np.rint(np.arange(rows.size) / declared / log.sample_period)
+                    .astype(np.int64), 0, log.num_samples - 1)
     return rows, np.maximum.accumulate(ticks)
 
 
@@ -130,7 +129,8 @@ def inferred_imu_clocks(log: Log, *, num_imus: int, rate_hz: float | None = None
 def with_imu_rows(log: Log, rows: list[np.ndarray]) -> Log:
     """``log`` recording ``rows`` (one row set per IMU) for both link IMU channels: the log
     its IMUs on their own clocks would have recorded (:meth:`Log.sensor_sample_rows`)."""
-    recorded = {**(log.meta.get("sample_rows") or {}), **{c: list(rows) for c in LINK_IMU_CHANNELS}}
+    recorded = {**(log.meta.get("sample_rows") or {}),
+                **{c: list(rows) for c in LINK_IMU_CHANNELS}}
     return Log(t=log.t, channels=log.channels, meta={**log.meta, "sample_rows": recorded})
 
 

@@ -509,3 +509,41 @@ def test_soft_zone_fit_on_the_realistic_log_brackets_the_truth(realistic):
     assert np.all(np.abs(err[:3]) < 2.0 * res.std["kappa"][:3])
     assert res.identifiable["kappa"][0] and not res.identifiable["kappa"][1:3].any()
     assert not res.stiff_rate_excited[1]
+
+
+@pytest.mark.slow
+def test_calibration_move_identifies_the_lever_arm():
+    """The path log cannot see the lever arm (flagged above); the same robot's log with the
+    calibration move appended (the wrist turns at up to 5.9 rad/s) identifies it to the issue's
+    3 mm, the delay to 0.5 ms and the rotation to 0.2 deg of what the true sensor's
+    sensitivity and mount make together (truth_errors)."""
+    from drake_jointest.experiments.calibration import calibrate_from_log
+    from drake_jointest.experiments.calibration_move import truth_errors
+    from drake_jointest.station.scenario import load_scenario
+    from drake_jointest.station.sim_cell import simulate
+
+    log = simulate(load_scenario("realistic").with_calibration_move())
+    cal = calibrate_from_log(log, EstimatorConfig())
+    e = truth_errors(cal.result, log.meta["truth"])
+    assert all(e["xyz_identifiable"]) and np.abs(e["xyz_error_mm"]).max() < 3.0
+    assert abs(e["delay_error_ms"]) < 0.5
+    assert all(e["rpy_identifiable"])
+    assert np.abs(e["rpy_error_vs_sensitivity_deg"]).max() < 0.2
+    # The calibrated config takes the lever arm (identified and moved from the start).
+    assert cal.config.idk.accel.xyz == pytest.approx(list(cal.result.mount.xyz))
+
+
+def test_polar_rotation_is_the_mount_for_a_pure_scale_and_turns_with_skew_cross_axis():
+    from drake_jointest.experiments.calibration_move import polar_rotation
+
+    R = _rotation([0.3, -0.2, 0.1])
+    np.testing.assert_allclose(polar_rotation(np.diag([1.01, 0.99, 1.0]) @ R), R, atol=1e-15)
+    # An antisymmetric cross-axis part is a rotation: K R = (I + [e]x) R ~ exp([e]x) R.
+    e = np.array([0.004, -0.002, 0.003])
+    skew = np.array([[0, -e[2], e[1]], [e[2], 0, -e[0]], [-e[1], e[0], 0]])
+    turned = polar_rotation((np.eye(3) + skew) @ R)
+    angle = np.arccos((np.trace(turned @ R.T) - 1.0) / 2.0)
+    assert angle == pytest.approx(np.linalg.norm(e), rel=1e-4)
+    # ... about e: the rotation's axis.
+    W = turned @ R.T - (turned @ R.T).T
+    np.testing.assert_allclose(np.array([W[2, 1], W[0, 2], W[1, 0]]) / 2.0, e, rtol=1e-4)

@@ -7,7 +7,7 @@ import pytest
 
 from drake_jointest.cli import main
 from drake_jointest.config import load_config
-from drake_jointest.control.trajectory import SquarePathConfig
+from drake_jointest.control.trajectory import CalibrationMoveConfig, SquarePathConfig
 from drake_jointest.logs.format import load_log
 from drake_jointest.plant import modes
 from drake_jointest.plant.drives import load_drive_parameters
@@ -191,6 +191,23 @@ def test_simulate_refuses_to_overwrite_and_force_overwrites(tmp_path, capsys):
     log = load_log(out)
     assert log.num_samples == 21 and "ee_accel" in log
     assert load_config(Scenario, data=log.meta["config"]).seed == 3
+
+
+def test_simulate_appends_the_calibration_move_on_request(tmp_path):
+    """--calibration-move: the log's config records the default move, and the log runs the
+    path and the move (here cut by --duration just after the move starts: the tool turns)."""
+    out = tmp_path / "move.npz"
+    path_end = load_scenario("realistic").end_time
+    assert main(["simulate", "--calibration-move", "--out", str(out), "--duration",
+                 f"{path_end + 0.3:.3f}", "--quiet"]) == 0
+    log = load_log(out)
+    scenario = load_config(Scenario, data=log.meta["config"])
+    assert scenario.trajectory.calibration_move == CalibrationMoveConfig.default()
+    assert scenario.trajectory.duration == pytest.approx(path_end + 8.0)
+    moving = log.t > path_end
+    q_d = log.channel("q_desired")
+    assert np.abs(q_d[moving, 5] - q_d[~moving, 5][-1]).max() > 0.05   # J6 turns
+    assert np.abs(q_d[~moving][-1] - q_d[0]).max() < 1e-9          # after the closed path
 
 
 def test_shipped_scenarios_load_by_name_and_the_default_is_realistic():

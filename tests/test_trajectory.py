@@ -11,7 +11,9 @@ from pydrake.systems.primitives import LogVectorOutput
 
 from drake_jointest.control.source import AddJointTrajectorySource
 from drake_jointest.control.trajectory import (
+    CALIBRATION_POSTURES_DEG,
     MIN_JERK_PEAK_SPEED,
+    CalibrationMoveConfig,
     MakeSquarePathTrajectory,
     SquarePathConfig,
     min_jerk,
@@ -153,3 +155,77 @@ def test_source_plays_sample_k_at_tick_k(trajectory):
         log = logs[name].FindLog(context)
         k = np.rint(log.sample_times() / H).astype(int)
         np.testing.assert_array_equal(log.data().T, table[np.minimum(k, len(table) - 1)])
+
+
+# A short calibration move: two postures (out and back), the default wrist turns.
+MOVE = CalibrationMoveConfig(offsets_deg=[[10.0, 10.0, -10.0, 60.0, 30.0, 90.0], [0.0] * 6],
+                             move_time=0.3, hold_time=0.05)
+
+
+@pytest.fixture(scope="module")
+def moved(robot):
+    return MakeSquarePathTrajectory(dc.replace(CONFIG, calibration_move=MOVE), robot=robot,
+                                    time_step=H)
+
+
+def test_calibration_move_follows_the_path_and_returns_to_rest(trajectory, moved):
+    T = len(trajectory.t)
+    np.testing.assert_array_equal(moved.q[:T], trajectory.q)   # the path is unchanged
+    assert moved.duration == pytest.approx(CONFIG.duration + MOVE.duration)
+    assert dc.replace(CONFIG, calibration_move=MOVE).duration == pytest.approx(
+        CONFIG.path_duration + 2 * 0.35)
+    np.testing.assert_allclose(np.diff(moved.t), H, rtol=1e-9)
+    # The first posture is reached and held, the last is the path's own, at rest.
+    first = trajectory.q[-1] + np.radians(MOVE.offsets_deg[0])
+    k = T + round(MOVE.move_time / H) - 1
+    np.testing.assert_allclose(moved.q[k:k + round(MOVE.hold_time / H)], np.tile(first, (
+        round(MOVE.hold_time / H), 1)), atol=1e-12)
+    np.testing.assert_allclose(moved.q[-1], trajectory.q[-1], atol=1e-12)
+    np.testing.assert_array_equal(moved.v[-1], 0.0)
+
+
+def test_calibration_move_rates_and_tool_path_match_differences(robot, trajectory, moved):
+    """q̇, q̈ by differences of q, and the tool's p, v, a by independent forward kinematics
+    (Drake) and differences: the move's tool path is what its joints do."""
+    T = len(trajectory.t)
+    q, v, a = moved.q[T - 1:], moved.v[T - 1:], moved.a[T - 1:]
+    # Away from where each quintic starts and ends (the jerk jumps there).
+    tau = (np.arange(len(q)) * H) % (MOVE.move_time + MOVE.hold_time)
+    smooth = (np.abs(tau) > 2.5 * H) & (np.abs(tau - MOVE.move_time) > 2.5 * H)
+    smooth[[0, -1]] = False
+    for x, dx in ((q, v), (v, a)):
+        fd = np.gradient(x, H, axis=0)
+        assert np.max(np.abs(fd - dx)[smooth]) < 1e-3 * np.abs(dx).max()
+    p = np.array([X.translation() for X in forward_kinematics(robot, q)])
+    np.testing.assert_allclose(moved.p_WT[T - 1:], p, atol=1e-12)
+    for x, dx in ((moved.p_WT[T - 1:], moved.v_WT[T - 1:]),
+                  (moved.v_WT[T - 1:], moved.a_WT[T - 1:])):
+        fd = np.gradient(x, H, axis=0)
+        assert np.max(np.abs(fd - dx)[smooth]) < 2e-3 * np.abs(dx).max()
+    # The move turns the tool (the path does not): its orientation changes by tens of degrees.
+    R0 = forward_kinematics(robot, q[:1])[0].rotation()
+    R1 = forward_kinematics(robot, q[round(MOVE.move_time / H):][:1])[0].rotation()
+    assert np.degrees(np.arccos((np.trace(R0.inverse().multiply(R1).matrix()) - 1) / 2)) > 30
+
+
+def test_calibration_move_is_checked(robot):
+    short = CalibrationMoveConfig(offsets_deg=[[0.0] * 5])
+    with pytest.raises(ConfigError, match=r"trajectory\.calibration_move\.offsets_deg\[0\]"):
+        MakeSquarePathTrajectory(dc.replace(CONFIG, calibration_move=short), robot=robot,
+                                 time_step=H)
+    with pytest.raises(ConfigError, match=r"trajectory\.calibration_move\.move_time"):
+        dc.replace(CONFIG, calibration_move=dc.replace(MOVE, move_time=0.0)).validate()
+    # J6 beyond its limit (7.854 rad) at the posture: the move's field and the joint named.
+    far = CalibrationMoveConfig(offsets_deg=[[0.0] * 5 + [500.0]], move_time=0.2)
+    with pytest.raises(ConfigError, match=r"trajectory\.calibration_move: joint_6 reaches"):
+        MakeSquarePathTrajectory(dc.replace(CONFIG, calibration_move=far), robot=robot,
+                                 time_step=H)
+
+
+def test_default_calibration_move_is_within_the_arms_limits(robot):
+    config = dc.replace(SquarePathConfig(), calibration_move=CalibrationMoveConfig.default())
+    traj = MakeSquarePathTrajectory(config, robot=robot, time_step=H)   # limits checked
+    assert traj.duration == pytest.approx(SquarePathConfig().duration
+                                          + len(CALIBRATION_POSTURES_DEG) * 1.6)
+    # Peak joint speed: under the M-16iB's slowest wrist axis (J4, 7.5 rad/s).
+    assert np.abs(traj.v).max() < 7.5

@@ -26,12 +26,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--force", action="store_true", help="overwrite an existing --out")
     parser.add_argument("--duration", type=float, default=None, metavar="SECONDS",
                         help="simulated time (default: the whole trajectory)")
+    parser.add_argument("--calibration-move", action="store_true",
+                        help="append the default calibration move to the path (joint-space "
+                             "moves that turn the tool: a log for `calibrate` that identifies "
+                             "the accelerometer's lever arm; kept if the scenario defines one)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
 
 
 def run(args: argparse.Namespace) -> int:
     check_out_file(args.out, force=args.force, suffix=".npz", inputs=(args.scenario,))
     scenario, _ = scenario_from_arguments(args)
+    if args.calibration_move and not scenario.trajectory.calibration_move.offsets_deg:
+        scenario = scenario.with_calibration_move()
     start = time.perf_counter()
     log = simulate(scenario, progress=None if args.quiet else print_progress)
     wall = time.perf_counter() - start

@@ -50,7 +50,10 @@ class ToolKinematics:
                        c(chain.R_JF), c(chain.p_JF_J), int(link),
                        c(X_JT.rotation().matrix()), c(X_JT.translation()))
 
-    def _kinematics(self, q, v=None) -> tuple[np.ndarray, ...]:
+    def kinematics(self, q: np.ndarray, v: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, ...]:
+        """(R_WT, p_WT, J_WT, J̇q̇) at q, v in one pass (:meth:`pose`, :meth:`jacobian` and
+        :meth:`bias` each return one of them); v None: at rest."""
         R_WT, p_WT, J, bias = np.empty((3, 3)), np.empty(3), np.empty((6, 6)), np.empty(6)
         recursion.frame_kinematics_into(*self._frame, _joints(q),
                                         np.zeros(6) if v is None else _joints(v),
@@ -59,16 +62,16 @@ class ToolKinematics:
 
     def pose(self, q: np.ndarray) -> RigidTransform:
         """X_WT at joint angles q."""
-        R_WT, p_WT, _, _ = self._kinematics(q)
+        R_WT, p_WT, _, _ = self.kinematics(q)
         return RigidTransform(RotationMatrix(R_WT), p_WT)
 
     def jacobian(self, q: np.ndarray) -> np.ndarray:
         """J_WT (6 x 6) at q: rows [ω_WT_W; v_WTo_W]."""
-        return self._kinematics(q)[2]
+        return self.kinematics(q)[2]
 
     def bias(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """J̇q̇ (6) at q, v: the spatial acceleration of the tool at q̈ = 0, rows [α; a]."""
-        return self._kinematics(q, v)[3]
+        return self.kinematics(q, v)[3]
 
     def solve_pose(self, X_WD: RigidTransform, q_seed: np.ndarray, *, tol: float = 1e-12,
                    max_iterations: int = 50, damping: float = 1e-9) -> np.ndarray:

@@ -34,6 +34,57 @@ from drake_jointest.validation import (
     require_positive,
 )
 
+#: The default calibration move of a 6-DOF arm (:class:`CalibrationMoveConfig`): offsets from
+#: the path's last posture [deg], J1-J6. The wrist turns through ±90° (J4, J6) and ±30-40° (J5)
+#: with J2, J3 ±10-15° and J1 ±20°: the tool's orientation to gravity changes by tens of degrees
+#: (the mount rotation and scale against the bias), it turns at up to 5.9 rad/s and 22 rad/s²
+#: (the lever arm: |ω|² and α times the arm), and the gravity torques on J2, J3 change (their
+#: stiffness); the last posture is the path's own, so the move ends where it started.
+CALIBRATION_POSTURES_DEG = (
+    (0.0, 10.0, -10.0, 60.0, 30.0, 90.0),
+    (20.0, -10.0, 10.0, -60.0, -30.0, -90.0),
+    (0.0, 15.0, 15.0, 90.0, 40.0, 0.0),
+    (-20.0, -15.0, -5.0, -90.0, -20.0, 90.0),
+    (0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+)
+
+
+@dc.dataclass
+class CalibrationMoveConfig:
+    """Joint-space moves appended after the path, for calibration (``drake-jointest
+    calibrate``): the square path holds the tool's orientation, so its log cannot separate
+    the accelerometer's lever arm from its noise, nor tell its scale from the bias at other
+    orientations (README, self-calibration). Each posture is reached by a rest-to-rest
+    quintic in joint space of ``move_time`` and held ``hold_time`` (the ringing at the stop,
+    the static gravity reading at a new orientation). Empty ``offsets_deg``: no move."""
+
+    #: Postures, each an offset per joint from the path's last posture [deg] (the default
+    #: move of a 6-DOF arm: :data:`CALIBRATION_POSTURES_DEG`).
+    offsets_deg: list[list[float]] = dc.field(default_factory=list)
+    #: Duration of each move [s].
+    move_time: float = 1.0
+    #: Rest at each posture [s].
+    hold_time: float = 0.6
+
+    def validate(self, prefix: str = "trajectory.calibration_move",
+                 num_joints: int | None = None) -> None:
+        p = f"{prefix}." if prefix else ""
+        for i, offset in enumerate(self.offsets_deg):
+            if num_joints is not None:
+                require_length(f"{p}offsets_deg[{i}]", offset, num_joints)
+            require_finite(f"{p}offsets_deg[{i}]", offset)
+        require_positive(f"{p}move_time", self.move_time)
+        require_nonnegative(f"{p}hold_time", self.hold_time)
+
+    @property
+    def duration(self) -> float:
+        return len(self.offsets_deg) * (self.move_time + self.hold_time)
+
+    @staticmethod
+    def default() -> "CalibrationMoveConfig":
+        """The default move of a 6-DOF arm."""
+        return CalibrationMoveConfig(offsets_deg=[list(o) for o in CALIBRATION_POSTURES_DEG])
+
 
 @dc.dataclass
 class SquarePathConfig:
@@ -58,6 +109,8 @@ class SquarePathConfig:
     #: IK seed (one angle per joint) selecting the arm configuration [rad].
     seed_q: list[float] = dc.field(
         default_factory=lambda: [0.0, 0.0, 0.0, 0.0, -math.pi / 2, 0.0])
+    #: Joint-space moves after the path (none by default).
+    calibration_move: CalibrationMoveConfig = dc.field(default_factory=CalibrationMoveConfig)
 
     def validate(self, prefix: str = "trajectory") -> None:
         p = f"{prefix}." if prefix else ""
@@ -70,6 +123,7 @@ class SquarePathConfig:
         require_positive(f"{p}max_speed", self.max_speed)
         for name in ("static_time", "corner_dwell", "final_hold"):
             require_nonnegative(f"{p}{name}", getattr(self, name))
+        self.calibration_move.validate(f"{p}calibration_move", len(self.seed_q))
 
     @property
     def side_duration(self) -> float:
@@ -77,9 +131,14 @@ class SquarePathConfig:
         return MIN_JERK_PEAK_SPEED * self.side / self.max_speed
 
     @property
-    def duration(self) -> float:
+    def path_duration(self) -> float:
+        """The square path's part of :attr:`duration` (without the calibration move)."""
         return (self.static_time + 4 * self.side_duration + 3 * self.corner_dwell
                 + self.final_hold)
+
+    @property
+    def duration(self) -> float:
+        return self.path_duration + self.calibration_move.duration
 
 
 #: max ds/dτ of the minimum-jerk profile s(τ) = 10τ³ − 15τ⁴ + 6τ⁵ (at τ = 1/2).
@@ -107,7 +166,7 @@ def square_corners(config: SquarePathConfig) -> np.ndarray:
 def square_path_cartesian(config: SquarePathConfig, time_step: float):
     """Samples the TCP path at t_k = k·h: returns t (T,), p_WT, v_WT, a_WT (T, 3 each)."""
     h = time_step
-    num_samples = int(round(config.duration / h)) + 1
+    num_samples = int(round(config.path_duration / h)) + 1
     t = np.arange(num_samples) * h
     corners = square_corners(config)
     T_side = config.side_duration
@@ -137,7 +196,7 @@ class JointTrajectory:
     p_WT: np.ndarray       #: (T, 3) desired TCP position [m]
     v_WT: np.ndarray       #: (T, 3) [m/s]
     a_WT: np.ndarray       #: (T, 3) [m/s²]
-    X_WT: RigidTransform   #: desired TCP pose at t = 0 (its rotation is held throughout)
+    X_WT: RigidTransform   #: desired TCP pose at t = 0 (the square path holds its rotation)
 
     @property
     def duration(self) -> float:
@@ -198,5 +257,53 @@ def MakeSquarePathTrajectory(config: SquarePathConfig, *, robot: RigidRobot,
     except ConfigError as e:
         raise ConfigError(f"{p}center = {list(config.center)}: {e}") from None
     check_joint_limits(kin, q, t, f"{p}center = {list(config.center)}")
-    return JointTrajectory(time_step=time_step, t=t, q=q, v=v, a=a, p_WT=p_WT, v_WT=v_WT,
+    path = JointTrajectory(time_step=time_step, t=t, q=q, v=v, a=a, p_WT=p_WT, v_WT=v_WT,
                            a_WT=a_WT, X_WT=RigidTransform(R_WT, p_WT[0]))
+    if not config.calibration_move.offsets_deg:
+        return path
+    return append_joint_moves(path, config.calibration_move, kin=kin,
+                              prefix=f"{p}calibration_move")
+
+
+def append_joint_moves(path: JointTrajectory, move: CalibrationMoveConfig, *,
+                       kin: ToolKinematics, prefix: str = "calibration_move"
+                       ) -> JointTrajectory:
+    """``path`` followed by ``move``'s rest-to-rest quintics in joint space from its last
+    posture (which must be at rest); the tool's path along them by forward kinematics:
+    v_WT = J v, a_WT = J a + J̇ v. ConfigError (naming ``prefix``) where a posture leaves
+    the joint limits."""
+    h = path.time_step
+    n = path.num_joints
+    move.validate(prefix, n)
+    if np.any(path.v[-1] != 0.0) or np.any(path.a[-1] != 0.0):
+        raise ConfigError(f"{prefix}: the path before the move must end at rest")
+    T_move, T_step = move.move_time, move.move_time + move.hold_time
+    count = int(round(move.duration / h))
+    t = path.t[-1] + h * np.arange(1, count + 1)
+    tau = t - path.t[-1]                          # time into the move
+    postures = path.q[-1] + np.deg2rad(np.asarray(move.offsets_deg, dtype=float))
+    q = np.empty((count, n))
+    v = np.empty((count, n))
+    a = np.empty((count, n))
+    # Move i owns the samples with tau in (i T_step, (i + 1) T_step] (the last one: the rest).
+    bounds = np.searchsorted(tau, T_step * np.arange(1, len(postures)), side="right")
+    starts = np.concatenate(([path.q[-1]], postures[:-1]))
+    for i, rows in enumerate(np.split(np.arange(count), bounds)):
+        s, ds, dds = min_jerk((tau[rows] - i * T_step) / T_move)   # held after T_move
+        d = postures[i] - starts[i]
+        q[rows] = starts[i] + np.outer(s, d)
+        v[rows] = np.outer(ds / T_move, d)
+        a[rows] = np.outer(dds / T_move**2, d)
+    check_joint_limits(kin, q, t, prefix)
+    p_WT = np.empty((count, 3))
+    v_WT = np.empty((count, 3))
+    a_WT = np.empty((count, 3))
+    for k in range(count):  # rows [ω; v] of J and J̇v: the translational part
+        _, p_WT[k], J, bias = kin.kinematics(q[k], v[k])
+        v_WT[k] = J[3:] @ v[k]
+        a_WT[k] = J[3:] @ a[k] + bias[3:]
+    cat = np.concatenate
+    return JointTrajectory(time_step=h, t=cat([path.t, t]), q=cat([path.q, q]),
+                           v=cat([path.v, v]), a=cat([path.a, a]),
+                           p_WT=cat([path.p_WT, p_WT]), v_WT=cat([path.v_WT, v_WT]),
+                           a_WT=cat([path.a_WT, a_WT]), X_WT=path.X_WT)

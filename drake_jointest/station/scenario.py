@@ -23,7 +23,7 @@ import numpy as np
 
 from drake_jointest.config import load_config
 from drake_jointest.control.controller import ControllerConfig
-from drake_jointest.control.trajectory import SquarePathConfig
+from drake_jointest.control.trajectory import CalibrationMoveConfig, SquarePathConfig
 from drake_jointest.estimators.idk import SensorMount
 from drake_jointest.plant import errors as plant_errors
 from drake_jointest.plant.drives import DriveParameters
@@ -133,6 +133,15 @@ class Scenario:
     def sensors_seeded(self) -> SensorsConfig:
         """``sensors`` with the scenario seed."""
         return dc.replace(self.sensors, seed=self.seed)
+
+    def with_calibration_move(self, move: "CalibrationMoveConfig | None" = None) -> "Scenario":
+        """This scenario with ``move`` (the default move of a 6-DOF arm when None) appended to
+        its path (:class:`~drake_jointest.control.trajectory.CalibrationMoveConfig`): the same
+        robot, sensors and noise seed, a log for ``calibrate``."""
+        move = CalibrationMoveConfig.default() if move is None else move
+        out = dc.replace(self, trajectory=dc.replace(self.trajectory, calibration_move=move))
+        out.validate()
+        return out
 
     @property
     def end_time(self) -> float:

@@ -1,0 +1,147 @@
+"""The calibration-move study: calibrate on a log of the calibration move, estimate the path.
+
+The square path holds the tool's orientation, so its own log leaves the accelerometer's lever
+arm unidentified (README, self-calibration). :func:`calibration_move_study` simulates the same
+robot twice (the scenario's path, and the path followed by the calibration move of
+:class:`~drake_jointest.control.trajectory.CalibrationMoveConfig`), calibrates on each log
+(from the nominal and from the -Unc config; the linear secant and, opt-in, the soft zone),
+scores every calibration against the log's ``meta["truth"]`` (:func:`truth_errors`) and runs
+KKF-Offline and KKF-Online on the path's log with each calibrated config.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Optional
+
+import numpy as np
+from pydrake.math import RollPitchYaw, RotationMatrix
+
+from drake_jointest.estimators.calibration import CalibrationConfig, CalibrationResult
+from drake_jointest.estimators.load_side import EstimatorConfig
+from drake_jointest.experiments.calibration import calibrate_from_log
+from drake_jointest.experiments.methods import estimate_methods
+from drake_jointest.experiments.report import evaluate_study
+from drake_jointest.plant.rigid import MakeRigidRobot
+from drake_jointest.station.estimation_diagram import configure_for_scenario
+from drake_jointest.station.scenario import Scenario
+from drake_jointest.station.sim_cell import simulate
+
+#: The calibrations of the study: (log, soft-zone fit).
+CALIBRATIONS = {"path log": ("path", False), "calibration move": ("move", False),
+                "calibration move, soft zone": ("move", True)}
+#: The methods run with each calibrated config (as their -Cal variants).
+CALIBRATED = ("KKF-Offline", "KKF-Online")
+
+
+def _rotation(rpy) -> np.ndarray:
+    return RotationMatrix(RollPitchYaw(np.asarray(rpy, float))).matrix()
+
+
+def polar_rotation(M: np.ndarray) -> np.ndarray:
+    """The rotation nearest to M (the orthogonal factor of its polar decomposition)."""
+    U, _, Vt = np.linalg.svd(M)
+    return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+
+
+def truth_errors(result: CalibrationResult, truth: dict) -> dict:
+    """A calibration against a simulated log's answer key: the mount's angle errors [deg] per
+    roll/pitch/yaw, against the true mount and against the rotation that the true sensor's
+    sensitivity K and mount make together (R_FS (K R_SF)'s nearest rotation: the antisymmetric
+    part of K's cross-axis terms is a rotation no reading can tell from the mount's), the
+    lever-arm error [mm], the delay error [ms] and K_J / truth per joint; with each value the
+    calibration's identifiable flags."""
+    rpy = np.asarray(result.mount.rpy, float)
+    rpy_true = np.asarray(truth["accel_mount"]["rpy_rad"], float)
+    R_FS_true = _rotation(rpy_true)
+    K = np.asarray(truth.get("accel_sensitivity", np.eye(3)), float)
+    R_FS_effective = polar_rotation(K @ R_FS_true.T).T
+    rpy_effective = RollPitchYaw(RotationMatrix(R_FS_effective)).vector()
+    return {
+        "rpy_error_deg": np.degrees(rpy - rpy_true).tolist(),
+        "rpy_error_vs_sensitivity_deg": np.degrees(rpy - rpy_effective).tolist(),
+        "rpy_identifiable": [bool(v) for v in result.identifiable["rpy"]],
+        "xyz_error_mm": (1e3 * (np.asarray(result.mount.xyz, float)
+                                - np.asarray(truth["accel_mount"]["xyz_m"], float))).tolist(),
+        "xyz_identifiable": [bool(v) for v in result.identifiable["xyz"]],
+        "delay_error_ms": 1e3 * (result.delay_s - float(truth["accel_delay_s"])),
+        "stiffness_ratio": (result.stiffness
+                            / np.asarray(truth["stiffness_nm_rad"], float)).tolist(),
+        "stiffness_identifiable": [bool(v) for v in result.identifiable["kappa"]],
+    }
+
+
+def calibration_move_study(scenario: Scenario, *, config: Optional[EstimatorConfig] = None,
+                           progress: Optional[Callable[[str], None]] = None) -> dict:
+    """The study of the module doc on ``scenario`` (its path, then its path with the default
+    calibration move): ``{"nominal": tcp_rms, "calibrations": {name: {start: {"truth":
+    truth_errors, "tcp_rms": {method: {pos_mm, vel_mm_s, acc_mm_s2}}}}}}`` with start
+    "nominal" and "-Unc" and the TCP RMS over Table I's stop window of the path's log."""
+    say = progress or (lambda message: None)
+    config = configure_for_scenario(config or EstimatorConfig(), scenario)
+    say("simulating the path ...")
+    logs = {"path": simulate(scenario)}
+    say("simulating the path and the calibration move ...")
+    logs["move"] = simulate(scenario.with_calibration_move())
+    path = logs["path"]
+    rigid = MakeRigidRobot(scenario.robot.model)
+    truth = path.meta["truth"]
+    base = estimate_methods(path, config,
+                            methods=CALIBRATED + tuple(m + "-Unc" for m in CALIBRATED))
+    table = evaluate_study(path, base.estimates, rigid=rigid, config=base.config)["tcp_rms"]
+    out = {"nominal": table, "calibrations": {}}
+    starts = {"nominal": config, "-Unc": config.uncertain()}
+    for name, (which, soft) in CALIBRATIONS.items():
+        out["calibrations"][name] = {}
+        for start_name, start in starts.items():
+            say(f"calibrating on the {which} log ({name}, from {start_name}) ...")
+            cal = calibrate_from_log(logs[which], start,
+                                     settings=CalibrationConfig(fit_soft_zone=soft))
+            methods = tuple(m + "-Cal" for m in CALIBRATED)
+            est = estimate_methods(path, config, methods=methods,
+                                   calibrated_config={"": cal.config})
+            rms = evaluate_study(path, est.estimates, rigid=rigid, config=est.config)
+            out["calibrations"][name][start_name] = {
+                "truth": truth_errors(cal.result, truth),
+                "tcp_rms": {m: rms["tcp_rms"][m + "-Cal"] for m in CALIBRATED}}
+    out["move_duration_s"] = scenario.with_calibration_move().trajectory.calibration_move.duration
+    return out
+
+
+def _joined(values, digits: int) -> str:
+    return " / ".join(f"{x:.{digits}f}" for x in values)
+
+
+def _tcp_cell(v: dict) -> str:
+    return f"{v['pos_mm']:.3f}, {v['vel_mm_s']:.2f}, {v['acc_mm_s2']:.0f}"
+
+
+def study_markdown(study: dict) -> str:
+    """Two tables: each calibration against the truth, and Table I's TCP RMS with it."""
+    rows = ["| calibration (start) | rpy error [deg] (vs K R_SF) | lever arm [mm] | delay "
+            "[ms] | K_J / truth J1-J3 |", "|---|---|---|---|---|"]
+    fmt = _joined
+    for name, by_start in study["calibrations"].items():
+        for start, r in by_start.items():
+            e = r["truth"]
+            lever = fmt(e["xyz_error_mm"], 1) + ("" if all(e["xyz_identifiable"])
+                                                 else " (flagged)")
+            rows.append(f"| {name} ({start}) | {fmt(e['rpy_error_deg'], 2)} "
+                        f"({fmt(e['rpy_error_vs_sensitivity_deg'], 2)}) | {lever} | "
+                        f"{e['delay_error_ms']:+.2f} | {fmt(e['stiffness_ratio'][:3], 2)} |")
+    rows += ["", "| TCP RMS on the path (pos mm, vel mm/s, acc mm/s²) | KKF-Offline | "
+             "KKF-Online |", "|---|---|---|"]
+    cell = _tcp_cell
+    nominal = study["nominal"]
+    rows.append(f"| nominal config | {cell(nominal['KKF-Offline'])} | "
+                f"{cell(nominal['KKF-Online'])} |")
+    rows.append(f"| -Unc (2x K_J, D_J) | {cell(nominal['KKF-Offline-Unc'])} | "
+                f"{cell(nominal['KKF-Online-Unc'])} |")
+    for name, by_start in study["calibrations"].items():
+        for start, r in by_start.items():
+            rows.append(f"| {name} ({start}) | {cell(r['tcp_rms']['KKF-Offline'])} | "
+                        f"{cell(r['tcp_rms']['KKF-Online'])} |")
+    return "\n".join(rows) + "\n"
+
+
+__all__ = ["CALIBRATIONS", "calibration_move_study", "polar_rotation", "study_markdown",
+           "truth_errors"]

@@ -187,18 +187,14 @@ def imu_estimates(log: Log, *, methods, gear_ratio: np.ndarray, q_rough: np.ndar
     if q_rough is not None:
         theta0 = np.asarray(q_rough, dtype=float)[static].mean(axis=0)
     in_static = ticks <= static[-1]
-    if separate:   # each IMU's own samples at rest (NaN: another IMU's tick)
-        per_imu = np.isfinite(gyro_s[in_static]).sum(axis=0)
-        if per_imu.min() < 2:
-            raise DataError(f"the static window holds fewer than 2 samples of IMU "
-                            f"{int(np.argmin(per_imu))}")
-        bias0 = np.nanmean(mounts.gyro_in_joint_frames(gyro_s[in_static]), axis=0)
-        window_s = per_imu / rates   # (n,): each IMU's samples at rest over its own rate
-    else:
-        if in_static.sum() < 2:
-            raise DataError("the static window holds fewer than 2 IMU samples")
-        bias0 = mounts.gyro_in_joint_frames(gyro_s[in_static]).mean(axis=0)  # at rest omega = beta
-        window_s = float(in_static.sum()) / rate
+    # Each IMU's own samples at rest (on own clocks a NaN is another IMU's tick; on one clock
+    # every IMU has every tick, and nanmean is the mean to the bit).
+    per_imu = np.isfinite(gyro_s[in_static]).sum(axis=0)
+    if per_imu.min() < 2:
+        raise DataError(f"the static window holds fewer than 2 samples of IMU "
+                        f"{int(np.argmin(per_imu))}")
+    bias0 = np.nanmean(mounts.gyro_in_joint_frames(gyro_s[in_static]), axis=0)  # ω = β at rest
+    window_s = per_imu / rates   # (n,): each IMU's samples at rest over its rate
     # the IMUs' noise as measured at rest (a floor on the data sheet's)
     static_gyro_var, static_accel_var = static_noise_variances(
         gyro_s[in_static], accel_s[in_static], own_clocks=separate)

@@ -11,7 +11,7 @@ KKF-Offline and KKF-Online on the path's log with each calibrated config.
 
 from __future__ import annotations
 
-from typing import Callable, Optional
+from typing import Callable, Optional, Sequence
 
 import numpy as np
 from pydrake.math import RollPitchYaw, RotationMatrix
@@ -23,7 +23,7 @@ from drake_jointest.experiments.methods import estimate_methods
 from drake_jointest.experiments.report import evaluate_study
 from drake_jointest.plant.rigid import MakeRigidRobot
 from drake_jointest.station.estimation_diagram import configure_for_scenario
-from drake_jointest.station.scenario import Scenario
+from drake_jointest.station.scenario import Scenario, randomized
 from drake_jointest.station.sim_cell import simulate
 
 #: The calibrations of the study: (log, soft-zone fit).
@@ -71,12 +71,17 @@ def truth_errors(result: CalibrationResult, truth: dict) -> dict:
 
 
 def calibration_move_study(scenario: Scenario, *, config: Optional[EstimatorConfig] = None,
+                           calibrations: Optional[dict] = None,
+                           starts: Sequence[str] = ("nominal", "-Unc"),
                            progress: Optional[Callable[[str], None]] = None) -> dict:
     """The study of the module doc on ``scenario`` (its path, then its path with the default
     calibration move): ``{"nominal": tcp_rms, "calibrations": {name: {start: {"truth":
-    truth_errors, "tcp_rms": {method: {pos_mm, vel_mm_s, acc_mm_s2}}}}}}`` with start
-    "nominal" and "-Unc" and the TCP RMS over Table I's stop window of the path's log."""
+    truth_errors, "tcp_rms": {method: {pos_mm, vel_mm_s, acc_mm_s2}}}}}}`` for the
+    ``calibrations`` (name -> (log, soft zone); default :data:`CALIBRATIONS`) from each of
+    ``starts`` ("nominal", "-Unc"), with the TCP RMS over Table I's stop window of the path's
+    log."""
     say = progress or (lambda message: None)
+    calibrations = CALIBRATIONS if calibrations is None else calibrations
     config = configure_for_scenario(config or EstimatorConfig(), scenario)
     say("simulating the path ...")
     logs = {"path": simulate(scenario)}
@@ -89,12 +94,12 @@ def calibration_move_study(scenario: Scenario, *, config: Optional[EstimatorConf
                             methods=CALIBRATED + tuple(m + "-Unc" for m in CALIBRATED))
     table = evaluate_study(path, base.estimates, rigid=rigid, config=base.config)["tcp_rms"]
     out = {"nominal": table, "calibrations": {}}
-    starts = {"nominal": config, "-Unc": config.uncertain()}
-    for name, (which, soft) in CALIBRATIONS.items():
+    configs = {"nominal": config, "-Unc": config.uncertain()}
+    for name, (which, soft) in calibrations.items():
         out["calibrations"][name] = {}
-        for start_name, start in starts.items():
+        for start_name in starts:
             say(f"calibrating on the {which} log ({name}, from {start_name}) ...")
-            cal = calibrate_from_log(logs[which], start,
+            cal = calibrate_from_log(logs[which], configs[start_name],
                                      settings=CalibrationConfig(fit_soft_zone=soft))
             methods = tuple(m + "-Cal" for m in CALIBRATED)
             est = estimate_methods(path, config, methods=methods,
@@ -105,6 +110,46 @@ def calibration_move_study(scenario: Scenario, *, config: Optional[EstimatorConf
                 "tcp_rms": {m: rms["tcp_rms"][m + "-Cal"] for m in CALIBRATED}}
     out["move_duration_s"] = scenario.with_calibration_move().trajectory.calibration_move.duration
     return out
+
+
+def robots_study(scenario: Scenario, *, robot_seeds: Sequence[int],
+                 config: Optional[EstimatorConfig] = None,
+                 progress: Optional[Callable[[str], None]] = None) -> dict:
+    """:func:`calibration_move_study` (the path's log and the move's, linear fit, from the
+    nominal config) on robots drawn from ``scenario.distribution``
+    (:func:`~drake_jointest.station.scenario.randomized`, one per seed):
+    ``{"robots": {seed: study}, "summary": {calibration: {quantity: [mean, sd, max |.|]}}}``
+    over the robots, for the largest lever-arm error [mm], the delay error [ms], the largest
+    rotation error against the true mount and against K R_SF [deg], K_J / truth of J1-J3,
+    and KKF-Offline's TCP position error [mm] with the calibrated config (and without)."""
+    say = progress or (lambda message: None)
+    chosen = {k: CALIBRATIONS[k] for k in ("path log", "calibration move")}
+    robots = {}
+    for i, seed in enumerate(robot_seeds):
+        say(f"robot {i + 1}/{len(robot_seeds)} (seed {seed})")
+        robots[int(seed)] = calibration_move_study(
+            randomized(scenario, robot_seed=int(seed)), config=config,
+            calibrations=chosen, starts=("nominal",))
+
+    def quantities(study: dict, name: str) -> dict:
+        r = study["calibrations"][name]["nominal"]
+        e = r["truth"]
+        return {"lever_arm_max_mm": np.abs(e["xyz_error_mm"]).max(),
+                "lever_arm_identified": float(all(e["xyz_identifiable"])),
+                "delay_ms": e["delay_error_ms"],
+                "rotation_max_deg": np.abs(e["rpy_error_deg"]).max(),
+                "rotation_vs_sensitivity_max_deg":
+                    np.abs(e["rpy_error_vs_sensitivity_deg"]).max(),
+                **{f"K_J{j + 1}_ratio": e["stiffness_ratio"][j] for j in range(3)},
+                "kkf_offline_pos_mm": r["tcp_rms"]["KKF-Offline"]["pos_mm"],
+                "kkf_offline_pos_mm_nominal": study["nominal"]["KKF-Offline"]["pos_mm"]}
+
+    summary = {}
+    for name in chosen:
+        rows = [quantities(study, name) for study in robots.values()]
+        summary[name] = {key: [float(np.mean(v)), float(np.std(v)), float(np.abs(v).max())]
+                         for key in rows[0] for v in [np.array([r[key] for r in rows])]}
+    return {"robots": robots, "summary": summary}
 
 
 def _joined(values, digits: int) -> str:
@@ -143,5 +188,26 @@ def study_markdown(study: dict) -> str:
     return "\n".join(rows) + "\n"
 
 
-__all__ = ["CALIBRATIONS", "calibration_move_study", "polar_rotation", "study_markdown",
-           "truth_errors"]
+def robots_markdown(summary: dict) -> str:
+    """The robots study's summary: mean ± sd (max |.|) per calibration."""
+    labels = {"lever_arm_max_mm": "largest lever-arm error [mm]",
+              "lever_arm_identified": "lever arm identified (fraction of robots)",
+              "delay_ms": "delay error [ms]",
+              "rotation_max_deg": "largest rotation error, true mount [deg]",
+              "rotation_vs_sensitivity_max_deg": "largest rotation error, K R_SF [deg]",
+              "K_J1_ratio": "K_J / truth, J1", "K_J2_ratio": "K_J / truth, J2",
+              "K_J3_ratio": "K_J / truth, J3",
+              "kkf_offline_pos_mm": "KKF-Offline TCP position [mm], calibrated",
+              "kkf_offline_pos_mm_nominal": "KKF-Offline TCP position [mm], nominal"}
+    names = list(summary)
+    rows = ["| mean ± sd (max abs) | " + " | ".join(names) + " |",
+            "|---|" + "---|" * len(names)]
+    for key, label in labels.items():
+        cells = [f"{m:.3g} ± {sd:.2g} ({mx:.3g})" for m, sd, mx in
+                 (summary[name][key] for name in names)]
+        rows.append(f"| {label} | " + " | ".join(cells) + " |")
+    return "\n".join(rows) + "\n"
+
+
+__all__ = ["CALIBRATIONS", "calibration_move_study", "polar_rotation", "robots_markdown",
+           "robots_study", "study_markdown", "truth_errors"]

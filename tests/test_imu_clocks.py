@@ -7,6 +7,7 @@ import dataclasses as dc
 
 import numpy as np
 import pytest
+import yaml
 
 from drake_jointest.estimators.imu_fusion import (
     ImuFusionConfig,
@@ -25,6 +26,7 @@ from drake_jointest.logs.imu_samples import (
     LINK_IMU_CHANNELS,
     imu_clock_rates,
     imu_clock_samples,
+    imu_rows_of_log,
     inferred_imu_clocks,
     with_imu_rows,
 )
@@ -251,3 +253,118 @@ def test_one_irregular_imu_is_refused_naming_it(own_clocks, tmp_path):
                                         r"\d+, [\d.]+ ms after the one on row \d+: not a whole "
                                         r"number of nominal periods .*irregular sampling"):
         imu_estimates(late, methods=["EKF+Motor"], q_rough=q_rough, gear_ratio=N)
+
+
+# ------------------------------------------------- a CSV export with IMUs on their own clocks
+#: The CSV writer's sample counters: the sample index from 0, or a 16-bit sequence number
+#: from 65500 that wraps (65535 -> 0) within the log (link_imus.sample_wrap: 65536).
+COUNTERS = {"seq": (0, 0), "seq16": (65500, 65536)}
+
+
+def own_clocks_csv(path, log: Log, *, counter: str | None):
+    """The own-clocks ``log``'s link IMUs as a board's CSV export holds them: time in s, per
+    IMU j its 3 gyro axes (z the joint axis; x, y held on its own rows as z is: a constant
+    and 0.5 z) in deg/s for odd j, else rad/s, its 3 accelerometer axes in g for odd j, and,
+    with a ``counter`` (of COUNTERS), its own sample counter ``seq<j>`` (the index of the
+    sample the row holds). Every value in full precision."""
+    T = log.num_samples
+    gyro, accel = log.channel("link_gyro"), log.channel("link_accel")
+    columns = {"time_s": log.t}
+    for j, rows in enumerate(log.sensor_sample_rows("link_gyro", sensors=6)):
+        w = np.column_stack([np.full(T, 0.01 * j), 0.5 * gyro[:, j], gyro[:, j]])
+        f = accel[:, 3 * j:3 * j + 3]
+        if j % 2:
+            w, f = np.degrees(w), f / 9.80665
+        columns.update(zip([f"g{j}{a}" for a in "xyz"], w.T))
+        columns.update(zip([f"a{j}{a}" for a in "xyz"], f.T))
+        if counter is not None:
+            start, wrap = COUNTERS[counter]
+            index = np.searchsorted(rows, np.arange(T), side="right") - 1
+            seq = start + index
+            columns[f"seq{j}"] = np.mod(seq, wrap) if wrap else seq
+    lines = [",".join(columns)]
+    for k in range(T):
+        lines.append(",".join(repr(float(v[k])) for v in columns.values()))
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def own_clocks_map(log: Log, *, counter: str | None):
+    """The column map of :func:`own_clocks_csv`'s file, with the log's IMU mounts."""
+    from drake_jointest.config import load_config
+    from drake_jointest.logs.csv_import import CsvColumnMap
+
+    imus = []
+    for j, imu in enumerate(link_imus_of_log(log).imus):
+        entry = {"gyro": {"columns": [f"g{j}{a}" for a in "xyz"],
+                          "unit": "deg/s" if j % 2 else "rad/s"},
+                 "accel": {"columns": [f"a{j}{a}" for a in "xyz"],
+                           "unit": "g" if j % 2 else "m/s^2"},
+                 "mount": {"body": imu.body, "xyz_m": list(imu.xyz),
+                           "rpy_rad": list(imu.rpy)}}
+        if counter is not None:
+            entry["sample_column"] = f"seq{j}"
+        imus.append(entry)
+    link_imus = {"rate_hz": 75.0, "imus": imus}
+    if counter is not None:
+        link_imus["sample_wrap"] = COUNTERS[counter][1]
+    return load_config(CsvColumnMap, data=yaml.safe_dump(
+        {"time_column": "time_s", "sample_rate_hz": 1000.0, "link_imus": link_imus}))
+
+
+@pytest.mark.parametrize("counter", [*COUNTERS, None], ids=[*COUNTERS, "no_sample_column"])
+def test_a_csv_export_on_own_clocks_gets_each_imus_true_rows(own_clocks, tmp_path, counter):
+    # the own-clocks log written as a board's CSV export (IMUs at 73-77 Hz held on 1 kHz
+    # rows) and imported with a column map: with a sample column per IMU the log records
+    # each IMU's true rows; without one, the IMU methods infer them per IMU (what
+    # imu_estimates reads), as from the npz that records none
+    from drake_jointest.logs.csv_import import import_csv
+
+    _, own, _ = own_clocks
+    truth = own.sensor_sample_rows("link_gyro", sensors=6)
+    if counter == "seq16":   # the 16-bit counters wrap inside the log
+        assert all(65500 + rows.size > 65536 for rows in truth)
+    path = own_clocks_csv(tmp_path / "own.csv", own, counter=counter)
+    log = import_csv(path, own_clocks_map(own, counter=counter), sanity_checks=False)
+    np.testing.assert_allclose(log.channel("link_gyro"), own.channel("link_gyro"),
+                               rtol=4e-16, atol=0.0)
+    np.testing.assert_allclose(log.channel("link_accel"), own.channel("link_accel"),
+                               rtol=4e-16, atol=0.0)
+    said = []
+    used, one_clock = imu_rows_of_log(log, num_imus=6, rate_hz=75.0, say=said.append)
+    assert one_clock is None and has_own_clocks(used)
+    if counter is not None:
+        assert used is log and said == []
+        for name in LINK_IMU_CHANNELS:
+            for j, (rows, want) in enumerate(zip(log.sensor_sample_rows(name, sensors=6),
+                                                 truth)):
+                np.testing.assert_array_equal(rows, want, err_msg=f"{name}, IMU {j}")
+        # each IMU's own rate, measured on its rows
+        np.testing.assert_allclose(imu_clock_rates(log, num_imus=6, nominal_hz=75.0),
+                                   CLOCKS_HZ, atol=0.01)
+        return
+    assert "sample_rows" not in log.meta
+    assert said and said[0].startswith("link_gyro / link_accel: no one clock gives the IMUs' "
+                                       "held values; each IMU's own do")
+    inferred = used.sensor_sample_rows("link_gyro", sensors=6)
+    # the npz without rows infers the same rows (one inference for both sources) ...
+    npz = without_imu_rows(own, tmp_path / "no_rows.npz")
+    for j, (rows, want) in enumerate(zip(inferred, inferred_imu_clocks(npz, num_imus=6,
+                                                                       rate_hz=75.0))):
+        np.testing.assert_array_equal(rows, want, err_msg=f"IMU {j}")
+    # ... and they are the true rows but where a sample repeats the one before (no change
+    # shows it; its row known to within one: test_a_log_without_rows_on_own_clocks_...)
+    y = np.hstack([log.channel("link_gyro"), log.channel("link_accel")])
+    for j, (rows, want) in enumerate(zip(inferred, truth)):
+        assert rows.size == want.size, j
+        moved = want[rows != want]
+        assert np.abs(rows - want).max() <= 1, j
+        cols = [j, 6 + 3 * j, 7 + 3 * j, 8 + 3 * j]
+        for r in moved:
+            np.testing.assert_array_equal(y[r, cols], y[r - 1, cols], err_msg=f"IMU {j}, {r}")
+    # (here one: a sample of J6's 74.5 Hz clock, as from the npz)
+    assert [np.array_equal(r, w) for r, w in zip(inferred, truth)] == [True] * 5 + [False]
+
+
+def has_own_clocks(log: Log) -> bool:
+    return all(log.has_separate_clocks(name) for name in LINK_IMU_CHANNELS)

@@ -201,11 +201,12 @@ def test_sample_rows_round_trip_exactly(scratch, shared, per_imu):
     # were, one set or one per IMU
     for rows in (shared, per_imu):
         path = save_log(scratch / "rows.npz", imu_rows_log(rows), force=True)
-        back = load_log(path).meta["sample_rows"]["link_gyro"]
+        back = load_log(path)
         if rows and isinstance(rows[0], list):
-            assert [r.tolist() for r in back] == rows
+            assert [r.tolist() for r in back.sensor_sample_rows("link_gyro",
+                                                                sensors=len(rows))] == rows
         else:
-            assert back.tolist() == rows
+            assert back.sample_rows("link_gyro").tolist() == rows
 
 
 @FUZZ
@@ -227,4 +228,4 @@ def test_a_tampered_sample_rows_record_is_a_data_error(scratch, where, byte, cou
     members["meta"] = np.array(json.dumps(meta), dtype=np.str_)
     log = load_bytes(scratch, npz_bytes(**members))
     if log is not None:
-        assert log.meta["sample_rows"]["link_gyro"].tolist() == rows
+        assert log.sample_rows("link_gyro").tolist() == rows

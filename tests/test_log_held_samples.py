@@ -6,7 +6,11 @@ import numpy as np
 import pytest
 
 from drake_jointest.logs.format import Log, make_meta
-from drake_jointest.logs.held_samples import changed_rows, infer_sample_rows
+from drake_jointest.logs.held_samples import (
+    changed_rows,
+    infer_sample_rows,
+    rows_from_counter,
+)
 from drake_jointest.logs.imu_samples import (
     imu_rows_of_log,
     imu_sample_ticks,
@@ -162,3 +166,28 @@ def test_imus_on_their_own_clocks_get_their_own_rows():
     with pytest.raises(DataError, match=r"^link_gyro / link_accel: IMU 1: its held values "
                                         r"change every [\d.]+ ms .*off by more than 5 %"):
         imu_rows_of_log(two_imus(a, late, t), num_imus=2, rate_hz=RATE)
+
+
+def test_a_16_bit_sequence_counter_wrapping_twice_gives_the_unwrapped_rows():
+    # an IMU board's 16-bit sequence number over 140 000 samples (it wraps 65535 -> 0 twice),
+    # each held 1-3 rows, 1 % of the samples lost (the counter skips them, at a wrap too)
+    rng = np.random.default_rng(11)
+    seq = np.arange(140_000)
+    seq = seq[(rng.random(seq.size) > 0.01) | (seq % 65536 == 0)]
+    seq = np.delete(seq, np.flatnonzero(seq == 65536))          # the first wrap skips 0
+    held = np.repeat(seq, rng.integers(1, 4, size=seq.size))
+    wrapped = held % 65536
+    assert np.count_nonzero(np.diff(wrapped) < 0) == 2
+    truth = rows_from_counter(held, name="imu")
+    assert truth.size == seq.size
+    np.testing.assert_array_equal(rows_from_counter(wrapped, name="imu", wrap=65536.0), truth)
+    # without the modulus: the first wrap is refused, naming its row and the key
+    first = int(np.flatnonzero(np.diff(wrapped) < 0)[0]) + 1
+    with pytest.raises(DataError, match=rf"^imu: row {first}: the sample counter goes back "
+                                        rf"\(65535\.0 -> 1\.0\).*declare its modulus, "
+                                        rf"link_imus\.sample_wrap"):
+        rows_from_counter(wrapped, name="imu", wrap_key="link_imus.sample_wrap")
+    # an 8-bit counter read at a 16-bit modulus: its wrap is a decrease no wrap explains
+    with pytest.raises(DataError, match=r"^imu: row \d+: the sample counter jumps \(255\.0 -> "
+                                        r"0\.0\), which a wrap at 65536 does not explain"):
+        rows_from_counter(np.repeat(np.arange(600) % 256, 2), name="imu", wrap=65536.0)

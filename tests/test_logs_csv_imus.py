@@ -255,16 +255,18 @@ link_imus:
 SMALL_T = 40
 
 
-def small_csv(path, seq=None):
-    """40 rows at 1 kHz, IMUs at 200 Hz (a new value every 5th row), ``seq`` its counter."""
+def small_csv(path, seq=None, *, samples=None):
+    """40 rows at 1 kHz, IMUs at 200 Hz (a new value every 5th row), ``seq`` its counter;
+    ``samples`` (T,) the sample each row holds, if not those."""
     rng = np.random.default_rng(4)
-    k = np.arange(SMALL_T) // 5
-    held = rng.normal(size=(SMALL_T // 5 + 1, 12))[k]
+    k = np.arange(SMALL_T) // 5 if samples is None else np.asarray(samples)
+    T = k.size
+    held = rng.normal(size=(k.max() + 1, 12))[k]
     seq = k if seq is None else seq
     header = ["t", "q1", "gx", "gy", "gz", "ax", "ay", "az", "hx", "hy", "hz", "bx", "by", "bz",
               "seq"]
     lines = [",".join(header)]
-    for r in range(SMALL_T):
+    for r in range(T):
         lines.append(",".join(repr(float(v)) for v in (1e-3 * r, 0.0, *held[r], seq[r])))
     path.write_text("\n".join(lines) + "\n")
     return path, held
@@ -299,6 +301,15 @@ def test_the_small_map_imports(tmp_path):
     ("  sample_column: seq", "  sample_column: seq\n  sample_marker: toggle",
      r"link_imus\.sample_marker"),
     ("  rate_hz: 200", "  rate_hz: -1", r"link_imus\.rate_hz must be >= 0"),
+    ("  rate_hz: 200", "  rate_hz: 200\n  sample_wrap: -65536",
+     r": link_imus\.sample_wrap must be >= 0 \(the sample counter's modulus, 0 = never "
+     r"wraps\), got -65536\.0$"),
+    ("  rate_hz: 200", "  rate_hz: 200\n  sample_wrap: .nan",
+     r": link_imus\.sample_wrap must be >= 0 .*got nan$"),
+    ("  rate_hz: 200", "  rate_hz: 200\n  sample_wrap: .inf",
+     r": link_imus\.sample_wrap must be >= 0 .*got inf$"),
+    ("  sample_column: seq", "  sample_column: seq\n  sample_marker: flag\n  sample_wrap: 256",
+     r": link_imus\.sample_wrap 256\.0 is a counter's modulus; sample_marker is 'flag'$"),
     ("  motor_position: {columns: [q1]}", "  link_gyro: {columns: [q1]}",
      r"channels\.link_gyro: link_gyro is made by link_imus; map it in one place"),
     ("gyro: {columns: [hx, hy, hz]}", "gyro: {columns: [hx, hy, hz], side: joint}",
@@ -339,6 +350,72 @@ def test_bad_sample_columns_name_the_line(tmp_path):
                                                                "sample_column: imu_seq"))
     with pytest.raises(DataError, match=r"missing columns \['imu_seq'\]"):
         import_csv(small_csv(tmp_path / "imu.csv")[0], missing)
+
+
+#: 150 rows at 1 kHz with the IMUs' 16-bit microsecond stamp as their counter: 5000 us a
+#: sample, so it wraps (65535 -> 0) twice, at 65.5 ms and 131 ms.
+WRAP_T = 150
+
+
+def wrap_samples(*, drop=()):
+    """The sample each of WRAP_T rows holds: sample k from row 5k on; the samples in
+    ``drop`` are lost (their rows hold the one before)."""
+    k = np.arange(WRAP_T) // 5
+    for m in drop:
+        k = np.where(k == m, m - 1, k)
+    return k
+
+
+def stamp_counter(samples):
+    """The IMUs' stamp [us] of each row's sample, unwrapped (it never decreases): sample k
+    is taken at 5000 k us (a lost sample's stamp is skipped)."""
+    return 5000.0 * samples
+
+
+def test_a_16_bit_counter_that_wraps_twice_gives_the_unwrapped_rows(tmp_path):
+    samples = wrap_samples(drop=(13,))      # the sample after the first wrap is lost
+    unwrapped = stamp_counter(samples)
+    wrapped = np.mod(unwrapped, 65536.0)
+    assert np.count_nonzero(np.diff(wrapped) < 0) == 2 and wrapped.max() < 65536
+    plain = load_config(CsvColumnMap, data=SMALL_MAP)
+    wrapping = load_config(CsvColumnMap, data=SMALL_MAP.replace(
+        "  sample_column: seq", "  sample_column: seq\n  sample_wrap: 65536"))
+    truth = import_csv(small_csv(tmp_path / "a.csv", seq=unwrapped, samples=samples)[0], plain)
+    log = import_csv(small_csv(tmp_path / "b.csv", seq=wrapped, samples=samples)[0], wrapping)
+    rows = truth.sample_rows("link_gyro")
+    # the rows where the held values change, less the lost sample's (rows 60-69 hold sample 12)
+    np.testing.assert_array_equal(rows, np.setdiff1d(np.arange(0, WRAP_T, 5), [65]))
+    for name in ("link_gyro", "link_accel"):
+        np.testing.assert_array_equal(log.sample_rows(name), rows)
+    assert log.meta["rates"] == truth.meta["rates"]
+    # an unwrapped counter read with the modulus: the same rows (its steps are < half a wrap)
+    np.testing.assert_array_equal(import_csv(tmp_path / "a.csv", wrapping).sample_rows(
+        "link_gyro"), rows)
+    # without the modulus the wrap is a decrease: refused naming the line and the key
+    first = int(np.flatnonzero(np.diff(wrapped) < 0)[0]) + 1      # row 70, line 72
+    with pytest.raises(DataError, match=rf"b\.csv: column 'seq': line {first + 2}: the sample "
+                                        rf"counter goes back \(60000\.0 -> 4464\.0\).*declare "
+                                        rf"its modulus, link_imus\.sample_wrap"):
+        import_csv(tmp_path / "b.csv", plain)
+
+
+def test_a_decrease_that_is_no_wrap_is_refused_naming_the_line(tmp_path):
+    wrapping = load_config(CsvColumnMap, data=SMALL_MAP.replace(
+        "  sample_column: seq", "  sample_column: seq\n  sample_wrap: 65536"))
+    samples = wrap_samples()
+    back = np.mod(stamp_counter(samples), 65536.0)
+    back[101:] = back[100]                  # the stamp goes back by 2 us on row 101 (line 103)
+    back[101] -= 2.0
+    with pytest.raises(DataError, match=r"b\.csv: column 'seq': line 103: the sample counter "
+                                        r"jumps \(34464\.0 -> 34462\.0\), which a wrap at "
+                                        r"65536 does not explain"):
+        import_csv(small_csv(tmp_path / "b.csv", seq=back, samples=samples)[0], wrapping)
+    # a step forward of half a wrap or more is as much a step back: refused too
+    jump = np.mod(stamp_counter(samples), 65536.0)
+    jump[40:] = np.mod(jump[40:] + 40000.0, 65536.0)
+    with pytest.raises(DataError, match=r"column 'seq': line 42: the sample counter jumps "
+                                        r"\(35000\.0 -> 14464\.0\)"):
+        import_csv(small_csv(tmp_path / "b.csv", seq=jump, samples=samples)[0], wrapping)
 
 
 def test_without_a_sample_column_the_rows_are_left_to_the_held_values(tmp_path):

@@ -8,15 +8,20 @@ import zlib
 
 import numpy as np
 import pytest
+from test_logs_csv_imus import OWN_CLOCKS_MAP, own_clocks_csv
 
+from drake_jointest.config import load_config
+from drake_jointest.logs.csv_import import CsvColumnMap, import_csv
 from drake_jointest.logs.format import (
     MAX_META_CHARS,
     SAMPLE_ROWS_ENCODING,
     Log,
+    encode_sample_rows,
     load_log,
     make_meta,
     save_log,
 )
+from drake_jointest.logs.imu_samples import with_imu_rows
 from drake_jointest.validation import DataError
 
 T = 2000
@@ -62,7 +67,9 @@ def test_rows_are_compressed_inside_meta(tmp_path):
         assert len(record["data"]) < 100   # 154 rows of one repeated difference
     assert log.meta["sample_rows"]["link_gyro"] == rows.tolist()   # the caller's log as it was
     back = load_log(path)
-    assert back.meta["sample_rows"]["link_accel"].dtype == np.int64
+    assert back.sample_rows("link_accel").dtype == np.int64
+    # meta keeps the file's records (JSON-native), the rows decode from them
+    assert back.meta["sample_rows"] == stored_rows(path)
     np.testing.assert_array_equal(back.sample_rows("link_gyro"), rows)
     # select and window renumber them as before (rows dropped with their samples)
     part = back.window(0.1, 0.5)
@@ -247,3 +254,70 @@ def test_rows_per_sensor_round_trip_and_renumber(tmp_path):
     with pytest.raises(DataError, match=r"channel 'link_accel' \(6 columns\) cannot hold 4 "
                                         r"sensors"):
         back.sensor_sample_rows("link_accel", sensors=4)
+
+
+# ------------------------------------------------- meta stays JSON-native with rows in it
+@pytest.mark.parametrize("layout", ["one_clock", "own_clocks", "old"])
+def test_logs_loaded_from_one_file_have_equal_meta(tmp_path, layout):
+    # the rows stay encoded in meta (the decoded arrays are Log.sample_rows' cache), so
+    # ``meta == meta`` compares plain data instead of raising on arrays, and meta is JSON
+    log, rows = own_clocks_log() if layout == "own_clocks" else (imu_log(), None)
+    path = (save_old_format(tmp_path / "log.npz", log) if layout == "old"
+            else save_log(tmp_path / "log.npz", log))
+    a, b = load_log(path), load_log(path)
+    assert a.meta == b.meta
+    assert json.loads(json.dumps(a.meta)) == a.meta
+    # the reads decode the rows; meta is still what it was, and still equal
+    for got in (a, b):
+        sets = (got.sensor_sample_rows("link_gyro", sensors=2) if rows is not None
+                else [got.sample_rows("link_gyro")])
+        for r, want in zip(sets, rows or [np.arange(0, T, EVERY)]):
+            np.testing.assert_array_equal(r, want)
+    assert a.meta == b.meta
+    # select, window and a save / load give comparable meta too, with the same rows
+    assert a.window(0.1, 0.5).meta == b.window(0.1, 0.5).meta
+    c = load_log(save_log(tmp_path / "again.npz", a))
+    assert c.meta["sample_rows"] == a.meta["sample_rows"]
+    if layout != "old":   # (the old writer left the units to the reader; save_log fills them)
+        assert c.meta == a.meta
+    # a log whose rows differ has another meta
+    other = imu_log(every=EVERY + 1)
+    assert load_log(save_log(tmp_path / "other.npz", other)).meta != a.meta
+
+
+def test_round_trip_keeps_rows_exact_and_the_cache_follows_meta(tmp_path):
+    rng = np.random.default_rng(21)
+    irregular = [np.sort(rng.choice(T, size=n, replace=False)) for n in (300, 151)]
+    log = imu_log()
+    log.meta["sample_rows"] = {"link_gyro": irregular[0], "link_accel": irregular}
+    back = load_log(save_log(tmp_path / "log.npz", log))
+    np.testing.assert_array_equal(back.sample_rows("link_gyro"), irregular[0])
+    for got, want in zip(back.sensor_sample_rows("link_accel", sensors=2), irregular):
+        assert got.dtype == np.int64
+        np.testing.assert_array_equal(got, want)
+    # the decoded rows are the cache's: read-only, so no reader can change them
+    rows = back.sample_rows("link_gyro")
+    with pytest.raises(ValueError, match="read-only"):
+        rows[0] = 5
+    # a new entry in meta is read anew, not from the cache (encoded or as an array)
+    back.meta["sample_rows"]["link_gyro"] = encode_sample_rows(np.arange(0, T, 7))
+    np.testing.assert_array_equal(back.sample_rows("link_gyro"), np.arange(0, T, 7))
+    back.meta["sample_rows"]["link_gyro"] = np.arange(0, T, 9)
+    np.testing.assert_array_equal(back.sample_rows("link_gyro"), np.arange(0, T, 9))
+    # rows a caller gave as an array are not made read-only behind its back
+    assert back.meta["sample_rows"]["link_gyro"].flags.writeable
+
+
+def test_imported_logs_have_comparable_meta(tmp_path):
+    # the importers record their rows encoded (link_imu_channels): two imports of one CSV
+    # file have equal meta, and the rows per IMU they hold are the file's
+    path, _, truth = own_clocks_csv(tmp_path / "imu.csv")
+    column_map = load_config(CsvColumnMap, data=OWN_CLOCKS_MAP.replace("rate_hz: 200",
+                                                                       "rate_hz: 0"))
+    a, b = import_csv(path, column_map), import_csv(path, column_map)
+    assert a.meta == b.meta and json.loads(json.dumps(a.meta)) == a.meta
+    for got, want in zip(a.sensor_sample_rows("link_gyro", sensors=2), truth):
+        np.testing.assert_array_equal(got, want)
+    # inferred rows put into a log (imu_samples.with_imu_rows) are encoded alike
+    c = with_imu_rows(a, list(truth))
+    assert c.meta["sample_rows"] == a.meta["sample_rows"]

@@ -19,6 +19,7 @@ link_imus:
   rate_hz: 75                   # checked against the counter (5 %); 0: measured from it
   sample_column: imu_seq        # the rows holding a new IMU sample are where it changes
   sample_marker: counter        # or flag: 1 on those rows, 0 elsewhere
+  sample_wrap: 0                # the counter's modulus if it wraps (16 bits: 65536); 0: never
   imus:                         # IMU i: link_gyro column i (its z axis), link_accel 3i..3i+2
     - gyro: {columns: [imu1_gx, imu1_gy, imu1_gz], unit: deg/s}
       accel: {columns: [imu1_ax, imu1_ay, imu1_az], unit: g}

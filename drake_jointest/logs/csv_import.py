@@ -37,7 +37,13 @@ from typing import Optional, Sequence
 import numpy as np
 
 from drake_jointest.config import dump_config, load_config
-from drake_jointest.logs.format import DEFAULT_UNITS, Log, make_meta, validate_log
+from drake_jointest.logs.format import (
+    DEFAULT_UNITS,
+    Log,
+    encode_sample_rows,
+    make_meta,
+    validate_log,
+)
 from drake_jointest.logs.held_samples import (
     RATE_TOLERANCE,
     changed_rows,
@@ -199,6 +205,10 @@ class CsvLinkImus:
     sample_column: str = ""
     #: How it marks them: one of SAMPLE_MARKERS.
     sample_marker: str = "counter"
+    #: The modulus a counter wraps at (an IMU board's 16-bit sequence number: 65536; 0 =
+    #: never wraps), every sample column's: the counter is unwrapped before its rows are
+    #: taken, as the time column's clock counter is at ``clock_wrap``.
+    sample_wrap: float = 0.0
 
     def validate(self, prefix: str) -> None:
         if not self.imus:
@@ -210,6 +220,12 @@ class CsvLinkImus:
             raise ConfigError(f"{prefix}.rate_hz must be >= 0 (0 = not declared), got "
                               f"{self.rate_hz!r}")
         require_choice(f"{prefix}.sample_marker", self.sample_marker, SAMPLE_MARKERS)
+        if not (math.isfinite(self.sample_wrap) and self.sample_wrap >= 0.0):
+            raise ConfigError(f"{prefix}.sample_wrap must be >= 0 (the sample counter's "
+                              f"modulus, 0 = never wraps), got {self.sample_wrap!r}")
+        if self.sample_wrap and self.sample_marker != "counter":
+            raise ConfigError(f"{prefix}.sample_wrap {self.sample_wrap!r} is a counter's "
+                              f"modulus; sample_marker is {self.sample_marker!r}")
         own = [bool(imu.sample_column) for imu in self.imus]
         if any(own) and (self.sample_column or not all(own)):
             raise ConfigError(f"{prefix}: give either one sample_column for all IMUs or one "
@@ -481,9 +497,10 @@ def link_imu_channels(gyro: Sequence[np.ndarray], accel: Sequence[np.ndarray], *
         if rate_hz:
             meta["link_imus"]["rate_hz"] = float(rate_hz)
     if sample_rows is not None:
-        rows = (np.asarray(sample_rows, dtype=np.int64) if isinstance(sample_rows, np.ndarray)
+        # encoded, as meta holds recorded rows (JSON-native; Log.sample_rows decodes them)
+        rows = (sample_rows if isinstance(sample_rows, np.ndarray)
                 else [np.asarray(r, dtype=np.int64) for r in sample_rows])
-        meta["sample_rows"] = dict.fromkeys(channels, rows)
+        meta["sample_rows"] = {name: encode_sample_rows(rows) for name in channels}
     return channels, rates, meta
 
 
@@ -509,8 +526,9 @@ def _link_imu_sample_rows(path: Path, spec: CsvLinkImus, sample_column: str,
         return f"line {line_numbers[i]}"
 
     marks = column[sample_column]
-    rows = (rows_from_counter(marks, name=name, row=row) if spec.sample_marker == "counter"
-            else _rows_from_flags(marks, name=name, row=row))
+    rows = (rows_from_counter(marks, name=name, row=row, wrap=spec.sample_wrap,
+                              wrap_key="link_imus.sample_wrap")
+            if spec.sample_marker == "counter" else _rows_from_flags(marks, name=name, row=row))
     unmarked = np.setdiff1d(changed_rows(values), rows)
     if unmarked.size:
         i = int(unmarked[0])

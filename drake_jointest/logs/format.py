@@ -13,7 +13,12 @@ Members of the archive:
   zlib-compressed, base64. A fixed-rate sensor's differences repeat: an hour of 75 Hz IMU
   rows on a 1 kHz log takes 14 k characters where a JSON list took 2.3 M, and 1 kHz IMUs'
   rows 56 k where the list's 31 M went over the reader's ``meta`` limit. Files with plain
-  lists still load; in memory the rows are int64 arrays.
+  lists still load. In memory ``meta`` keeps the encoded records too (the importers, the
+  reader and :meth:`Log.select` put them there), so ``meta`` stays JSON-native: two logs'
+  ``meta`` compare with ``==`` and copy as plain data. The rows as int64 arrays come from
+  :meth:`Log.sample_rows` / :meth:`Log.sensor_sample_rows`, decoded and checked once and
+  cached (read-only); rows given as a list or an array, as a caller may put them into
+  ``meta``, are read alike.
   A channel of k sensors on separate clocks (link IMUs each on its own board) records a
   list of k such row sets instead, one per sensor in column order (sensor j owning columns
   j*w/k .. (j+1)*w/k - 1 of a channel w wide), each encoded alike
@@ -137,6 +142,9 @@ class Log:
     meta: dict = dc.field(default_factory=dict)
     #: Filled by :func:`load_log` / :func:`validate_log`.
     report: LogReport | None = dc.field(default=None, repr=False)
+    #: The recorded rows decoded (:meth:`recorded_sample_rows`): channel -> (what the entry
+    #: held when decoded, the checked rows). Not meta: meta holds the encoded records.
+    _decoded_rows: dict = dc.field(default_factory=dict, init=False, repr=False)
 
     def channel(self, name: str) -> np.ndarray:
         """The (T, width) array of channel ``name``; DataError names what is there if absent."""
@@ -175,6 +183,32 @@ class Log:
         self.channel(name)
         return self.meta.get("units", {}).get(name, DEFAULT_UNITS.get(name, ""))
 
+    def recorded_sample_rows(self, name: str, *, where: str = ""
+                             ) -> np.ndarray | list[np.ndarray] | None:
+        """Channel ``name``'s ``meta["sample_rows"]`` entry as checked int64 arrays (one row
+        set, or a list of one per sensor), None when none is recorded. An encoded record is
+        decoded once and cached (read-only arrays, so no caller can change the cache); the
+        cache is used while the entry holds the same records (a new entry is decoded anew).
+        DataError (starting with ``where``) naming the channel, and the sensor, for rows that
+        are not strictly increasing rows of the log or not a valid record."""
+        recorded = (self.meta.get("sample_rows") or {}).get(name)
+        if recorded is None:
+            return None
+        T = self.num_samples
+        width = self.channels[name].shape[1] if name in self.channels else None
+        key = _records_key(recorded, T, width)
+        hit = self._decoded_rows.get(name)
+        if key is not None and hit is not None and hit[0] == key:
+            rows = hit[1]
+        else:
+            rows = check_recorded_rows(name, _decoded_sample_rows(recorded, name, T, where),
+                                       T, where, width=width)
+            if key is not None:   # decoded here: arrays of the cache's own
+                for r in _row_sets(rows):
+                    r.flags.writeable = False
+                self._decoded_rows[name] = (key, rows)
+        return list(rows) if isinstance(rows, list) else rows
+
     def select(self, mask: np.ndarray) -> "Log":
         """A new log with the samples where the boolean ``mask`` (T,) is true (recorded
         ``meta["sample_rows"]`` are renumbered, rows dropped with the samples)."""
@@ -183,10 +217,13 @@ class Log:
         if isinstance(meta.get("sample_rows"), dict):
             new_index = np.cumsum(mask) - 1
             renumbered = {}
-            for name, recorded in meta["sample_rows"].items():
-                recorded = check_recorded_rows(name, recorded, self.num_samples)
+            for name in meta["sample_rows"]:
+                recorded = self.recorded_sample_rows(name)
+                if recorded is None:
+                    continue
                 kept = [new_index[rows[mask[rows]]] for rows in _row_sets(recorded)]
-                renumbered[name] = kept if isinstance(recorded, list) else kept[0]
+                renumbered[name] = encode_sample_rows(
+                    kept if isinstance(recorded, list) else kept[0])
             meta["sample_rows"] = renumbered
         return Log(t=self.t[mask], channels={k: v[mask] for k, v in self.channels.items()},
                    meta=meta)
@@ -201,9 +238,8 @@ class Log:
         whose sensors record rows of their own (:meth:`sensor_sample_rows`)."""
         self.channel(name)
         T = self.num_samples
-        recorded = (self.meta.get("sample_rows") or {}).get(name)
+        recorded = self.recorded_sample_rows(name)
         if recorded is not None:
-            recorded = check_recorded_rows(name, recorded, T)
             if isinstance(recorded, list):
                 raise DataError(f"channel {name!r}: its {len(recorded)} sensors are on "
                                 f"separate clocks (meta['sample_rows'][{name!r}] holds rows "
@@ -235,8 +271,7 @@ class Log:
                             f"sensors of equal width")
         if not self.has_separate_clocks(name):
             return [self.sample_rows(name)] * sensors
-        recorded = check_recorded_rows(name, self.meta["sample_rows"][name],
-                                       self.num_samples, width=width)
+        recorded = self.recorded_sample_rows(name)
         if len(recorded) != sensors:
             raise DataError(f"meta['sample_rows'][{name!r}] holds rows of {len(recorded)} "
                             f"sensors, the channel is read as {sensors}")
@@ -441,15 +476,34 @@ def _encoded_sample_rows(recorded, log: Log, where: str) -> dict[str, dict]:
         raise DataError(f"{where}: meta['sample_rows'] must map channel names to rows, got "
                         f"{type(recorded).__name__}")
     encoded = {}
-    for name, rows in recorded.items():
+    for name in recorded:
         if name not in log.channels:
             raise DataError(f"{where}: meta['sample_rows'] names {name!r}, which is no channel "
                             f"of the log; channels: {sorted(log.channels)}")
-        rows = check_recorded_rows(name, rows, log.num_samples, where,
-                                   width=log.channels[name].shape[1])
-        records = [_encoded_rows(r) for r in _row_sets(rows)]
-        encoded[name] = records if isinstance(rows, list) else records[0]
+        encoded[name] = encode_sample_rows(log.recorded_sample_rows(name, where=where))
     return encoded
+
+
+def encode_sample_rows(rows) -> dict | list[dict]:
+    """One row set (a list or an integer array), or a list of one per sensor, in the file's
+    encoding (module doc), as ``meta["sample_rows"][channel]`` holds it in memory too: what
+    a source that records rows puts into ``meta`` (checked against the log when read,
+    :meth:`Log.recorded_sample_rows`)."""
+    if _is_per_sensor(rows):
+        return [_encoded_rows(np.asarray(r, dtype=np.int64)) for r in rows]
+    return _encoded_rows(np.asarray(rows, dtype=np.int64))
+
+
+def _records_key(recorded, num_samples: int, width: int | None):
+    """What :meth:`Log.recorded_sample_rows`' cache is keyed on: the records' count and data
+    (immutable strings: a record changed in place is decoded anew) and the log's length and
+    the channel's width (the checks depend on them); None for rows not encoded (a list or an
+    array, checked on every read as before, not cached)."""
+    sets = _row_sets(recorded)
+    if not all(isinstance(r, Mapping) for r in sets):
+        return None
+    return (num_samples, width, _is_per_sensor(recorded),
+            tuple((r.get("encoding"), r.get("count"), r.get("data")) for r in sets))
 
 
 def _encoded_rows(rows: np.ndarray) -> dict:
@@ -643,12 +697,17 @@ def load_log(path: str | os.PathLike, *, required: Sequence[str] = (),
                  allow_nonfinite=allow_nonfinite, source=str(path))
     log.report.unread_channels = unread
     if recorded:
-        T = log.num_samples
-        log.meta["sample_rows"] = {
-            RENAMED_CHANNELS.get(name, name): check_recorded_rows(
-                name, _decoded_sample_rows(rows, name, T, str(path)), T, str(path),
-                width=log.channels[RENAMED_CHANNELS.get(name, name)].shape[1])
-            for name, rows in recorded.items()}
+        # meta keeps the encoded records (JSON-native: comparable, as the file holds them;
+        # a file's plain lists are encoded), each checked here, naming the file, and its
+        # decoded rows cached on the log
+        log.meta["sample_rows"] = {}
+        for name, rows in recorded.items():
+            name = RENAMED_CHANNELS.get(name, name)
+            log.meta["sample_rows"][name] = rows
+            checked = log.recorded_sample_rows(name, where=str(path))
+            if not _records_key(rows, log.num_samples, None):
+                log.meta["sample_rows"][name] = encode_sample_rows(checked)
+                log.recorded_sample_rows(name, where=str(path))
     if sanity_checks:  # the unit checks of logs/sanity.py (the commands' default)
         from drake_jointest.logs.sanity import check_log
 

@@ -23,7 +23,8 @@ its samples unambiguously); faster sensors are left to the recorded rows or the 
 
 Where a source knows which sample each row holds (a sensor's sequence counter logged next to
 its values, the index of the message a bag's resampling held), :func:`rows_from_counter`
-gives the rows exactly: the importers record them (``meta["sample_rows"]``).
+gives the rows exactly (a counter that wraps at a declared modulus unwrapped first): the
+importers record them (``meta["sample_rows"]``).
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from typing import Callable
 import numpy as np
 
 from drake_jointest.logs.format import Log
+from drake_jointest.logs.units import unwrapped_steps
 from drake_jointest.validation import DataError
 
 #: Largest deviation of an interval between changes from a whole number of periods, as a
@@ -58,26 +60,43 @@ def changed_rows(values: np.ndarray) -> np.ndarray:
 
 
 def rows_from_counter(counter: np.ndarray, *, name: str,
-                      row: Callable[[int], str] = lambda i: f"row {i}") -> np.ndarray:
+                      row: Callable[[int], str] = lambda i: f"row {i}",
+                      wrap: float = 0.0, wrap_key: str = "") -> np.ndarray:
     """The rows holding a new sample, from a per-row counter of the samples (T,): row 0 (it
     holds the first sample the log has) and every row where the counter differs from the row
     before. The counter identifies the sample a row holds (a sequence number, the sensor's
-    own time stamp, a held message's index), so it never decreases: DataError naming
-    ``name`` and the row (``row(i)``, e.g. "line 12" of a CSV file) where it does, or where
-    it is not finite."""
+    own time stamp, a held message's index), so it never decreases, but where it wraps at
+    its modulus ``wrap`` (an IMU board's 8- or 16-bit sequence number: 256, 65536; 0 = it
+    never wraps): it is unwrapped first, by the clock counter's rule
+    (:func:`~drake_jointest.logs.units.unwrapped_steps`: a decrease by more than half a wrap
+    is a wrap, skipped samples and all). DataError naming ``name`` and the row (``row(i)``,
+    e.g. "line 12" of a CSV file) where it decreases otherwise (or, with a wrap, jumps by
+    half a wrap or more, which a wrap does not tell from a decrease), or where it is not
+    finite; ``wrap_key`` (the map's key for the modulus) is named in the advice."""
     c = np.asarray(counter, dtype=float).reshape(-1)
     bad = np.flatnonzero(~np.isfinite(c))
     if bad.size:
         i = int(bad[0])
         raise DataError(f"{name}: {row(i)}: the sample counter is not finite "
                         f"({float(c[i])!r})")
+    if wrap > 0.0:
+        steps, jumps = unwrapped_steps(c, wrap=wrap, held=True)
+        if jumps.size:
+            i = int(jumps[0])
+            raise DataError(f"{name}: {row(i)}: the sample counter jumps "
+                            f"({float(c[i - 1])!r} -> {float(c[i])!r}), which a wrap at "
+                            f"{wrap:g} does not explain (a wrap leaves a step forward of "
+                            f"less than half a wrap: a reset counter, or another modulus?)")
+        return np.flatnonzero(np.r_[True, steps != 0.0]).astype(np.int64)
     back = np.flatnonzero(np.diff(c) < 0.0)
     if back.size:
         i = int(back[0]) + 1
+        declare = (f"; a counter that wraps: declare its modulus, {wrap_key} (65536 for 16 "
+                   f"bits)" if wrap_key else "")
         raise DataError(f"{name}: {row(i)}: the sample counter goes back "
                         f"({float(c[i - 1])!r} -> {float(c[i])!r}): a counter names the "
                         f"sample each row holds and never decreases (a wrapped or reset "
-                        f"counter, or not a counter?)")
+                        f"counter, or not a counter?){declare}")
     return np.flatnonzero(np.r_[True, np.diff(c) != 0.0]).astype(np.int64)
 
 

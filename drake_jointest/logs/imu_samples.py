@@ -19,7 +19,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from drake_jointest.logs.format import Log
+from drake_jointest.logs.format import Log, encode_sample_rows
 from drake_jointest.logs.held_samples import (
     MIN_ROWS_PER_PERIOD,
     infer_sample_rows,
@@ -130,7 +130,7 @@ def with_imu_rows(log: Log, rows: list[np.ndarray]) -> Log:
     """``log`` recording ``rows`` (one row set per IMU) for both link IMU channels: the log
     its IMUs on their own clocks would have recorded (:meth:`Log.sensor_sample_rows`)."""
     recorded = {**(log.meta.get("sample_rows") or {}),
-                **{c: list(rows) for c in LINK_IMU_CHANNELS}}
+                **{c: encode_sample_rows(list(rows)) for c in LINK_IMU_CHANNELS}}
     return Log(t=log.t, channels=log.channels, meta={**log.meta, "sample_rows": recorded})
 
 

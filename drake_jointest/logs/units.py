@@ -11,7 +11,8 @@ torque becomes motor-side with the gear ratio N of the nominal model: q_m = N q_
 τ_m = τ_l / N (eq. 1-2 of Chen & Tomizuka, at zero deflection and without gear losses).
 
 A time column is seconds times a factor, or a free-running clock counter with its rate and its
-wrap (modulus): :func:`unwrap_counter`.
+wrap (modulus): :func:`unwrap_counter`; a sensor's sample counter that wraps is unwrapped by
+the same rule (:func:`unwrapped_steps`).
 
 No ``from __future__ import annotations`` here: the dataclasses are YAML-loaded.
 """
@@ -181,13 +182,31 @@ def to_motor_side(name: str, y: np.ndarray, *, side: str, gear_ratio: np.ndarray
     raise ConfigError(f"side 'joint' applies to motor_position and motor_torque, not {name!r}")
 
 
+def unwrapped_steps(raw: np.ndarray, *, wrap: float, held: bool = False
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """(steps, bad) of a counter that wraps at ``wrap`` (> 0; e.g. 2**16, 2**32): the step
+    (T - 1,) from each value to the next with one ``wrap`` added where it decreases, and the
+    indices of the values whose step a wrap does not explain.
+
+    A wrap is the only decrease a counter makes, and it must leave a forward step below half
+    a wrap: a larger one is as much a jump back as a wrap (refused). A repeated value is a
+    step of 0 for a ``held`` counter (a sample counter repeats on the rows between its
+    samples), else a whole wrap, refused (a clock counter ticks between any two samples).
+    Both counters of the importers, a clock's and a sensor's sample counter, unwrap here."""
+    raw = np.asarray(raw, dtype=float)
+    d = np.diff(raw)
+    d = np.where((d < 0.0) | ((d == 0.0) & (not held)), d + wrap, d)
+    bad = np.flatnonzero((d < 0.0) | (d >= 0.5 * wrap) | ((d == 0.0) & (not held))) + 1
+    return d, bad
+
+
 def unwrap_counter(raw: np.ndarray, *, rate_hz: float, wrap: float = 0.0,
                    where: str = "time") -> np.ndarray:
     """Seconds since the first sample of a clock counter ticking at ``rate_hz``.
 
     A counter that wraps at ``wrap`` (e.g. 2**32; 0 = never) restarts from 0: every decrease
-    adds one ``wrap``. Without a wrap, or a decrease larger than half a wrap does not explain
-    (the counter jumped back), the reason names the sample.
+    adds one ``wrap`` (:func:`unwrapped_steps`). Without a wrap, or a decrease larger than
+    half a wrap does not explain (the counter jumped back), the reason names the sample.
     """
     raw = np.asarray(raw, dtype=float)
     if not (math.isfinite(rate_hz) and rate_hz > 0.0):
@@ -200,11 +219,9 @@ def unwrap_counter(raw: np.ndarray, *, rate_hz: float, wrap: float = 0.0,
                         f"{raw[i]!r}): a counter wrap? declare clock_wrap (e.g. 4294967296 for "
                         f"32 bits)")
     if wrap > 0.0:
-        # A wrap is the only decrease a counter makes; it must leave a forward step < wrap / 2.
-        d = np.where(d <= 0.0, d + wrap, d)
-        bad = np.flatnonzero((d <= 0.0) | (d >= 0.5 * wrap))
+        d, bad = unwrapped_steps(raw, wrap=wrap)
         if bad.size:
-            i = int(bad[0]) + 1
+            i = int(bad[0])
             raise DataError(f"{where}: the clock counter jumps at sample {i} ({raw[i - 1]!r} -> "
                             f"{raw[i]!r}), which a wrap at {wrap:g} does not explain")
     return np.concatenate([[0.0], np.cumsum(d)]) / rate_hz

@@ -345,7 +345,7 @@ def test_truth_values_of_logged_samples_equal_its_ports():
     samples = np.random.default_rng(4).uniform(-2.0, 2.0, (25, 3 * nq))
     batch = truth.values(samples)
     for k, x in enumerate(samples):
-        context.SetDiscreteState(x)
+        truth.GetInputPort("sample").FixValue(context, x)
         for name in truth._NAMES:
             port = truth.GetOutputPort(name).Eval(context)
             if name.startswith("tcp"):

@@ -528,7 +528,7 @@ def test_truth_values_of_the_true_robot_equal_its_ports():
     samples = np.random.default_rng(4).uniform(-1.0, 1.0, (10, 3 * nq))
     batch = truth.values(samples)
     for k, x in enumerate(samples):
-        context.SetDiscreteState(x)
+        truth.GetInputPort("sample").FixValue(context, x)
         for name in truth._NAMES:
             np.testing.assert_allclose(batch[name][k], truth.GetOutputPort(name).Eval(context),
                                        rtol=0, atol=1e-11, err_msg=name)

@@ -55,7 +55,6 @@ _CALLBACKS = {
     "controller (MotorSideController)": ("control/controller.py", "_update"),
     "sensors (SensorArray)": ("sensors/sensor_array.py", "sample"),
     "drive forces (DriveForces)": ("plant/elastic_systems.py", "_update"),
-    "ground truth (ElasticRobotTruth)": ("plant/elastic_systems.py", "_update"),
 }
 
 
@@ -68,15 +67,9 @@ def system_breakdown(profiler: cProfile.Profile, steps: int) -> dict[str, float]
                 if "AdvanceTo" in name)
     out = {}
     for label, (file, function) in _CALLBACKS.items():
-        # DriveForces and ElasticRobotTruth share the file and the name: tell them apart by
-        # line (DriveForces is declared first).
-        rows = sorted((line, ct) for (path, line, name), (_, _, _, ct, _) in stats.items()
-                      if path.replace("\\", "/").endswith(file) and name == function)
-        if label.startswith("drive"):
-            rows = rows[:1]
-        elif label.startswith("ground"):
-            rows = rows[1:2]
-        out[label] = 1e6 * sum(ct for _, ct in rows) / steps
+        rows = [ct for (path, _, name), (_, _, _, ct, _) in stats.items()
+                if path.replace("\\", "/").endswith(file) and name == function]
+        out[label] = 1e6 * sum(rows) / steps
     out["rest of AdvanceTo (C++)"] = 1e6 * total / steps - sum(out.values())
     return out
 

@@ -48,7 +48,7 @@ from pydrake.multibody.tree import (
     SpatialInertia,
 )
 from pydrake.systems.framework import DiagramBuilder, InputPort, LeafSystem, OutputPort
-from pydrake.systems.primitives import Gain, MatrixGain
+from pydrake.systems.primitives import Gain, MatrixGain, Multiplexer
 
 from drake_jointest.plant import modes
 from drake_jointest.plant.coordinates import ElasticCoordinates
@@ -144,12 +144,15 @@ class ElasticRobot:
     tcp_acceleration: OutputPort
     #: Where θ and δ sit in the plant's q and v.
     coordinates: ElasticCoordinates
-    #: The ground-truth sampler (its outputs are the q_load ... tcp_acceleration ports).
+    #: The ground truth (its outputs are the q_load ... tcp_acceleration ports).
     truth: ElasticRobotTruth
-    #: q_m = N θ of the plant's *current* state (n), stateless: what a sensor samples. The
-    #: ``q_motor`` port is the sampler's state instead: a discrete update at tick t_k reads
-    #: there the sample of t_(k−1), one tick behind this port. Feed encoders from this port so
-    #: that they sample the same plant state as Drake's accelerometers and gyroscopes.
+    #: The plant's [q; v; v̇] (3 nq), stacked by a C++ Multiplexer: the truth's input, and
+    #: what a simulation logs (ElasticRobotTruth.values maps logged samples).
+    truth_sample: OutputPort
+    #: q_m = N θ of the plant's current state (n), stateless: what a sensor samples (the
+    #: truth's ``q_motor`` is the same value, with the rest of the truth). Feed encoders from
+    #: this port so that they sample the same plant state as Drake's accelerometers and
+    #: gyroscopes.
     motor_angle: OutputPort
     #: The nominal drives (what estimators and the controller use).
     nominal_drives: Optional[DriveParameters] = None
@@ -494,7 +497,8 @@ def AddElasticRobot(builder: DiagramBuilder, *, config: RobotConfig, scene_graph
     (τ_m → N k_τ,scale τ_m on the actuation port), ``{name}_motor_angle`` (MatrixGain,
     q_m = N θ of the plant state), ``{name}_friction`` (DriveFriction, only when some
     D_l, F_lc or F_mc is non-zero; DriveForces instead when the errors change the friction
-    law or the reducer), ``{name}_tcp_wrench`` (TcpWrench) and ``{name}_truth``
+    law or the reducer), ``{name}_tcp_wrench`` (TcpWrench), ``{name}_truth_sample``
+    (Multiplexer of the plant's state and generalized acceleration) and ``{name}_truth``
     (ElasticRobotTruth). With ``scene_graph`` (already in ``builder``) the plant registers its
     geometry (the model's visuals) and is connected to it.
     """
@@ -567,11 +571,14 @@ def AddElasticRobot(builder: DiagramBuilder, *, config: RobotConfig, scene_graph
         body_index=tcp.body().index(), p_BoTo_B=X_BT.translation()))
     builder.Connect(wrench.get_output_port(), plant.get_applied_spatial_force_input_port())
 
+    # [q; v; v̇] of the plant, stacked in C++: what the simulation logs and the truth maps.
+    nq = plant.num_positions()
+    sample = builder.AddNamedSystem(f"{name}_truth_sample", Multiplexer([2 * nq, nq]))
+    builder.Connect(plant.get_state_output_port(), sample.get_input_port(0))
+    builder.Connect(plant.get_generalized_acceleration_output_port(), sample.get_input_port(1))
     truth = builder.AddNamedSystem(f"{name}_truth", ElasticRobotTruth(
-        plant=plant, coordinates=coordinates, tcp_frame=tcp, period=config.time_step))
-    builder.Connect(plant.get_state_output_port(), truth.GetInputPort("plant_state"))
-    builder.Connect(plant.get_generalized_acceleration_output_port(),
-                    truth.GetInputPort("generalized_acceleration"))
+        plant=plant, coordinates=coordinates, tcp_frame=tcp))
+    builder.Connect(sample.get_output_port(), truth.GetInputPort("sample"))
 
     S = np.zeros((coordinates.num_joints, 2 * coordinates.num_positions))
     S[np.arange(coordinates.num_joints), coordinates.motor_index] = coordinates.gear_ratio
@@ -583,7 +590,8 @@ def AddElasticRobot(builder: DiagramBuilder, *, config: RobotConfig, scene_graph
         link_joints=elastic_joints, motor_torque_input=gear.get_input_port(),
         f_ext_input=wrench.get_input_port(),
         **{port: truth.GetOutputPort(port) for port in ElasticRobotTruth._NAMES},
-        coordinates=coordinates, truth=truth, motor_angle=motor_angle.get_output_port(),
+        coordinates=coordinates, truth=truth, truth_sample=sample.get_output_port(),
+        motor_angle=motor_angle.get_output_port(),
         nominal_drives=nominal, errors=errors, forces=forces, base_joints=base_joints,
         base_stiffness=np.zeros(0) if base is None else base[0],
         base_damping=np.zeros(0) if base is None else base[1], reducer=reducer,

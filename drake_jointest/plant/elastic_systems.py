@@ -257,14 +257,13 @@ class TcpWrench(LeafSystem):
 
 
 class ElasticRobotTruth(LeafSystem):
-    """Ground truth of the simulated robot, sampled once per plant step.
+    """Ground truth of the simulated robot, from the plant's sample [q; v; v̇].
 
     .. pydrake_system::
 
         name: ElasticRobotTruth
         input_ports:
-        - plant_state
-        - generalized_acceleration
+        - sample
         output_ports:
         - q_load
         - v_load
@@ -274,22 +273,23 @@ class ElasticRobotTruth(LeafSystem):
         - tcp_pose
         - tcp_velocity
         - tcp_acceleration
-        - sample
 
-    A periodic update at the plant's step with zero offset (the clock of a sensor
-    ZeroOrderHold at the plant rate) samples the plant's [q; v; v̇] into the discrete state
-    (``sample``); an initialization event takes the same sample at t = 0, so every output
-    holds the initial plant state from the start. Every output is computed from that state
-    only (no feedthrough), so an output at time t holds the plant values a sensor sampled at
-    the last tick. The per-step work is one copy; the named outputs are computed only when
-    evaluated, and :meth:`values` gives all of them for a whole array of logged samples
-    (what :mod:`drake_jointest.station.sim_cell` logs: the ``sample`` port only).
+    ``sample`` is the plant's state and its ``generalized_acceleration`` stacked
+    (:func:`~drake_jointest.plant.elastic.AddElasticRobot` wires them with a C++
+    ``Multiplexer``, the robot's ``truth_sample`` port, which the simulation logs). The
+    system has no state and no per-step work: the outputs are computed when evaluated (the
+    plant's state changes only at its steps, so between steps an output holds the state the
+    sensors sampled at the last one; after ``Initialize`` it holds the initial state), and
+    :meth:`values` gives all of them for a whole array of logged samples (what
+    :mod:`drake_jointest.station.sim_cell` does). No update per step: a Python event at
+    every plant step costs its dispatch whether or not anything reads the truth.
 
     ``a_load`` comes from the plant's ``generalized_acceleration``, (v[n+1] − v[n]) / h of the
-    step. ``tcp_pose`` is [p_WT (3); quaternion w, x, y, z of R_WT (4)], ``tcp_velocity``
-    [v_WT_W; w_WT_W], ``tcp_acceleration`` [a_WT_W; alpha_WT_W] (translation first, unlike
-    Drake's spatial vectors), with V_WT = J_T v and A_WT = J_T v̇ + J̇_T v on a private context
-    of the plant (:meth:`tcp_values`, about 20 µs per sample, shared by the three ports).
+    last step (the plant's sampled output). ``tcp_pose`` is [p_WT (3); quaternion w, x, y, z
+    of R_WT (4)], ``tcp_velocity`` [v_WT_W; w_WT_W], ``tcp_acceleration`` [a_WT_W;
+    alpha_WT_W] (translation first, unlike Drake's spatial vectors), with V_WT = J_T v and
+    A_WT = J_T v̇ + J̇_T v on a private context of the plant (:meth:`tcp_values`, about 20 µs
+    per sample, shared by the three ports).
     """
 
     _NAMES = ("q_load", "v_load", "a_load", "q_motor", "v_motor",
@@ -298,18 +298,15 @@ class ElasticRobotTruth(LeafSystem):
     TCP_NAMES = _NAMES[5:]
 
     def __init__(self, *, plant: MultibodyPlant, coordinates: ElasticCoordinates,
-                 tcp_frame: Frame, period: float):
+                 tcp_frame: Frame):
         super().__init__()
         c = coordinates
         self._plant, self._tcp, self._world = plant, tcp_frame, plant.world_frame()
         self._plant_context = plant.CreateDefaultContext()
         self._nq = nq = c.num_positions
         n = c.num_joints
-        self._state = self.DeclareVectorInputPort("plant_state", 2 * nq)
-        self._vdot = self.DeclareVectorInputPort("generalized_acceleration", nq)
-        self._xd = self.DeclareDiscreteState(3 * nq)  # [q; v; v̇] of the plant
-        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
-        self.DeclareInitializationDiscreteUpdateEvent(self._update)
+        self._sample = self.DeclareVectorInputPort("sample", 3 * nq)  # [q; v; v̇]
+        ticket = {self._sample.ticket()}
         # Rows of [q; v; v̇] giving q_l = θ + δ, v_l, a_l, q_m = N θ, q̇_m = N θ̇.
         rows = np.arange(n)
         self._selectors = {}
@@ -326,33 +323,24 @@ class ElasticRobotTruth(LeafSystem):
             # array (OpenBLAS threads made a (T, 36) product take 40 ms on a loaded machine).
             self._gathers[name] = (block * nq + c.motor_index, block * nq + c.elastic_index,
                                    gain_m, gain_e)
-            # Like DeclareStateOutputPort: state only, no feedthrough.
             self.DeclareVectorOutputPort(
                 name, n, lambda context, output, S=S: output.SetFromVector(
-                    S @ context.get_discrete_state(self._xd).value()),
-                prerequisites_of_calc={self.xd_ticket()})
+                    S @ self._sample.Eval(context)), prerequisites_of_calc=ticket)
         for k, (name, size) in enumerate(zip(self.TCP_NAMES, (7, 6, 6))):
             self.DeclareVectorOutputPort(
                 name, size, lambda context, output, k=k: output.SetFromVector(
                     self._memo_tcp_values(context)[k]),
-                prerequisites_of_calc={self.xd_ticket()})
-        self.DeclareStateOutputPort("sample", self._xd)
+                prerequisites_of_calc=ticket)
         self._memo_key = None
         self._memo = None
         self._batch = _SerialChainTcp.FromPlant(plant, tcp_frame)
         if self._batch is not None and not self._batch.agrees_with(self.tcp_values):
             self._batch = None  # not a serial chain in position order: per-sample Drake
 
-    def _update(self, context, discrete_state) -> None:
-        x = discrete_state.get_mutable_value(self._xd)  # a view: filled in place
-        nq2 = 2 * self._nq
-        x[:nq2] = self._state.Eval(context)
-        x[nq2:] = self._vdot.Eval(context)
-
     def _memo_tcp_values(self, context):
-        """:meth:`tcp_values` of the sampled state, memoized so the three TCP ports share one
+        """:meth:`tcp_values` of the sample, memoized so the three TCP ports share one
         kinematics evaluation."""
-        xd = context.get_discrete_state(self._xd).value()
+        xd = self._sample.Eval(context)
         if self._memo_key is None or not np.array_equal(xd, self._memo_key):
             self._memo = self.tcp_values(xd)
             self._memo_key = xd.copy()
@@ -372,7 +360,7 @@ class ElasticRobotTruth(LeafSystem):
                 V_WT[_SWAP], A_WT[_SWAP])
 
     def values(self, samples: np.ndarray) -> dict[str, np.ndarray]:
-        """Every named output for (T, 3 nq) samples of the ``sample`` port: {name: (T, w)},
+        """Every named output for (T, 3 nq) samples of the ``sample`` input: {name: (T, w)},
         the same numbers the ports give for each sample."""
         samples = np.atleast_2d(np.asarray(samples, dtype=float))
         out = {}

@@ -60,8 +60,8 @@ class SimulationHandles:
     sensors: SensorBus
     #: The log sink (one sample per ``log_period``) of every logged port, stacked by one
     #: Multiplexer (one publish per tick): ``log_columns`` gives each port's rows in it.
-    #: "truth_sample" is the truth sampler's raw plant sample [q; v; v̇], mapped to the
-    #: ground-truth channels by :func:`collect_log`; the desired and motor-reference
+    #: "truth_sample" is the plant's sample [q; v; v̇] (``robot.truth_sample``), mapped to
+    #: the ground-truth channels by :func:`collect_log`; the desired and motor-reference
     #: channels are known in advance and come from the trajectory and the controller's
     #: table there.
     logger: VectorLogSink
@@ -143,7 +143,7 @@ def AddSimulatedCell(builder: DiagramBuilder, scenario: Scenario, *,
                  "motor_acceleration_desired", "motor_torque_command"):
         rates[name] = scenario.controller.rate_hz
     logger, columns = _log(builder, {**sensors.ports, "motor_torque_command": torque,
-                                     "truth_sample": robot.truth.GetOutputPort("sample")}, h)
+                                     "truth_sample": robot.truth_sample}, h)
     return SimulationHandles(
         scenario=scenario, rigid=rigid, trajectory=trajectory, robot=robot,
         trajectory_source=source, controller=controller, sensors=sensors, logger=logger,
@@ -191,7 +191,7 @@ def collect_log(handles: SimulationHandles, context: Context, *,
                          ("a_desired", desired.a)):
         channels[name] = values[np.minimum(k, len(values) - 1)].copy()
     channels["motor_torque_command"] = data[handles.log_columns["motor_torque_command"]].T.copy()
-    # The ground truth: the sampler's own output maps, applied to every logged sample.
+    # The ground truth: the truth system's output maps, applied to every logged sample.
     truth = handles.robot.truth.values(data[handles.log_columns["truth_sample"]].T)
     channels.update({name: truth[name] for name in GROUND_TRUTH_PORTS})
     n = handles.rigid.num_joints

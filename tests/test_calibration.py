@@ -256,7 +256,7 @@ def test_calibration_ignores_the_truth_in_the_log(realistic, realistic_calibrati
     assert json.dumps(a, sort_keys=True) == json.dumps(b, sort_keys=True)
 
 
-def test_calibrate_command_writes_and_refuses(realistic, tmp_path):
+def test_calibrate_command_writes_and_refuses(realistic, tmp_path, capsys):
     from drake_jointest.cli import main
     from drake_jointest.config import load_config
     from drake_jointest.logs.format import save_log
@@ -264,8 +264,12 @@ def test_calibrate_command_writes_and_refuses(realistic, tmp_path):
     log, _, _ = realistic
     save_log(tmp_path / "log.npz", log)
     out = tmp_path / "cal"
-    assert main(["calibrate", "--log", str(tmp_path / "log.npz"), "--out", str(out),
-                 "--quiet"]) == 0
+    assert main(["calibrate", "--log", str(tmp_path / "log.npz"), "--out", str(out)]) == 0
+    # The path's log leaves the lever arm at its start, and the command says what would
+    # identify it.
+    err = capsys.readouterr().err
+    assert "not identified by this log" in err and "the lever arm (x, y, z)" in err
+    assert "calibration move" in err
     record = json.loads((out / "calibration.json").read_text())
     for key in ("accel_bias_m_s2", "accel_scale", "accel_delay_s", "stiffness_nm_rad",
                 "damping_nms_rad"):
@@ -547,3 +551,17 @@ def test_polar_rotation_is_the_mount_for_a_pure_scale_and_turns_with_skew_cross_
     # ... about e: the rotation's axis.
     W = turned @ R.T - (turned @ R.T).T
     np.testing.assert_allclose(np.array([W[2, 1], W[0, 2], W[1, 0]]) / 2.0, e, rtol=1e-4)
+
+
+def test_unidentified_names_each_block_and_element_the_log_left_at_its_start():
+    from types import SimpleNamespace
+
+    from drake_jointest.experiments.calibration import unidentified
+
+    flags = {"rpy": [True] * 3, "xyz": [False, True, False], "bias": [True] * 3,
+             "scale": [True, True, False], "delay": [False], "kappa": [True, True, False],
+             "lambda": [True] * 3, "soft_c": [False] * 3, "soft_logT": [False] * 3}
+    assert unidentified(SimpleNamespace(identifiable=flags)) == [
+        "the lever arm (x, z)", "the scale (z)", "the delay", "K_J of J3"]
+    everything = {k: [True] * len(v) for k, v in flags.items()}
+    assert unidentified(SimpleNamespace(identifiable=everything)) == []

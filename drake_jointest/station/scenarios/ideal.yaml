@@ -37,6 +37,8 @@ trajectory:
   tool_rpy_deg: [0.0, 90.0, 0.0]   # tool (+x of link_6) pointing down
   tool_frame: tcp
   seed_q: [0.0, 0.0, 0.0, 0.0, -1.5707963267948966, 0.0]
+  # calibration_move: joint-space moves after the path, for `calibrate` (none here;
+  # `simulate --calibration-move` appends the default, control/trajectory.py)
 controller:
   rate_hz: 1000.0
   bandwidth_hz: [10.0]          # position loop, all joints

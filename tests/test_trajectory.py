@@ -229,3 +229,23 @@ def test_default_calibration_move_is_within_the_arms_limits(robot):
                                           + len(CALIBRATION_POSTURES_DEG) * 1.6)
     # Peak joint speed: under the M-16iB's slowest wrist axis (J4, 7.5 rad/s).
     assert np.abs(traj.v).max() < 7.5
+
+
+def test_calibration_move_needs_a_path_at_rest_and_may_skip_the_holds(robot, trajectory):
+    from drake_jointest.control.ik import ToolKinematics
+    from drake_jointest.control.trajectory import append_joint_moves
+
+    kin = ToolKinematics(robot)
+    moving = dc.replace(trajectory, v=trajectory.v.copy())
+    moving.v[-1, 2] = 1e-3
+    with pytest.raises(ConfigError, match="must end at rest"):
+        append_joint_moves(moving, MOVE, kin=kin)
+    no_hold = append_joint_moves(trajectory, dc.replace(MOVE, hold_time=0.0), kin=kin)
+    T = len(trajectory.t)
+    assert len(no_hold.t) - T == round(2 * MOVE.move_time / H)
+    # Straight from the first posture into the second: the first is passed at rest.
+    k = T + round(MOVE.move_time / H) - 1
+    np.testing.assert_allclose(no_hold.q[k], trajectory.q[-1] + np.radians(
+        MOVE.offsets_deg[0]), atol=1e-12)
+    np.testing.assert_allclose(no_hold.v[k], 0.0, atol=1e-12)
+    np.testing.assert_allclose(no_hold.q[-1], trajectory.q[-1], atol=1e-12)

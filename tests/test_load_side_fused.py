@@ -224,3 +224,20 @@ def test_fused_step_frees_what_it_allocates():
     assert allocated > 0  # the step's temporaries are counted
     assert after.free - before.free == allocated
     assert after.mi_free - before.mi_free == after.mi_alloc - before.mi_alloc
+
+
+def test_a_source_without_a_needed_sensor_port_is_refused_naming_it():
+    """A source that lacks a port the estimator reads is refused naming it (the rule the
+    named-port wiring and the stacked core behind a simulated source share)."""
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from drake_jointest.estimators.load_side import AddLoadSideEstimator, EstimatorConfig
+    from drake_jointest.validation import ConfigError
+
+    builder = DiagramBuilder()
+    ports = {name: builder.AddSystem(ConstantVectorSource(np.zeros(size))).get_output_port()
+             for name, size in (("motor_position", 6), ("ee_accel", 3))}
+    with pytest.raises(ConfigError, match=r"needs sensor ports \['motor_torque'\]"):
+        AddLoadSideEstimator(builder, config=EstimatorConfig(), time_step=1e-3,
+                             sensor_ports=ports)

@@ -157,9 +157,10 @@ def test_source_plays_sample_k_at_tick_k(trajectory):
         np.testing.assert_array_equal(log.data().T, table[np.minimum(k, len(table) - 1)])
 
 
-# A short calibration move: two postures (out and back), the default wrist turns.
+# A short calibration move: two postures (out and back), the default wrist turns, as fast
+# as J6's 9.08 rad/s allows (90° in 0.35 s peaks at 8.4 rad/s).
 MOVE = CalibrationMoveConfig(offsets_deg=[[10.0, 10.0, -10.0, 60.0, 30.0, 90.0], [0.0] * 6],
-                             move_time=0.3, hold_time=0.05)
+                             move_time=0.35, hold_time=0.05)
 
 
 @pytest.fixture(scope="module")
@@ -173,7 +174,7 @@ def test_calibration_move_follows_the_path_and_returns_to_rest(trajectory, moved
     np.testing.assert_array_equal(moved.q[:T], trajectory.q)   # the path is unchanged
     assert moved.duration == pytest.approx(CONFIG.duration + MOVE.duration)
     assert dc.replace(CONFIG, calibration_move=MOVE).duration == pytest.approx(
-        CONFIG.path_duration + 2 * 0.35)
+        CONFIG.path_duration + 2 * (0.35 + 0.05))
     np.testing.assert_allclose(np.diff(moved.t), H, rtol=1e-9)
     # The first posture is reached and held, the last is the path's own, at rest.
     first = trajectory.q[-1] + np.radians(MOVE.offsets_deg[0])
@@ -227,8 +228,18 @@ def test_default_calibration_move_is_within_the_arms_limits(robot):
     traj = MakeSquarePathTrajectory(config, robot=robot, time_step=H)   # limits checked
     assert traj.duration == pytest.approx(SquarePathConfig().duration
                                           + len(CALIBRATION_POSTURES_DEG) * 1.6)
-    # Peak joint speed: under the M-16iB's slowest wrist axis (J4, 7.5 rad/s).
-    assert np.abs(traj.v).max() < 7.5
+    # Within the model's velocity limits too (checked by the maker; here against Drake's).
+    limits = np.array([j.velocity_upper_limits()[0] for j in robot.joints])
+    assert np.all(np.abs(traj.v) <= limits)
+
+
+def test_a_move_too_fast_for_a_joint_is_refused_naming_it(robot):
+    # J6 through 180° in 0.3 s peaks at 1.875 π / 0.3 = 19.6 rad/s, over its 9.08 rad/s.
+    fast = CalibrationMoveConfig(offsets_deg=[[0.0] * 5 + [180.0]], move_time=0.3)
+    with pytest.raises(ConfigError, match=r"trajectory\.calibration_move: joint_6 reaches "
+                                          r"\d+\.\d+ rad/s .* beyond its limit"):
+        MakeSquarePathTrajectory(dc.replace(CONFIG, calibration_move=fast), robot=robot,
+                                 time_step=H)
 
 
 def test_calibration_move_needs_a_path_at_rest_and_may_skip_the_holds(robot, trajectory):

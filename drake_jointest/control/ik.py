@@ -44,34 +44,39 @@ class ToolKinematics:
         link, X_JT = found
         self.lower = np.array([j.position_lower_limits()[0] for j in robot.joints])
         self.upper = np.array([j.position_upper_limits()[0] for j in robot.joints])
+        self.speed_limit = np.array([j.velocity_upper_limits()[0] for j in robot.joints])
         c = np.ascontiguousarray
         # The chain and the frame, in the argument order of the recursion's frame kernels.
         self._frame = (c(chain.X_WF0.rotation().matrix()), c(chain.X_WF0.translation()),
                        c(chain.R_JF), c(chain.p_JF_J), int(link),
                        c(X_JT.rotation().matrix()), c(X_JT.translation()))
 
-    def kinematics(self, q: np.ndarray, v: np.ndarray | None = None
-                   ) -> tuple[np.ndarray, ...]:
-        """(R_WT, p_WT, J_WT, J̇q̇) at q, v in one pass (:meth:`pose`, :meth:`jacobian` and
-        :meth:`bias` each return one of them); v None: at rest."""
+    def _kinematics(self, q, v=None) -> tuple[np.ndarray, ...]:
         R_WT, p_WT, J, bias = np.empty((3, 3)), np.empty(3), np.empty((6, 6)), np.empty(6)
         recursion.frame_kinematics_into(*self._frame, _joints(q),
                                         np.zeros(6) if v is None else _joints(v),
                                         R_WT, p_WT, J, bias)
         return R_WT, p_WT, J, bias
 
+    def tool_path(self, q: np.ndarray, v: np.ndarray, a: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """p_WT, v_WT, a_WT (T, 3 each) of the frame's origin along joint trajectories q, v,
+        a (T, 6), in one compiled pass (:meth:`SerialChain.point_kinematics`)."""
+        return self.robot.chain.point_kinematics(q, v, a, link=self._frame[4],
+                                                 p_JP_J=self._frame[6])
+
     def pose(self, q: np.ndarray) -> RigidTransform:
         """X_WT at joint angles q."""
-        R_WT, p_WT, _, _ = self.kinematics(q)
+        R_WT, p_WT, _, _ = self._kinematics(q)
         return RigidTransform(RotationMatrix(R_WT), p_WT)
 
     def jacobian(self, q: np.ndarray) -> np.ndarray:
         """J_WT (6 x 6) at q: rows [ω_WT_W; v_WTo_W]."""
-        return self.kinematics(q)[2]
+        return self._kinematics(q)[2]
 
     def bias(self, q: np.ndarray, v: np.ndarray) -> np.ndarray:
         """J̇q̇ (6) at q, v: the spatial acceleration of the tool at q̈ = 0, rows [α; a]."""
-        return self.kinematics(q, v)[3]
+        return self._kinematics(q, v)[3]
 
     def solve_pose(self, X_WD: RigidTransform, q_seed: np.ndarray, *, tol: float = 1e-12,
                    max_iterations: int = 50, damping: float = 1e-9) -> np.ndarray:

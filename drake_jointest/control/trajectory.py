@@ -208,16 +208,22 @@ class JointTrajectory:
 
 
 def check_joint_limits(kin: ToolKinematics, q: np.ndarray, t: np.ndarray,
-                       field: str) -> None:
-    """ConfigError naming the joint, the angle and the time if q leaves the model's limits."""
-    for name, bad in (("below", q < kin.lower), ("above", q > kin.upper)):
+                       field: str, *, v: np.ndarray | None = None) -> None:
+    """ConfigError naming the joint, the value and the time if q leaves the model's
+    position limits, or |v| (when given) its velocity limits."""
+    checks = [("below", q < kin.lower, q, "rad", (kin.lower, kin.upper)),
+              ("above", q > kin.upper, q, "rad", (kin.lower, kin.upper))]
+    if v is not None:
+        checks.append(("beyond", np.abs(v) > kin.speed_limit, v, "rad/s",
+                       (-kin.speed_limit, kin.speed_limit)))
+    for name, bad, x, unit, (lo, hi) in checks:
         rows, cols = np.nonzero(bad)
         if rows.size:
             k, j = int(rows[0]), int(cols[0])
             joint = kin.robot.joints[j]
             raise ConfigError(
-                f"{field}: {joint.name()} reaches {q[k, j]:.4f} rad at t = {t[k]:.3f} s, "
-                f"{name} its limit [{kin.lower[j]:.4f}, {kin.upper[j]:.4f}]")
+                f"{field}: {joint.name()} reaches {x[k, j]:.4f} {unit} at t = {t[k]:.3f} s, "
+                f"{name} its limit [{lo[j]:.4f}, {hi[j]:.4f}]")
 
 
 def MakeSquarePathTrajectory(config: SquarePathConfig, *, robot: RigidRobot,
@@ -256,7 +262,7 @@ def MakeSquarePathTrajectory(config: SquarePathConfig, *, robot: RigidRobot,
                                              np.concatenate([zero3, a_WT[k]]))
     except ConfigError as e:
         raise ConfigError(f"{p}center = {list(config.center)}: {e}") from None
-    check_joint_limits(kin, q, t, f"{p}center = {list(config.center)}")
+    check_joint_limits(kin, q, t, f"{p}center = {list(config.center)}", v=v)
     path = JointTrajectory(time_step=time_step, t=t, q=q, v=v, a=a, p_WT=p_WT, v_WT=v_WT,
                            a_WT=a_WT, X_WT=RigidTransform(R_WT, p_WT[0]))
     if not config.calibration_move.offsets_deg:
@@ -270,8 +276,8 @@ def append_joint_moves(path: JointTrajectory, move: CalibrationMoveConfig, *,
                        ) -> JointTrajectory:
     """``path`` followed by ``move``'s rest-to-rest quintics in joint space from its last
     posture (which must be at rest); the tool's path along them by forward kinematics:
-    v_WT = J v, a_WT = J a + J̇ v. ConfigError (naming ``prefix``) where a posture leaves
-    the joint limits."""
+    v_WT = J v, a_WT = J a + J̇ v. ConfigError (naming ``prefix``) where a move leaves the
+    joint position or velocity limits."""
     h = path.time_step
     n = path.num_joints
     move.validate(prefix, n)
@@ -294,14 +300,8 @@ def append_joint_moves(path: JointTrajectory, move: CalibrationMoveConfig, *,
         q[rows] = starts[i] + np.outer(s, d)
         v[rows] = np.outer(ds / T_move, d)
         a[rows] = np.outer(dds / T_move**2, d)
-    check_joint_limits(kin, q, t, prefix)
-    p_WT = np.empty((count, 3))
-    v_WT = np.empty((count, 3))
-    a_WT = np.empty((count, 3))
-    for k in range(count):  # rows [ω; v] of J and J̇v: the translational part
-        _, p_WT[k], J, bias = kin.kinematics(q[k], v[k])
-        v_WT[k] = J[3:] @ v[k]
-        a_WT[k] = J[3:] @ a[k] + bias[3:]
+    check_joint_limits(kin, q, t, prefix, v=v)
+    p_WT, v_WT, a_WT = kin.tool_path(q, v, a)
     cat = np.concatenate
     return JointTrajectory(time_step=h, t=cat([path.t, t]), q=cat([path.q, q]),
                            v=cat([path.v, v]), a=cat([path.a, a]),

@@ -724,7 +724,7 @@ class LoadSideEstimator(Diagram):
         - motor_acceleration_desired (only with rough.use_desired_acceleration)
         output_ports:
         - estimates
-        - q_rough (the named outputs only with named_outputs)
+        - q_rough
         - v_rough
         - a_estimate
         - q_estimate
@@ -808,6 +808,18 @@ class LoadSideEstimator(Diagram):
         return self.core.outputs_for_samples(log, num_samples=num_samples, names=names)
 
 
+def required_sensor_ports(config: EstimatorConfig, ports: Mapping[str, OutputPort]
+                          ) -> list[str]:
+    """The sensor-bus names the estimator of ``config`` reads (:func:`estimator_input_ports`),
+    ConfigError naming those that ``ports`` (a source's sensor ports by name) lacks."""
+    required = estimator_input_ports(config)
+    missing = [p for p in required if p not in ports]
+    if missing:
+        raise ConfigError(f"the estimator needs sensor ports {missing}; the source has "
+                          f"{sorted(ports)}")
+    return required
+
+
 def AddLoadSideEstimator(builder: DiagramBuilder, *, config: EstimatorConfig, time_step: float,
                          sensor_ports: Mapping[str, OutputPort], prefilter: bool = True,
                          name: str = "estimator") -> LoadSideEstimator:
@@ -819,11 +831,7 @@ def AddLoadSideEstimator(builder: DiagramBuilder, *, config: EstimatorConfig, ti
     """
     config.validate("estimator")
     require_positive("estimator.time_step", time_step)
-    required = estimator_input_ports(config)
-    missing = [p for p in required if p not in sensor_ports]
-    if missing:
-        raise ConfigError(f"the estimator needs sensor ports {missing}; the source has "
-                          f"{sorted(sensor_ports)}")
+    required = required_sensor_ports(config, sensor_ports)
     estimator = builder.AddNamedSystem(name, LoadSideEstimator(
         config=config, time_step=time_step, prefilter=prefilter))
     for port_name in required:

@@ -86,7 +86,8 @@ def calibration_move_study(scenario: Scenario, *, config: Optional[EstimatorConf
     say("simulating the path ...")
     logs = {"path": simulate(scenario)}
     say("simulating the path and the calibration move ...")
-    logs["move"] = simulate(scenario.with_calibration_move())
+    with_move = scenario.with_calibration_move()
+    logs["move"] = simulate(with_move)
     path = logs["path"]
     rigid = MakeRigidRobot(scenario.robot.model)
     truth = path.meta["truth"]
@@ -108,7 +109,7 @@ def calibration_move_study(scenario: Scenario, *, config: Optional[EstimatorConf
             out["calibrations"][name][start_name] = {
                 "truth": truth_errors(cal.result, truth),
                 "tcp_rms": {m: rms["tcp_rms"][m + "-Cal"] for m in CALIBRATED}}
-    out["move_duration_s"] = scenario.with_calibration_move().trajectory.calibration_move.duration
+    out["move_duration_s"] = with_move.trajectory.calibration_move.duration
     return out
 
 
@@ -147,8 +148,11 @@ def robots_study(scenario: Scenario, *, robot_seeds: Sequence[int],
     summary = {}
     for name in chosen:
         rows = [quantities(study, name) for study in robots.values()]
-        summary[name] = {key: [float(np.mean(v)), float(np.std(v)), float(np.abs(v).max())]
-                         for key in rows[0] for v in [np.array([r[key] for r in rows])]}
+        summary[name] = {}
+        for key in rows[0]:
+            values = np.array([r[key] for r in rows])
+            summary[name][key] = [float(values.mean()), float(values.std()),
+                                  float(np.abs(values).max())]
     return {"robots": robots, "summary": summary}
 
 
@@ -164,27 +168,25 @@ def study_markdown(study: dict) -> str:
     """Two tables: each calibration against the truth, and Table I's TCP RMS with it."""
     rows = ["| calibration (start) | rpy error [deg] (vs K R_SF) | lever arm [mm] | delay "
             "[ms] | K_J / truth J1-J3 |", "|---|---|---|---|---|"]
-    fmt = _joined
     for name, by_start in study["calibrations"].items():
         for start, r in by_start.items():
             e = r["truth"]
-            lever = fmt(e["xyz_error_mm"], 1) + ("" if all(e["xyz_identifiable"])
+            lever = _joined(e["xyz_error_mm"], 1) + ("" if all(e["xyz_identifiable"])
                                                  else " (flagged)")
-            rows.append(f"| {name} ({start}) | {fmt(e['rpy_error_deg'], 2)} "
-                        f"({fmt(e['rpy_error_vs_sensitivity_deg'], 2)}) | {lever} | "
-                        f"{e['delay_error_ms']:+.2f} | {fmt(e['stiffness_ratio'][:3], 2)} |")
+            rows.append(f"| {name} ({start}) | {_joined(e['rpy_error_deg'], 2)} "
+                        f"({_joined(e['rpy_error_vs_sensitivity_deg'], 2)}) | {lever} | "
+                        f"{e['delay_error_ms']:+.2f} | {_joined(e['stiffness_ratio'][:3], 2)} |")
     rows += ["", "| TCP RMS on the path (pos mm, vel mm/s, acc mm/s²) | KKF-Offline | "
              "KKF-Online |", "|---|---|---|"]
-    cell = _tcp_cell
     nominal = study["nominal"]
-    rows.append(f"| nominal config | {cell(nominal['KKF-Offline'])} | "
-                f"{cell(nominal['KKF-Online'])} |")
-    rows.append(f"| -Unc (2x K_J, D_J) | {cell(nominal['KKF-Offline-Unc'])} | "
-                f"{cell(nominal['KKF-Online-Unc'])} |")
+    rows.append(f"| nominal config | {_tcp_cell(nominal['KKF-Offline'])} | "
+                f"{_tcp_cell(nominal['KKF-Online'])} |")
+    rows.append(f"| -Unc (2x K_J, D_J) | {_tcp_cell(nominal['KKF-Offline-Unc'])} | "
+                f"{_tcp_cell(nominal['KKF-Online-Unc'])} |")
     for name, by_start in study["calibrations"].items():
         for start, r in by_start.items():
-            rows.append(f"| {name} ({start}) | {cell(r['tcp_rms']['KKF-Offline'])} | "
-                        f"{cell(r['tcp_rms']['KKF-Online'])} |")
+            rows.append(f"| {name} ({start}) | {_tcp_cell(r['tcp_rms']['KKF-Offline'])} | "
+                        f"{_tcp_cell(r['tcp_rms']['KKF-Online'])} |")
     return "\n".join(rows) + "\n"
 
 

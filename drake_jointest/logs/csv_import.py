@@ -498,9 +498,7 @@ def link_imu_channels(gyro: Sequence[np.ndarray], accel: Sequence[np.ndarray], *
             meta["link_imus"]["rate_hz"] = float(rate_hz)
     if sample_rows is not None:
         # encoded, as meta holds recorded rows (JSON-native; Log.sample_rows decodes them)
-        rows = (sample_rows if isinstance(sample_rows, np.ndarray)
-                else [np.asarray(r, dtype=np.int64) for r in sample_rows])
-        meta["sample_rows"] = {name: encode_sample_rows(rows) for name in channels}
+        meta["sample_rows"] = {name: encode_sample_rows(sample_rows) for name in channels}
     return channels, rates, meta
 
 

@@ -705,9 +705,8 @@ def load_log(path: str | os.PathLike, *, required: Sequence[str] = (),
             name = RENAMED_CHANNELS.get(name, name)
             log.meta["sample_rows"][name] = rows
             checked = log.recorded_sample_rows(name, where=str(path))
-            if not _records_key(rows, log.num_samples, None):
+            if _records_key(rows, log.num_samples, None) is None:   # plain lists
                 log.meta["sample_rows"][name] = encode_sample_rows(checked)
-                log.recorded_sample_rows(name, where=str(path))
     if sanity_checks:  # the unit checks of logs/sanity.py (the commands' default)
         from drake_jointest.logs.sanity import check_log
 

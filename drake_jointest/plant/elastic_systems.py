@@ -307,25 +307,17 @@ class ElasticRobotTruth(LeafSystem):
         n = c.num_joints
         self._sample = self.DeclareVectorInputPort("sample", 3 * nq)  # [q; v; v̇]
         ticket = {self._sample.ticket()}
-        # Rows of [q; v; v̇] giving q_l = θ + δ, v_l, a_l, q_m = N θ, q̇_m = N θ̇.
-        rows = np.arange(n)
-        self._selectors = {}
+        # Where in [q; v; v̇] q_l = θ + δ, v_l, a_l, q_m = N θ, q̇_m = N θ̇ are: (θ's index,
+        # δ's index, gain on θ, gain on δ), the map of the ports and of values() alike.
         self._gathers = {}
         for name, block, gain_m, gain_e in (
                 ("q_load", 0, 1.0, 1.0), ("v_load", 1, 1.0, 1.0), ("a_load", 2, 1.0, 1.0),
                 ("q_motor", 0, c.gear_ratio, 0.0), ("v_motor", 1, c.gear_ratio, 0.0)):
-            S = np.zeros((n, 3 * nq))
-            S[rows, block * nq + c.motor_index] = gain_m
-            S[rows, block * nq + c.elastic_index] += gain_e
-            self._selectors[name] = S
-            # The same map as a gather, for values(): S @ x has two non-zero terms per row
-            # (gain_m θ + gain_e δ), so this is the same number without a BLAS call per
-            # array (OpenBLAS threads made a (T, 36) product take 40 ms on a loaded machine).
-            self._gathers[name] = (block * nq + c.motor_index, block * nq + c.elastic_index,
-                                   gain_m, gain_e)
+            gather = (block * nq + c.motor_index, block * nq + c.elastic_index, gain_m, gain_e)
+            self._gathers[name] = gather
             self.DeclareVectorOutputPort(
-                name, n, lambda context, output, S=S: output.SetFromVector(
-                    S @ self._sample.Eval(context)), prerequisites_of_calc=ticket)
+                name, n, lambda context, output, g=gather: output.SetFromVector(
+                    _joint_map(self._sample.Eval(context), g)), prerequisites_of_calc=ticket)
         for k, (name, size) in enumerate(zip(self.TCP_NAMES, (7, 6, 6))):
             self.DeclareVectorOutputPort(
                 name, size, lambda context, output, k=k: output.SetFromVector(
@@ -363,10 +355,7 @@ class ElasticRobotTruth(LeafSystem):
         """Every named output for (T, 3 nq) samples of the ``sample`` input: {name: (T, w)},
         the same numbers the ports give for each sample."""
         samples = np.atleast_2d(np.asarray(samples, dtype=float))
-        out = {}
-        for name, (im, ie, gain_m, gain_e) in self._gathers.items():
-            theta = samples[:, im]
-            out[name] = theta + samples[:, ie] if gain_e else gain_m * theta  # θ + δ, or N θ
+        out = {name: _joint_map(samples, g) for name, g in self._gathers.items()}
         if self._batch is not None:  # vectorized over the samples, equal to ~1e-15
             nq = self._nq
             tcp = self._batch.values(samples[:, :nq], samples[:, nq:2 * nq], samples[:, 2 * nq:])
@@ -376,6 +365,15 @@ class ElasticRobotTruth(LeafSystem):
                    for k in range(3)]
         out.update(zip(self.TCP_NAMES, tcp))
         return out
+
+
+def _joint_map(x: np.ndarray, gather) -> np.ndarray:
+    """θ + δ (gain on δ non-zero) or N θ of sample(s) x [..., 3 nq] (ElasticRobotTruth's
+    ``gather``): two terms per joint, a gather rather than a matrix product (no BLAS call,
+    whose threads made a (T, 36) product take 40 ms on a loaded machine)."""
+    im, ie, gain_m, gain_e = gather
+    theta = x[..., im]
+    return theta + x[..., ie] if gain_e else gain_m * theta
 
 
 def _skew(w: np.ndarray) -> np.ndarray:

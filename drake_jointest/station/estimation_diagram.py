@@ -49,6 +49,7 @@ from drake_jointest.estimators.load_side import (
     EstimatorConfig,
     LoadSideEstimatorCore,
     estimator_input_ports,
+    required_sensor_ports,
 )
 from drake_jointest.logs.format import Log
 from drake_jointest.logs.playback import (
@@ -251,7 +252,7 @@ def MakeEstimationDiagram(*, config: EstimatorConfig, source: str, log: Log | No
         ports = dict(sim_handles.sensors.ports)
         if config.rough.use_desired_acceleration:
             ports[DESIRED_ACCELERATION_PORT] = _motor_acceleration_desired(builder, sim_handles)
-        sensors = _stacked_sensors(builder, ports, estimator_input_ports(config))
+        sensors = _stacked_sensors(builder, ports, required_sensor_ports(config, ports))
         playback, first = None, None
     else:
         raise ConfigError(f"source must be 'sim' or 'log', got {source!r}")
@@ -267,12 +268,7 @@ def MakeEstimationDiagram(*, config: EstimatorConfig, source: str, log: Log | No
 
 def _stacked_sensors(builder: DiagramBuilder, ports: dict[str, OutputPort],
                      names: Sequence[str]) -> OutputPort:
-    """The sensor-bus ``ports`` named ``names`` stacked in that order (a Multiplexer).
-    Raises ConfigError naming a missing port."""
-    missing = [name for name in names if name not in ports]
-    if missing:
-        raise ConfigError(f"the estimator needs sensor ports {missing}; the source has "
-                          f"{sorted(ports)}")
+    """The sensor-bus ``ports`` named ``names`` stacked in that order (a Multiplexer)."""
     stack = builder.AddNamedSystem("sensor_stack", Multiplexer([ports[n].size() for n in names]))
     for i, name in enumerate(names):
         builder.Connect(ports[name], stack.get_input_port(i))

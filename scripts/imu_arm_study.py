@@ -1,9 +1,12 @@
 """The IMU-arm study of issue #20: the realistic arm with one IMU per link, per joint RMS and
 peak error of Motor, KKF-Online, KKF-Offline, EKF, EKF+Motor and EKF+Motor+EE over the
 square path and a longer run (drift), with the fused filters' NEES and NIS. Writes
-OUT/imu_arm.json and OUT/imu_arm.md.
+OUT/imu_arm.json and OUT/imu_arm.md. With ``--robots N``: instead, the square path on N robots
+drawn from the scenario's distribution (seeds 0..N-1), EKF+Motor / KKF-Online and
+KKF-Online / Motor per joint over them (OUT/imu_arm_robots.json and .md).
 
     python scripts/imu_arm_study.py --out /tmp/imu_arm [--long 60] [--methods ...]
+    python scripts/imu_arm_study.py --out /tmp/imu_arm --robots 12
 """
 
 import argparse
@@ -12,6 +15,8 @@ import sys
 from pathlib import Path
 
 from drake_jointest.experiments.imu_arm import STUDY_METHODS, run_study, study_markdown
+from drake_jointest.experiments.imu_arm_robots import robots_markdown, robots_study
+from drake_jointest.fileio import write_text_atomic
 from drake_jointest.station.scenario import load_scenario
 
 
@@ -22,12 +27,24 @@ def main() -> int:
     parser.add_argument("--long", type=float, default=60.0, help="duration of the long run [s]")
     parser.add_argument("--methods", default=",".join(STUDY_METHODS))
     parser.add_argument("--skip-square", action="store_true")
+    parser.add_argument("--robots", type=int, default=0,
+                        help="the square path on this many drawn robots instead")
+    parser.add_argument("--force", action="store_true",
+                        help="overwrite the robots study's files in --out")
     args = parser.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     say = lambda line: print(line, file=sys.stderr)  # noqa: E731
     scenario = load_scenario(args.scenario)
+    if args.robots > 0:
+        study = robots_study(scenario, robot_seeds=range(args.robots), progress=say)
+        text = robots_markdown(study)
+        write_text_atomic(out / "imu_arm_robots.json", json.dumps(study, indent=1) + "\n",
+                          force=args.force)
+        write_text_atomic(out / "imu_arm_robots.md", text, force=args.force)
+        print(text)
+        return 0
     runs = {}
     if not args.skip_square:
         runs["square path"] = run_study(scenario, duration=None, methods=methods, say=say)

@@ -332,20 +332,30 @@ STUDY_METHODS = ("Motor", "KKF-Online", "KKF-Offline", "EKF", "EKF+Motor", "EKF+
 def run_study(scenario, *, duration: float | None, methods=STUDY_METHODS,
               say: Optional[Callable[[str], None]] = None) -> dict:
     """Simulates ``scenario`` with link IMUs (:func:`imu_arm_scenario`) for ``duration``
-    (None: the trajectory) and returns per method the RMS and peak angle error per joint
-    (deg, over the whole run), plus the fused filter's NEES coverage (fraction of samples
-    inside chi^2(1)'s 95 % band, per joint)."""
+    (None: the trajectory) and scores ``methods`` on it (:func:`score_methods`)."""
+    from drake_jointest.station.sim_cell import simulate
+    return score_methods(simulate(imu_arm_scenario(scenario, duration=duration)),
+                         methods=methods, say=say)
+
+
+def score_methods(log: Log, *, methods=STUDY_METHODS,
+                  say: Optional[Callable[[str], None]] = None) -> dict:
+    """Runs ``methods`` on the simulated ``log`` and returns per method the RMS and peak angle
+    error and the RMS velocity error per joint (deg, deg/s, over the whole run), plus the
+    fused filters' NEES coverage (fraction of samples inside chi^2(1)'s 95 % band, per
+    joint) and mean NIS."""
     from drake_jointest.experiments.methods import (
         estimate_methods,  # methods imports this
     )
-    from drake_jointest.station.sim_cell import simulate
-    log = simulate(imu_arm_scenario(scenario, duration=duration))
     result = estimate_methods(log, methods=list(methods), progress=say)
     q = log.channel("q_load")
+    v = log.channel("v_load")
     table = {}
     for name in methods:
-        rms, peak = joint_errors_deg(result.estimates[name].q, q)
-        table[name] = {"rms_deg": rms, "peak_deg": peak}
+        estimate = result.estimates[name]
+        rms, peak = joint_errors_deg(estimate.q, q)
+        rms_v = np.degrees(np.sqrt(np.mean((estimate.v - v) ** 2, axis=0)))
+        table[name] = {"rms_deg": rms, "peak_deg": peak, "rms_v_deg_s": rms_v.tolist()}
     out = {"duration_s": float(log.t[-1]), "joints": table}
     imu = result.imu
     if imu is not None and imu.fusion is not None:

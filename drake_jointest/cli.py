@@ -25,7 +25,7 @@ import importlib
 import os
 import sys
 import traceback
-from typing import Sequence
+from typing import Callable, Sequence
 
 from drake_jointest import __version__
 from drake_jointest.fileio import OutputExistsError, Terminated, terminate_as_interrupt
@@ -171,6 +171,23 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{label}: internal error ({type(e).__name__}{': ' + message if message else ''}"
               f"); {_HINT}", file=sys.stderr)
         return 1
+
+
+def run_script(label: str, function: Callable[[], int | None]) -> int:
+    """Runs a study script's ``function`` with :func:`main`'s rule for refused input and
+    interrupts: one line on stderr naming ``label`` and exit status 2 (130 for Ctrl-C,
+    143 for SIGTERM) instead of a traceback; anything else propagates (a script is a
+    developer's tool)."""
+    try:
+        with terminate_as_interrupt():
+            return int(function() or 0)
+    except KeyboardInterrupt as e:
+        what = "terminated (SIGTERM)" if isinstance(e, Terminated) else "interrupted"
+        print(f"{label}: {what}; {NOTHING_KEPT}", file=sys.stderr)
+        return e.exit_status if isinstance(e, Terminated) else 130
+    except REFUSALS as e:
+        print(f"{label}: {one_line(e)}", file=sys.stderr)
+        return 2
 
 
 def skip_final_collection() -> None:

@@ -12,6 +12,7 @@ import argparse
 import json
 import sys
 
+from drake_jointest.cli import run_script
 from drake_jointest.commands.blas_threads import limit_scipy_blas_threads
 from drake_jointest.experiments.calibration_move import (
     calibration_move_study,
@@ -19,7 +20,7 @@ from drake_jointest.experiments.calibration_move import (
     robots_study,
     study_markdown,
 )
-from drake_jointest.fileio import write_text_atomic
+from drake_jointest.fileio import check_output_file, write_text_atomic
 from drake_jointest.station.scenario import load_scenario
 
 
@@ -31,6 +32,8 @@ def main() -> None:
     parser.add_argument("--robots", type=int, default=0,
                         help="drawn robots (0: the scenario's own robot, every calibration)")
     args = parser.parse_args()
+    if args.out:
+        check_output_file(args.out, force=args.force)  # refuse before minutes of work
     limit_scipy_blas_threads()
     say = lambda m: print(m, file=sys.stderr)  # noqa: E731
     scenario = load_scenario(args.scenario)
@@ -45,4 +48,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_script("calibration_move_study.py", main))

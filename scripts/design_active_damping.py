@@ -15,9 +15,10 @@ import sys
 
 import numpy as np
 
+from drake_jointest.cli import run_script
 from drake_jointest.experiments.feedback import design_damping_gains
 from drake_jointest.experiments.report import to_json
-from drake_jointest.fileio import write_text_atomic
+from drake_jointest.fileio import check_output_file, write_text_atomic
 from drake_jointest.station.scenario import load_scenario
 
 
@@ -25,7 +26,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="ideal", help="NAME or FILE (default: ideal)")
     parser.add_argument("--out", default=None, metavar="F.json", help="write the design")
+    parser.add_argument("--force", action="store_true", help="overwrite --out")
     args = parser.parse_args(argv)
+    if args.out:
+        check_output_file(args.out, force=args.force)  # refuse before minutes of work
     design = design_damping_gains(load_scenario(args.scenario),
                                   progress=lambda m: print(m, file=sys.stderr, flush=True))
     print("per-group g_max:", design.group_limits)
@@ -33,9 +37,9 @@ def main(argv: list[str] | None = None) -> int:
     print("designed gain:", [round(x, 4) for x in design.gain])
     print("rounded down: ", (np.floor(np.asarray(design.gain) * 100 + 1e-9) / 100).tolist())
     if args.out:
-        write_text_atomic(args.out, to_json(design.as_json()), force=True)
+        write_text_atomic(args.out, to_json(design.as_json()), force=args.force)
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_script("design_active_damping.py", main))

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from drake_jointest.cli import run_script
 from drake_jointest.config import dump_config
 from drake_jointest.fileio import write_text_atomic
 from drake_jointest.station.scenario import SCENARIOS_DIR, load_scenario, randomized
@@ -42,4 +43,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_script("draw_realistic_scenario.py", main))

@@ -14,9 +14,10 @@ import json
 import sys
 from pathlib import Path
 
+from drake_jointest.cli import run_script
 from drake_jointest.experiments.imu_arm import STUDY_METHODS, run_study, study_markdown
 from drake_jointest.experiments.imu_arm_robots import robots_markdown, robots_study
-from drake_jointest.fileio import write_text_atomic
+from drake_jointest.fileio import check_output_file, write_text_atomic
 from drake_jointest.station.scenario import load_scenario
 
 
@@ -30,13 +31,17 @@ def main() -> int:
     parser.add_argument("--robots", type=int, default=0,
                         help="the square path on this many drawn robots instead")
     parser.add_argument("--force", action="store_true",
-                        help="overwrite the robots study's files in --out")
+                        help="overwrite the study's files in --out")
     args = parser.parse_args()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     say = lambda line: print(line, file=sys.stderr)  # noqa: E731
     scenario = load_scenario(args.scenario)
+    names = ("imu_arm_robots.json", "imu_arm_robots.md") if args.robots > 0 else (
+        "imu_arm.json", "imu_arm.md")
+    for name in names:
+        check_output_file(out / name, force=args.force)  # refuse before minutes of work
     if args.robots > 0:
         study = robots_study(scenario, robot_seeds=range(args.robots), progress=say)
         text = robots_markdown(study)
@@ -51,7 +56,7 @@ def main() -> int:
     if args.long > 0:
         runs[f"{args.long:g} s run"] = run_study(scenario, duration=args.long, methods=methods,
                                                  say=say)
-    (out / "imu_arm.json").write_text(json.dumps(runs, indent=1))
+    write_text_atomic(out / "imu_arm.json", json.dumps(runs, indent=1) + "\n", force=args.force)
     text = []
     for name, study in runs.items():
         text += [f"## {name} ({study['duration_s']:g} s)", "", study_markdown(study)]
@@ -63,10 +68,10 @@ def main() -> int:
             if f["mean_nis_ee"] is not None:
                 line += f", end-effector accelerometer (dim 3) {f['mean_nis_ee']:.2f}"
             text.append(line + "\n")
-    (out / "imu_arm.md").write_text("\n".join(text))
+    write_text_atomic(out / "imu_arm.md", "\n".join(text), force=args.force)
     print("\n".join(text))
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_script("imu_arm_study.py", main))

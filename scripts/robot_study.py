@@ -18,9 +18,10 @@ import sys
 
 import numpy as np
 
+from drake_jointest.cli import run_script
 from drake_jointest.experiments.methods import METHODS, estimate_methods
 from drake_jointest.experiments.report import QUANTITIES, evaluate_study, to_json
-from drake_jointest.fileio import write_text_atomic
+from drake_jointest.fileio import check_output_file, write_text_atomic
 from drake_jointest.station.scenario import load_scenario, randomized
 from drake_jointest.station.sim_cell import simulate
 
@@ -52,6 +53,8 @@ def main() -> int:
     parser.add_argument("--out", default=None, help="write the per-robot results as JSON")
     parser.add_argument("--force", action="store_true")
     args = parser.parse_args()
+    if args.out:
+        check_output_file(args.out, force=args.force)  # refuse before minutes of work
     base = load_scenario(args.scenario)
     results = {}
     for k in range(args.robots):
@@ -69,4 +72,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_script("robot_study.py", main))

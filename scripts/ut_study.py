@@ -19,6 +19,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from drake_jointest.cli import run_script
 from drake_jointest.fileio import atomic_output, check_output_dir, write_text_atomic  # noqa: E402
 from drake_jointest.kinematics.unscented import PAPER_CASES, ut_study  # noqa: E402
 
@@ -91,4 +92,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_script("ut_study.py", main))

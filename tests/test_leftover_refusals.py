@@ -191,3 +191,34 @@ def test_simulated_log_records_the_accelerometers_own_rate():
     assert handles.rates["ee_accel"] == ADIS16400_SAMPLE_RATE_HZ == 819.2
     assert handles.rates["motor_position"] == 1000.0
     assert not math.isclose(handles.rates["ee_accel"], scenario.sensors.ee_accel.rate_hz)
+
+
+def test_a_study_script_refuses_in_one_line(tmp_path, capsys):
+    """scripts/*.py run under cli.run_script: refused input is one line and status 2, before
+    the study runs (an existing output), and a script's own status passes through."""
+    from drake_jointest.cli import run_script
+    from drake_jointest.fileio import check_output_file
+    from drake_jointest.validation import DataError
+
+    existing = tmp_path / "study.json"
+    existing.write_text("{}")
+    ran = []
+
+    def study():
+        check_output_file(existing, force=False)
+        ran.append(True)
+
+    assert run_script("study.py", study) == 2
+    assert not ran and existing.read_text() == "{}"
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("study.py: ") and "--force" in err
+
+    def bad_log():
+        raise DataError("log.npz: channel 'ee_accel' is missing")
+
+    assert run_script("study.py", bad_log) == 2
+    assert "channel 'ee_accel'" in capsys.readouterr().err
+    assert run_script("study.py", lambda: 3) == 3
+    assert run_script("study.py", lambda: None) == 0
+    with pytest.raises(ZeroDivisionError):   # a bug is a traceback: scripts are dev tools
+        run_script("study.py", lambda: 1 / 0)

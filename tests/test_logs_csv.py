@@ -365,3 +365,15 @@ def test_wrong_delimiter_names_the_delimiter_and_decimal_settings(tmp_path):
     path.write_text("t,a\n0,0,1,5\n")
     with pytest.raises(DataError, match=r"decimal commas need another delimiter"):
         import_csv(path, dc.replace(two, delimiter=","))
+
+
+def test_the_shipped_example_runs_through_estimate_and_evaluate(tmp_path):
+    """docs/column_map.md's flow on the shipped export: its 0.5 s at rest gives the KKF its
+    static start, so the default methods run on it as its column map's header says."""
+    csv, columns = EXAMPLES / "controller_export.csv", EXAMPLES / "controller_export.yaml"
+    est = tmp_path / "est.npz"
+    assert main(["estimate", "--log", str(csv), "--columns", str(columns), "--out", str(est),
+                 "--quiet"]) == 0
+    assert main(["evaluate", "--log", str(csv), "--columns", str(columns), "--estimates",
+                 str(est), "--out", str(tmp_path / "rep")]) == 0
+    assert (tmp_path / "rep" / "deflections.png").stat().st_size > 10_000

@@ -1,5 +1,6 @@
-"""Writes docs/examples/controller_export.csv: 0.4 s of the `realistic` demo's simulated log
-(t = 0.3 … 0.7 s: rest, then the start of the square path) as a typical controller trace
+"""Writes docs/examples/controller_export.csv: 1.5 s of the `realistic` demo's simulated log
+(t = 0 … 1.5 s: the 0.5 s at rest that the estimators' static start needs, then the first
+second of the square path) as a typical controller trace
 export would hold it — ';'-separated with decimal commas, time in µs, joint-side angles in
 degrees with a homing offset on J2 and J3 counted the other way, motor currents in A, the
 tool accelerometer in g with its y axis flipped. docs/examples/controller_export.yaml maps it
@@ -13,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drake_jointest.logs.csv_import import gear_ratios
 from drake_jointest.logs.format import load_log
 
 G0 = 9.80665
@@ -24,8 +26,8 @@ ACCEL_SIGN = np.array([1.0, -1.0, 1.0])
 
 def main(log_path: str) -> None:
     log = load_log(log_path, allow_gaps=True, allow_nonfinite=True)
-    rows = (log.t >= 0.3 - 1e-9) & (log.t <= 0.7 + 1e-9)
-    N = np.asarray(log.meta["gear_ratio"])
+    rows = log.t <= 1.5 + 1e-9
+    N = gear_ratios(log.meta.get("model", "fanuc_m16ib20"))
     t_us = np.rint((log.t[rows] - log.t[rows][0]) * 1e6) + 1_000_000
     q_deg = SIGN * np.degrees(log.channel("motor_position")[rows] / N) + OFFSET_DEG
     current = log.channel("motor_torque")[rows] / TORQUE_CONSTANT

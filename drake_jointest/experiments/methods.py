@@ -197,7 +197,9 @@ def estimate_methods(log: Log, config: EstimatorConfig | None = None, *,
     if (any("KKF" in m for m in methods) and config.kkf.initial == "static"
             and config.kkf.static_duration_s >= log.duration):
         raise ConfigError(f"kkf.static_duration_s = {config.kkf.static_duration_s!r} s must be "
-                          f"shorter than the log ({log.duration:.6g} s)")
+                          f"shorter than the log ({log.duration:.6g} s): the KKF starts from "
+                          f"that long a rest at the log's start; give --config a shorter one "
+                          f"(kkf: {{static_duration_s: ...}}) for a log that rests less")
     estimates = MethodEstimates(t=log.t.copy())
     result = EstimationResult(estimates=estimates, config=config)
 

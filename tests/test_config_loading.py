@@ -64,3 +64,12 @@ def test_defaults_are_kept_where_the_document_is_silent(compared):
     changed = load_config(EstimatorConfig, data="kkf: {static_duration_s: 0.3}", defaults=base)
     assert changed.kkf.static_duration_s == 0.3
     assert changed.idk == base.idk
+
+
+def test_a_shipped_sweep_spec_loads_by_name():
+    by_name, base = load_spec("realistic_20")
+    by_file, _ = load_spec(ROOT / "drake_jointest/experiments/specs/realistic_20.yaml")
+    assert by_name == by_file and base == ROOT / "drake_jointest/experiments/specs"
+    with pytest.raises(config.ConfigError, match=r"'realistic20' is neither a shipped spec "
+                                                 r"\(realistic_20\) nor a YAML file"):
+        load_spec("realistic20")

@@ -24,9 +24,9 @@ ON_INTERRUPT = ("the finished tasks' records under {out}/tasks were kept: run th
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--spec", required=True, metavar="SPEC.yaml",
+    parser.add_argument("--spec", required=True, metavar="NAME|SPEC.yaml",
                         help="the sweep: scenario, robots, seed, methods, grid (docs/sweep.md); "
-                             "e.g. drake_jointest/experiments/specs/realistic_20.yaml")
+                             "a shipped spec by name (realistic_20) or a YAML file")
     parser.add_argument("--out", required=True, metavar="DIR",
                         help="output folder; an existing sweep there is resumed")
     parser.add_argument("--workers", type=int, default=None, metavar="N",

@@ -154,10 +154,22 @@ def task_key(spec_json: dict) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def load_spec(filename: str | os.PathLike) -> tuple[SweepSpec, Path]:
-    """Loads and validates a spec file; returns it and the folder its relative paths are in."""
-    spec = load_config(SweepSpec, filename=filename)
-    return spec, Path(filename).resolve().parent
+#: The shipped sweep specs, by name (``specs/NAME.yaml``, in the wheel too).
+SPECS_DIR = Path(__file__).resolve().parent / "specs"
+SPECS = tuple(sorted(p.stem for p in SPECS_DIR.glob("*.yaml")))
+
+
+def load_spec(name_or_file: str | os.PathLike) -> tuple[SweepSpec, Path]:
+    """Loads and validates a shipped spec (by name: :data:`SPECS`) or a spec file; returns it
+    and the folder its relative paths are in."""
+    text = str(name_or_file)
+    if text in SPECS:
+        name_or_file = SPECS_DIR / f"{text}.yaml"
+    elif not text.endswith((".yaml", ".yml")) and not Path(text).exists():
+        raise ConfigError(f"sweep spec {text!r} is neither a shipped spec "
+                          f"({', '.join(SPECS)}) nor a YAML file")
+    spec = load_config(SweepSpec, filename=name_or_file)
+    return spec, Path(name_or_file).resolve().parent
 
 
 def robot_seed(spec_seed: int, robot: int) -> int:

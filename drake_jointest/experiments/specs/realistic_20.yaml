@@ -1,7 +1,7 @@
 # 20 robots drawn from the realistic scenario's error distributions (stiffness, damping,
 # friction, reducer play, payload, accelerometer mount, delay, ...; docs/error_models_*.md),
 # each running the square path of Chen & Tomizuka (2014) §V-B with every Table I method.
-#   drake-jointest sweep --spec drake_jointest/experiments/specs/realistic_20.yaml --out DIR
+#   drake-jointest sweep --spec realistic_20 --out DIR
 # Results for this spec: docs/sweep.md.
 scenario: realistic
 robots: 20

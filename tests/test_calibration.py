@@ -290,6 +290,11 @@ def test_calibrate_command_writes_and_refuses(realistic, tmp_path, capsys):
     assert {"value", "std", "identifiable"} <= set(soft["offset_rad"])
     assert len(soft["stiff_rate_excited"]) == len(record["stiffness_nm_rad"]["value"])
     load_config(EstimatorConfig, filename=out / "estimator.yaml").validate()
+    # A refused run leaves no folder behind (the first write makes it).
+    for bad in (tmp_path / "missing.npz", tmp_path / "cal" / "estimator.yaml"):
+        assert main(["calibrate", "--log", str(bad), "--out", str(tmp_path / "new" / "cal"),
+                     "--quiet"]) == 2
+        assert not (tmp_path / "new").exists()
 
 
 def test_calibrated_config_takes_only_identified_and_significant_values():

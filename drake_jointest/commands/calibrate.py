@@ -51,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {str(out)!r} exists and is not a folder")
-    out.mkdir(parents=True, exist_ok=True)
+    # The folder is made by the first write (atomic_output), so a refusal leaves none.
     for name in OUTPUTS:  # every refusal before the long computation
         check_out_file(out / name, force=args.force, inputs=(args.log, args.config))
     config = load_config_or_default(EstimatorConfig, filename=args.config)

@@ -33,7 +33,7 @@ import signal
 import threading
 from pathlib import Path
 from types import FrameType
-from typing import Any, Iterator
+from typing import Any, Iterator, Sequence
 
 
 class OutputExistsError(FileExistsError):
@@ -56,6 +56,8 @@ def _create_beside(target: Path, *, suffix: str, folder: bool) -> Path:
                 os.close(os.open(candidate, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
         except FileExistsError:
             continue
+        except OSError as e:  # say the output the user named, not the hidden name
+            raise type(e)(e.errno, e.strerror, str(target)) from None
         return candidate
     raise FileExistsError(f"no free temporary name beside {target}")
 
@@ -181,13 +183,16 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes, *, force: bool = Fa
 
 
 @contextlib.contextmanager
-def staged_output_dir(path: str | os.PathLike, *, force: bool = False) -> Iterator[Path]:
+def staged_output_dir(path: str | os.PathLike, *, force: bool = False,
+                      stale: Sequence[str] = ()) -> Iterator[Path]:
     """Yields a hidden staging folder beside ``path``; on success its files move into
     ``path`` (each by an atomic rename), on any exception or interrupt the staging folder is
     removed — and so is ``path`` if this call created it — so a run that does not finish
     leaves nothing behind (nor the folders above ``path`` this call created). ``path`` is
     checked (and created) first, as by :func:`check_output_dir`; an existing file in
-    ``path`` is replaced only with ``force``.
+    ``path`` is replaced only with ``force``. With ``force``, the files of ``path`` matching
+    a glob pattern of ``stale`` that this run did not write are removed once the new ones
+    are in (what an earlier run of the same command left: a figure this run does not make).
     Folders and files get the modes the umask gives (0755 and 0644 under umask 022).
     """
     path = Path(path)
@@ -199,6 +204,7 @@ def staged_output_dir(path: str | os.PathLike, *, force: bool = False) -> Iterat
         raise
     try:
         yield stage
+        moved = []
         for item in sorted(stage.iterdir()):
             target = path / item.name
             if target.exists() and not force:
@@ -206,6 +212,12 @@ def staged_output_dir(path: str | os.PathLike, *, force: bool = False) -> Iterat
             if target.is_dir() and not item.is_dir():
                 raise OutputExistsError(f"{target} is a folder; not replaced by a file")
             os.replace(item, target)
+            moved.append(item.name)
+        if force:
+            for pattern in stale:
+                for old in path.glob(pattern):
+                    if old.is_file() and old.name not in moved:
+                        old.unlink()
     except BaseException:
         shutil.rmtree(stage, ignore_errors=True)
         _remove_folders(created)

@@ -49,10 +49,10 @@ def require_finite(field: str, value: float | Sequence[float]) -> None:
         raise ConfigError(f"{where} must be finite, got {float(values[i])!r}")
 
 
-def require_length(field: str, value: Sequence, n: int) -> None:
-    """Raises ConfigError unless ``len(value) == n``."""
+def require_length(field: str, value: Sequence, n: int, *, per: str = "joint") -> None:
+    """Raises ConfigError unless ``len(value) == n`` (``per``: what one entry is for)."""
     if len(value) != n:
-        raise ConfigError(f"{field} must have {n} entries (one per joint), got {len(value)}")
+        raise ConfigError(f"{field} must have {n} entries (one per {per}), got {len(value)}")
 
 
 def require_choice(field: str, value: str, choices: Iterable[str]) -> None:

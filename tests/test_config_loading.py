@@ -73,3 +73,52 @@ def test_a_shipped_sweep_spec_loads_by_name():
     with pytest.raises(config.ConfigError, match=r"'realistic20' is neither a shipped spec "
                                                  r"\(realistic_20\) nor a YAML file"):
         load_spec("realistic20")
+
+
+def test_a_drive_override_keeps_the_fields_it_leaves_out(tmp_path, square_path_log):
+    """rough.drives / robot.drives with one field: the rest is the model's drives.yaml (a
+    log's declared drives for an estimator on a log), not a refusal naming a field the
+    user never wrote."""
+    import dataclasses as dc
+
+    from drake_jointest.plant.drives import DriveParameters
+    from drake_jointest.station.estimation_diagram import (
+        configure_for_log,
+        configure_for_scenario,
+    )
+    from drake_jointest.station.scenario import Scenario
+
+    model = load_drive_parameters("fanuc_m16ib20")
+    stiff = [2.0 * k for k in model.joint_stiffness]
+    path = tmp_path / "est.yaml"
+    path.write_text(f"rough: {{drives: {{joint_stiffness: {stiff}}}}}\n")
+    cfg = load_config(EstimatorConfig, filename=path)
+    cfg.validate("estimator")
+    drives = cfg.nominal_drives()
+    assert drives.joint_stiffness == stiff
+    assert drives.gear_ratio == model.gear_ratio and drives.rated_torque == model.rated_torque
+    # Over a scenario whose robot.drives change the gear ratio, the config's stiffness wins
+    # and the gear ratio is the scenario's; the robot side merges the same way.
+    (tmp_path / "sc.yaml").write_text("robot: {drives: {gear_ratio: [100, 100, 100, 50, 50, "
+                                      "40]}}\n")
+    scenario = load_config(Scenario, filename=tmp_path / "sc.yaml")
+    assert scenario.nominal_drives.joint_stiffness == model.joint_stiffness
+    assert scenario.nominal_drives.gear_ratio == [100, 100, 100, 50, 50, 40]
+    merged = configure_for_scenario(cfg, scenario).nominal_drives()
+    assert merged.joint_stiffness == stiff and merged.gear_ratio == [100, 100, 100, 50, 50, 40]
+    # A wrong length is still named, by the field the user wrote.
+    path.write_text("rough: {drives: {joint_stiffness: [1.0, 2.0]}}\n")
+    with pytest.raises(config.ConfigError, match=r"rough.drives.joint_stiffness must have 6 "
+                                                 r"entries \(one per joint\), got 2"):
+        load_config(EstimatorConfig, filename=path).nominal_drives()
+    path.write_text("rough: {drives: {joint_stiffness: [-1.0, 2.0]}}\n")
+    with pytest.raises(config.ConfigError, match=r"rough.drives.joint_stiffness"):
+        load_config(EstimatorConfig, filename=path).validate("estimator")
+    # On a log that declares its robot's drives, the fields left out are the log's.
+    declared = dc.replace(model, motor_inertia=[2.0 * j for j in model.motor_inertia])
+    log = dc.replace(square_path_log, meta={**square_path_log.meta,
+                                            "nominal_drives": dc.asdict(declared)})
+    path.write_text(f"rough: {{drives: {{joint_stiffness: {stiff}}}}}\n")
+    on_log, _ = configure_for_log(load_config(EstimatorConfig, filename=path), log)
+    assert on_log.nominal_drives() == dc.replace(declared, joint_stiffness=stiff)
+    assert isinstance(on_log.rough.drives, DriveParameters)

@@ -376,3 +376,45 @@ def test_animation_honours_a_sigint_that_arrives_during_drake_calls(monkeypatch)
         animation.render_animation_html(t=t, q_true=q, ghosts={"kkf": q})
     assert built
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_refusals_name_the_flag_the_axis_and_the_way_to_a_calibrated_method(square_path_log):
+    """What the user can act on: the command-line flag (not only the Python keyword), an
+    axis where an entry is per axis, and the commands that give a calibrated method."""
+    from drake_jointest.estimators.idk import IdkConfig
+    from drake_jointest.experiments.methods import estimate_methods
+    from drake_jointest.logs.format import validate_log
+
+    channels = dict(square_path_log.channels)
+    channels["ee_accel"] = channels["ee_accel"].copy()
+    channels["ee_accel"][7, 1] = np.nan
+    with pytest.raises(DataError, match=r"sample 7 .*--allow-nonfinite, or "
+                                        r"allow_nonfinite=True, accepts them"):
+        validate_log(dc.replace(square_path_log, channels=channels))
+    with pytest.raises(ConfigError, match=r"idk.accel_bias must have 3 entries \(one per axis\)"):
+        IdkConfig(accel_bias=[0.1]).validate("idk")
+    with pytest.raises(ConfigError, match=r"calibrate --log LOG --out DIR.*--config "
+                                          r"DIR/estimator.yaml --methods KKF-Offline"):
+        estimate_methods(square_path_log, methods=["KKF-Offline-Cal"])
+
+
+def test_a_forced_staged_folder_drops_the_stale_files_of_an_earlier_run(tmp_path):
+    out = tmp_path / "rep"
+    with staged_output_dir(out) as stage:
+        for name in ("report.json", "deflections.png", "tcp_path_yz.png"):
+            (stage / name).write_text("old")
+    (out / "notes.txt").write_text("mine")
+    with staged_output_dir(out, force=True, stale=("report.*", "*.png")) as stage:
+        for name in ("report.json", "fig4_tcp_path_yz.png"):
+            (stage / name).write_text("new")
+    assert sorted(p.name for p in out.iterdir()) == ["fig4_tcp_path_yz.png", "notes.txt",
+                                                     "report.json"]
+    assert (out / "report.json").read_text() == "new"
+    # Without force a non-empty folder is refused, and an interrupted run removes nothing.
+    with pytest.raises(OSError, match="not empty"):
+        with staged_output_dir(out, stale=("*.png",)):
+            pass
+    with pytest.raises(KeyboardInterrupt):
+        with staged_output_dir(out, force=True, stale=("*.png",)):
+            raise KeyboardInterrupt
+    assert (out / "fig4_tcp_path_yz.png").exists()

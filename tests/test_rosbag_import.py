@@ -159,6 +159,10 @@ def test_frame_topic_and_joint_mismatches_are_named(tmp_path):
         import_bag(path, topic_map(TOPIC_MAP.replace("[joint_1, joint_2]", "[joint_1, elbow]")))
     with pytest.raises(DataError, match=r"does not exist"):
         import_bag(tmp_path / "nothere", topic_map())
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(DataError, match=r"empty: not a ROS 2 bag folder \(it holds no "
+                                        r"metadata.yaml\)"):
+        import_bag(tmp_path / "empty", topic_map())
     with pytest.raises(ConfigError, match=r"time_source"):
         topic_map(TOPIC_MAP + "time_source: wallclock\n")
 

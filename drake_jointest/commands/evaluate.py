@@ -40,7 +40,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--estimates", required=True, metavar="EST.npz",
                         help="estimates (from `estimate`)")
     parser.add_argument("--out", required=True, metavar="DIR", help="report folder")
-    parser.add_argument("--force", action="store_true", help="reuse a non-empty --out")
+    parser.add_argument("--force", action="store_true",
+                        help="reuse a non-empty --out: the report there is replaced (the "
+                             "report.* and *.png this run does not write are removed)")
 
 
 def estimator_config(meta: dict) -> EstimatorConfig | None:
@@ -52,6 +54,11 @@ def estimator_config(meta: dict) -> EstimatorConfig | None:
         return load_config(EstimatorConfig, data=text)
     except ConfigError:
         return None
+
+
+#: What a report folder holds: an earlier report's files this run does not rewrite are
+#: removed with --force (a figure of the other kind of log).
+REPORT_FILES = ("report.*", "*.png")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -66,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
     model = config.model if config is not None else log.meta.get("model", "fanuc_m16ib20")
     rigid = MakeRigidRobot(model)
     title = Path(args.log).name
-    with staged_output_dir(args.out, force=args.force) as stage:
+    with staged_output_dir(args.out, force=args.force, stale=REPORT_FILES) as stage:
         if log.has_ground_truth:
             report = evaluate_study(log, estimates, rigid=rigid, config=config, title=title)
             figures = write_figures(stage, log, estimates, report, rigid=rigid,

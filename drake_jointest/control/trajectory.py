@@ -114,9 +114,9 @@ class SquarePathConfig:
 
     def validate(self, prefix: str = "trajectory") -> None:
         p = f"{prefix}." if prefix else ""
-        require_length(f"{p}center", self.center, 3)
+        require_length(f"{p}center", self.center, 3, per="axis")
         require_finite(f"{p}center", self.center)
-        require_length(f"{p}tool_rpy_deg", self.tool_rpy_deg, 3)
+        require_length(f"{p}tool_rpy_deg", self.tool_rpy_deg, 3, per="angle")
         require_finite(f"{p}tool_rpy_deg", self.tool_rpy_deg)
         require_finite(f"{p}seed_q", self.seed_q)
         require_positive(f"{p}side", self.side)

@@ -109,7 +109,7 @@ class SensorMount:
 
     def validate(self, prefix: str = "mount") -> None:
         for name in ("xyz", "rpy"):
-            require_length(f"{prefix}.{name}", getattr(self, name), 3)
+            require_length(f"{prefix}.{name}", getattr(self, name), 3, per="axis")
             require_finite(f"{prefix}.{name}", getattr(self, name))
         if not self.body:
             raise ConfigError(f"{prefix}.body must name a body or frame of the model")
@@ -185,9 +185,9 @@ class IdkConfig:
         self.gate.validate(f"{prefix}.gate")
         require_nonnegative(f"{prefix}.accel_full_scale", self.accel_full_scale)
         require_nonnegative(f"{prefix}.accel_lsb", self.accel_lsb)
-        require_length(f"{prefix}.accel_bias", self.accel_bias, 3)
+        require_length(f"{prefix}.accel_bias", self.accel_bias, 3, per="axis")
         require_finite(f"{prefix}.accel_bias", self.accel_bias)
-        require_length(f"{prefix}.accel_scale", self.accel_scale, 3)
+        require_length(f"{prefix}.accel_scale", self.accel_scale, 3, per="axis")
         require_positive(f"{prefix}.accel_scale", self.accel_scale)
         require_finite(f"{prefix}.accel_delay_s", self.accel_delay_s)
         if self.accel_full_scale > 0.0 and self.accel_lsb >= self.accel_full_scale:

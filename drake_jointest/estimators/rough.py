@@ -80,7 +80,7 @@ import numpy as np
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
 from drake_jointest.jit import kernel
-from drake_jointest.plant.drives import DriveParameters, load_drive_parameters
+from drake_jointest.plant.drives import DriveParameters, resolve_drives
 from drake_jointest.plant.models import DEFAULT_MODEL
 from drake_jointest.plant.rigid import SharedRigidRobot
 from drake_jointest.validation import (
@@ -98,7 +98,8 @@ class RoughEstimatorConfig:
     """Configuration of :class:`MotorSideRoughEstimator`."""
 
     #: The estimator's own nominal drive model (the hatted values of eq. 3), kept separate
-    #: from the simulated robot's parameters. None: the robot model's shipped drives.yaml.
+    #: from the simulated robot's parameters. None: the robot model's shipped drives.yaml (or
+    #: a log's declared one); a field left out keeps that one's value.
     drives: typing.Optional[DriveParameters] = None
     #: Use the input ``motor_acceleration_desired`` (q̈_md) in place of q̈_m (the paper's choice).
     use_desired_acceleration: bool = False
@@ -122,7 +123,7 @@ class RoughEstimatorConfig:
 
     def validate(self, prefix: str = "rough") -> None:
         if self.drives is not None:
-            self.drives.validate(f"{prefix}.drives")
+            self.drives.validate_given(f"{prefix}.drives")
         require_nonnegative(f"{prefix}.velocity_filter_cutoff_hz", self.velocity_filter_cutoff_hz)
         require_nonnegative(f"{prefix}.coulomb_velocity_scale", self.coulomb_velocity_scale)
         require_nonnegative(f"{prefix}.coulomb_link_velocity_scale",
@@ -152,8 +153,12 @@ class RoughEstimatorConfig:
                 np.asarray(self.soft_zone_torque_nm, float))
 
     def nominal_drives(self, model: str) -> DriveParameters:
-        """``drives`` or, when None, the shipped drives.yaml of ``model``."""
-        return self.drives if self.drives is not None else load_drive_parameters(model)
+        """``drives`` over (:meth:`DriveParameters.over`) the shipped drives.yaml of
+        ``model``: the whole file when None, the fields ``drives`` leaves out otherwise."""
+        drives = resolve_drives(self.drives, model)
+        if self.drives is not None:
+            drives.validate("rough.drives")
+        return drives
 
 
 def reducer_deflection(torque, *, stiffness, offset, transition_torque, derivative: int = 0):

@@ -17,14 +17,16 @@ factor.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses as dc
 import gc
 import html
+import logging
 import math
 import os
 import re
 from pathlib import Path
-from typing import Mapping
+from typing import Iterator, Mapping
 
 import numpy as np
 from pydrake.geometry import (
@@ -228,7 +230,8 @@ def render_animation_html(*, model: str = "fanuc_m16ib20", t: np.ndarray, q_true
     # Meshcat's C++ calls back into Python logging, where a KeyboardInterrupt would be
     # swallowed (drake_jointest.fileio): Ctrl-C is latched and honoured between frames.
     with InterruptLatch() as latch:
-        meshcat = Meshcat(MeshcatParams(host="localhost", port=0, show_stats_plot=False))
+        with _drake_log_level(logging.WARNING):  # its "listening at" line: nobody connects
+            meshcat = Meshcat(MeshcatParams(host="localhost", port=0, show_stats_plot=False))
         try:
             page = _recorded_page(meshcat, model=model, colors=colors, t=t, q_true=q_true,
                                   ghosts=ghosts, frame_rate_hz=frame_rate_hz,
@@ -324,3 +327,15 @@ def write_animation_html(path: str | os.PathLike, *, model: str = "fanuc_m16ib20
                                  ghost_colors=ghost_colors, frame_rate_hz=frame_rate_hz,
                                  exaggeration=exaggeration, trail_frame=trail_frame)
     return write_text_atomic(path, page, force=force)
+
+
+@contextlib.contextmanager
+def _drake_log_level(level: int) -> Iterator[None]:
+    """Drake's Python logger (pydrake forwards its C++ log there) at ``level`` inside."""
+    logger = logging.getLogger("drake")
+    before = logger.level
+    logger.setLevel(level)
+    try:
+        yield
+    finally:
+        logger.setLevel(before)

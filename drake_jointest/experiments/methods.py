@@ -225,7 +225,9 @@ def estimate_methods(log: Log, config: EstimatorConfig | None = None, *,
             start = suffix[:-len(CALIBRATED_SUFFIX)]
             if calibrated_config is None or start not in calibrated_config:
                 raise ConfigError(f"{[m + suffix for m in wanted]} need the calibrated config "
-                                  f"(calibrated_config[{start!r}])")
+                                  f"(calibrated_config[{start!r}]); on the command line: "
+                                  f"`calibrate --log LOG --out DIR`, then `estimate --config "
+                                  f"DIR/estimator.yaml --methods {','.join(wanted)}`")
             cfg = calibrated_config[start]
         else:
             cfg = config.uncertain() if suffix else config

@@ -425,7 +425,7 @@ def validate_log(log: Log, *, required: Sequence[str] = (), expected_rate_hz: fl
             raise DataError(f"{source}: gap in 't' after sample {i}: t[{i}] = {float(t[i])!r}, "
                             f"t[{i + 1}] = {float(t[i + 1])!r} (dt = {dt[i]:.6g} s > "
                             f"{GAP_FACTOR} x median {period:.6g} s); {report.gaps.size} gaps "
-                            f"in all (allow_gaps=True accepts them)")
+                            f"in all (--allow-gaps, or allow_gaps=True, accepts them)")
     for name, y in log.channels.items():
         rows = np.flatnonzero(~np.all(np.isfinite(y), axis=1))
         if rows.size:
@@ -434,7 +434,7 @@ def validate_log(log: Log, *, required: Sequence[str] = (), expected_rate_hz: fl
                 col = int(np.flatnonzero(~np.isfinite(y[i]))[0])
                 raise DataError(f"{source}: channel {name!r} is not finite at sample {i} "
                                 f"(column {col}: {float(y[i, col])!r}); {rows.size} such samples "
-                                f"(allow_nonfinite=True accepts them)")
+                                f"(--allow-nonfinite, or allow_nonfinite=True, accepts them)")
             report.nonfinite[name] = rows
     report.extra_channels = [name for name in log.channels if name not in DEFAULT_UNITS]
     log.report = report

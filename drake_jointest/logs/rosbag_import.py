@@ -212,6 +212,8 @@ def read_bag(path: str | os.PathLike, topic_map: BagTopicMap, *,
         raise DataError(f"bag {path} does not exist")
     if path.suffix in (".mcap", ".db3") and (path.parent / "metadata.yaml").is_file():
         path = path.parent  # a rosbag2 storage file: its folder is the bag
+    if path.is_dir() and not (path / "metadata.yaml").is_file():
+        raise DataError(f"{path}: not a ROS 2 bag folder (it holds no metadata.yaml)")
     roles = {topic_map.joint_states.topic: "joint_states"}
     if topic_map.imu is not None:
         roles[topic_map.imu.topic] = "imu"

@@ -21,7 +21,9 @@ from drake_jointest.validation import (
 
 @dc.dataclass
 class DriveParameters:
-    """Per-joint drive parameters; every list has one entry per joint."""
+    """Per-joint drive parameters; every list has one entry per joint. As an override of a
+    model's drives.yaml (``robot.drives``, ``rough.drives``) a field left out keeps the
+    model's value (:meth:`over`)."""
 
     #: N, gear ratio (motor angle / link angle), > 0.
     gear_ratio: list[float] = dc.field(default_factory=list)
@@ -61,6 +63,34 @@ class DriveParameters:
                      "load_coulomb"):
             require_nonnegative(f"{prefix}.{name}", getattr(self, name))
 
+    def validate_given(self, prefix: str = "drives") -> None:
+        """Checks the fields given (a partial override, :meth:`over`): each has the same
+        number of entries, with the signs :meth:`validate` requires; ConfigError when none
+        is given."""
+        given = [f.name for f in dc.fields(self) if getattr(self, f.name)]
+        if not given:
+            raise ConfigError(f"{prefix} gives no parameter; leave it out (null) for the "
+                              f"model's drives.yaml")
+        n = len(getattr(self, given[0]))
+        for name in given:
+            require_length(f"{prefix}.{name}", getattr(self, name), n)
+        for name in ("gear_ratio", "motor_inertia", "joint_stiffness", "rated_torque"):
+            require_positive(f"{prefix}.{name}", getattr(self, name))
+        for name in ("motor_damping", "motor_coulomb", "joint_damping", "load_damping",
+                     "load_coulomb"):
+            require_nonnegative(f"{prefix}.{name}", getattr(self, name))
+
+    @property
+    def is_complete(self) -> bool:
+        """Every field but the optional ``rated_torque`` is given."""
+        return all(getattr(self, f.name) for f in dc.fields(self) if f.name != "rated_torque")
+
+    def over(self, base: "DriveParameters") -> "DriveParameters":
+        """These parameters, each field left empty ([]) taken from ``base``: a config that
+        changes the stiffness alone keeps the model's gear ratios, inertias and friction."""
+        return dc.replace(base, **{f.name: list(getattr(self, f.name)) for f in dc.fields(self)
+                                   if getattr(self, f.name)})
+
     def arrays(self) -> dict[str, np.ndarray]:
         """The parameters as float arrays (one entry per joint), keyed by field name."""
         return {f.name: np.asarray(getattr(self, f.name), dtype=float) for f in dc.fields(self)}
@@ -78,3 +108,13 @@ def load_drive_parameters(model: str) -> DriveParameters:
     from drake_jointest.plant.models import drive_parameters_path
 
     return load_config(DriveParameters, filename=drive_parameters_path(model))
+
+
+def resolve_drives(override: "DriveParameters | None", model: str) -> DriveParameters:
+    """The drives of ``model`` with ``override``'s fields in place of the shipped
+    drives.yaml's (:meth:`DriveParameters.over`; None: the file's, complete: ``override``
+    without reading the file)."""
+    if override is not None and override.is_complete:
+        return override
+    shipped = load_drive_parameters(model)
+    return shipped if override is None else override.over(shipped)

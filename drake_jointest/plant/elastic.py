@@ -52,7 +52,10 @@ from pydrake.systems.primitives import Gain, MatrixGain, Multiplexer
 
 from drake_jointest.plant import modes
 from drake_jointest.plant.coordinates import ElasticCoordinates
-from drake_jointest.plant.drives import DriveParameters, load_drive_parameters
+from drake_jointest.plant.drives import (
+    DriveParameters,
+    resolve_drives,
+)
 from drake_jointest.plant.elastic_systems import (
     DriveForces,
     DriveFriction,
@@ -99,16 +102,16 @@ class RobotConfig:
         require_positive(f"{prefix}.time_step", self.time_step)
         require_positive(f"{prefix}.friction_velocity_scale", self.friction_velocity_scale)
         if self.drives is not None:
-            self.drives.validate(f"{prefix}.drives")
-        # Per-joint lengths need the joint count: known here with explicit drives, else
+            self.drives.validate_given(f"{prefix}.drives")
+        # Per-joint lengths need the joint count: known here with complete drives, else
         # checked by AddElasticRobot against the shipped drives.
-        self.errors.validate(f"{prefix}.errors",
-                             None if self.drives is None else self.drives.num_joints)
+        complete = self.drives is not None and self.drives.is_complete
+        self.errors.validate(f"{prefix}.errors", self.drives.num_joints if complete else None)
 
     def resolved_drives(self) -> DriveParameters:
-        """The nominal drives: ``drives``, or the model's shipped drives.yaml when it is
-        None."""
-        return load_drive_parameters(self.model) if self.drives is None else self.drives
+        """The nominal drives: the model's shipped drives.yaml, with the fields ``drives``
+        gives in place of its own (:meth:`DriveParameters.over`)."""
+        return resolve_drives(self.drives, self.model)
 
     def true_drives(self) -> DriveParameters:
         """The simulated robot's drives: the nominal ones with ``errors`` applied (K_J, D_J,

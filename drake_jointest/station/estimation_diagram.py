@@ -130,7 +130,7 @@ def configure_for_log(config: EstimatorConfig, log: Log, *, adopt_model: bool = 
 
     The nominal drives: ``config.rough.drives`` when given, else the log's
     ``meta["nominal_drives"]`` (what the robot's integrator declares), else the model's
-    drives.yaml. The accelerometer mount: ``config.idk.accel`` when given (a disagreement with the log's
+    drives.yaml; a field ``config.rough.drives`` leaves out is the log's (or the model's). The accelerometer mount: ``config.idk.accel`` when given (a disagreement with the log's
     ``meta["accel_mount"]`` is said), else the log's; ConfigError when neither has one. The
     model: the log's ``meta["model"]`` replaces ``config.model`` when ``adopt_model``
     (said), else a different one is refused.
@@ -142,8 +142,13 @@ def configure_for_log(config: EstimatorConfig, log: Log, *, adopt_model: bool = 
             raise ConfigError(f"the log is of model {model!r} but the estimator config's model "
                               f"is {config.model!r}")
         config = config.with_model(model)
-    if config.rough.drives is None and log.meta.get("nominal_drives") is not None:
-        config = config.with_drives(_declared_drives(log.meta["nominal_drives"]))
+    if log.meta.get("nominal_drives") is not None:
+        declared_drives = _declared_drives(log.meta["nominal_drives"])
+        given = config.rough.drives
+        if given is None:
+            config = config.with_drives(declared_drives)
+        elif not given.is_complete:  # the fields the config leaves out: the log's
+            config = config.with_drives(given.over(declared_drives))
     declared = log_accel_mount(log)
     if config.idk.accel is None:
         if declared is None:
@@ -164,8 +169,13 @@ def configure_for_scenario(config: EstimatorConfig, scenario: Scenario) -> Estim
     scenario overrides the model's drives.yaml) and, unless ``config`` gives one, its
     nominal accelerometer mount. No truth value of the scenario is read."""
     config = config.with_model(scenario.robot.model)
-    if scenario.robot.drives is not None and config.rough.drives is None:
-        config = config.with_drives(scenario.robot.drives)
+    if scenario.robot.drives is not None:
+        nominal = scenario.nominal_drives
+        given = config.rough.drives
+        if given is None:
+            config = config.with_drives(nominal)
+        elif not given.is_complete:  # the fields the config leaves out: the scenario's
+            config = config.with_drives(given.over(nominal))
     if config.idk.accel is None:
         config = config.with_accel_mount(scenario.nominal_accel_mount())
     config.validate("estimator")

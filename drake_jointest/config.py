@@ -173,10 +173,13 @@ def _shown(value: Any) -> str:
 
 
 def _field_types(schema: type) -> dict[str, Any]:
+    """The dataclass fields of ``schema`` and their types (ClassVars are no fields)."""
+    names = [f.name for f in dataclasses.fields(schema)]
     try:
-        return typing.get_type_hints(schema)
+        hints = typing.get_type_hints(schema)
     except Exception:  # an unresolvable annotation: yaml_load_typed will say what it can
         return {f.name: f.type for f in dataclasses.fields(schema)}
+    return {name: hints[name] for name in names}
 
 
 class UnknownFieldError(ConfigError):
@@ -276,23 +279,29 @@ def check_against_schema(data: Any, schema: Any, field: str) -> None:
     # Any other type: yaml_load_typed decides.
 
 
-def _read_config_text(filename: str | os.PathLike) -> str:
+def config_kind(schema: Any) -> str:
+    """What a file of ``schema`` is called in messages: its ``CONFIG_KIND`` class
+    attribute (``"scenario"``, ``"column map"``, ...), else "config"."""
+    return getattr(schema, "CONFIG_KIND", "config")
+
+
+def _read_config_text(filename: str | os.PathLike, *, kind: str = "config") -> str:
     path = Path(filename)
     if path.is_dir():
-        raise ConfigError(f"config file {path} is a folder, expected a YAML file")
+        raise ConfigError(f"{kind} file {path} is a folder, expected a YAML file")
     if not path.exists():
-        raise FileNotFoundError(f"config file {path} does not exist")
+        raise FileNotFoundError(f"{kind} file {path} does not exist")
     if not path.is_file():
-        raise ConfigError(f"config file {path} is not a regular file")
+        raise ConfigError(f"{kind} file {path} is not a regular file")
     size = path.stat().st_size
     if size > MAX_CONFIG_BYTES:
-        raise ConfigError(f"config file {path} is {size} bytes, more than the "
+        raise ConfigError(f"{kind} file {path} is {size} bytes, more than the "
                           f"{MAX_CONFIG_BYTES} a config may have")
     raw = path.read_bytes()
     try:
         return raw.decode("utf-8-sig")
     except UnicodeDecodeError as e:
-        raise ConfigError(f"config file {path}: byte {e.start} (0x{raw[e.start]:02x}) is not "
+        raise ConfigError(f"{kind} file {path}: byte {e.start} (0x{raw[e.start]:02x}) is not "
                           "UTF-8 text; is it a YAML file?") from None
 
 
@@ -310,7 +319,8 @@ def load_config(schema: type[T], *, filename: str | os.PathLike | None = None,
     if (filename is None) == (data is None):
         raise TypeError("give exactly one of filename= or data=")
     where = str(filename) if filename is not None else "<yaml string>"
-    text = _read_config_text(filename) if filename is not None else data
+    text = (_read_config_text(filename, kind=config_kind(schema)) if filename is not None
+            else data)
     document = parse_yaml(text, where=where)
     if document is None:
         raise ConfigError(f"{where} is empty (no YAML document): write the settings to change, "

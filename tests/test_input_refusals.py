@@ -418,3 +418,37 @@ def test_a_forced_staged_folder_drops_the_stale_files_of_an_earlier_run(tmp_path
         with staged_output_dir(out, force=True, stale=("*.png",)):
             raise KeyboardInterrupt
     assert (out / "fig4_tcp_path_yz.png").exists()
+
+
+def test_a_missing_file_is_named_by_what_it_should_be(tmp_path):
+    from drake_jointest.experiments.sweep_spec import base_configs, load_spec
+    from drake_jointest.logs.csv_import import load_column_map
+
+    with pytest.raises(FileNotFoundError, match=r"^scenario file .*nope.yaml does not exist"):
+        load_scenario(tmp_path / "nope.yaml")
+    with pytest.raises(FileNotFoundError, match=r"^column map file .*map.yaml does not exist"):
+        load_column_map(tmp_path / "map.yaml")
+    with pytest.raises(FileNotFoundError, match=r"^estimator config file "):
+        load_config(EstimatorConfig, filename=tmp_path / "est.yaml")
+    (tmp_path / "spec.yaml").write_text("scenario: nosuch.yaml\nrobots: 2\n")
+    spec, base = load_spec(tmp_path / "spec.yaml")
+    with pytest.raises(ConfigError, match=r"the sweep spec's scenario: scenario file "
+                                          r".*nosuch.yaml does not exist"):
+        base_configs(spec, base_dir=base)
+    # The class attribute that names the kind is no field a YAML file may set.
+    with pytest.raises(ConfigError, match=r"CONFIG_KIND: unknown field of Scenario"):
+        load_config(Scenario, data="CONFIG_KIND: x\n")
+
+
+def test_methods_and_a_csv_given_as_a_log_are_refused_plainly(tmp_path):
+    from drake_jointest.experiments.methods import parse_methods
+    from drake_jointest.logs.format import load_log
+
+    assert parse_methods("Motor,,KKF-Offline") == ["Motor", "KKF-Offline"]
+    with pytest.raises(ConfigError, match=r"^no methods given; choose from"):
+        parse_methods(" , ")
+    with pytest.raises(ConfigError, match=r"^unknown methods \['KKF'\]"):
+        parse_methods("Motor,KKF")
+    (tmp_path / "trace.csv").write_text("t;q\n0;1\n")
+    with pytest.raises(DataError, match=r"trace.csv: not an .npz log; .*drake-jointest import"):
+        load_log(tmp_path / "trace.csv")

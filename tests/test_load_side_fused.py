@@ -232,7 +232,10 @@ def test_a_source_without_a_needed_sensor_port_is_refused_naming_it():
     from pydrake.systems.framework import DiagramBuilder
     from pydrake.systems.primitives import ConstantVectorSource
 
-    from drake_jointest.estimators.load_side import AddLoadSideEstimator, EstimatorConfig
+    from drake_jointest.estimators.load_side import (
+        AddLoadSideEstimator,
+        EstimatorConfig,
+    )
     from drake_jointest.validation import ConfigError
 
     builder = DiagramBuilder()

@@ -25,9 +25,11 @@ from drake_jointest.validation import ConfigError, require_positive
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", required=True, help="output folder (must be empty or absent)")
+    parser.add_argument("--out", required=True, metavar="DIR",
+                        help="output folder (must be empty or absent)")
     parser.add_argument("--force", action="store_true", help="reuse a non-empty --out")
-    parser.add_argument("--seed", type=int, default=0, help="motion and sensor-noise seed")
+    parser.add_argument("--seed", type=int, default=0, metavar="N",
+                        help="motion and sensor-noise seed")
     parser.add_argument("--duration", type=float, default=60.0, help="simulated seconds")
     parser.add_argument("--scenario", choices=SCENARIOS, default="realistic",
                         help="realistic: drawn IMU errors, filter from the data sheet and the "

@@ -73,6 +73,7 @@ itself from the static period.
 
 import dataclasses as dc
 import math
+import typing
 from collections.abc import Mapping, Sequence
 from typing import Optional
 
@@ -188,6 +189,9 @@ class EmConfig:
 @dc.dataclass
 class EstimatorConfig:
     """Every setting of the load-side estimator (paper 1, §V-B defaults)."""
+
+    #: What a file of this schema is called in messages (config.config_kind).
+    CONFIG_KIND: typing.ClassVar[str] = "estimator config"
 
     #: The robot model (short name or path) of every stage, named here only.
     model: str = DEFAULT_MODEL

@@ -98,10 +98,11 @@ class EstimationResult:
 def check_methods(methods: Sequence[str]) -> list[str]:
     """``methods`` as a list; ConfigError naming any that is not in :data:`ALL_METHODS`."""
     methods = list(methods)
+    if not methods:
+        raise ConfigError(f"no methods given; choose from {list(ALL_METHODS)}")
     unknown = [m for m in methods if m not in ALL_METHODS]
-    if unknown or not methods:
-        raise ConfigError(f"unknown methods {unknown or methods}; "
-                          f"choose from {list(ALL_METHODS)}")
+    if unknown:
+        raise ConfigError(f"unknown methods {unknown}; choose from {list(ALL_METHODS)}")
     return methods
 
 
@@ -138,8 +139,7 @@ def method_groups(methods: Sequence[str]) -> list[list[str]]:
 
 def parse_methods(text: str) -> list[str]:
     """Methods from a comma-separated list; ConfigError naming an unknown one."""
-    methods = [m.strip() for m in text.split(",") if m.strip()]
-    return check_methods(methods or [text])
+    return check_methods([m.strip() for m in text.split(",") if m.strip()])
 
 
 def hold_nonfinite(x: np.ndarray) -> np.ndarray:

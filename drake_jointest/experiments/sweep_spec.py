@@ -65,6 +65,9 @@ _SEGMENT = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)(?:\[(\d+)\])?$")
 class SweepSpec:
     """What ``drake-jointest sweep`` runs (the module docstring shows a file)."""
 
+    #: What a file of this schema is called in messages (config.config_kind).
+    CONFIG_KIND: typing.ClassVar[str] = "sweep spec"
+
     #: A shipped scenario name or a scenario YAML file (relative to the spec's folder).
     scenario: str = "realistic"
     #: How many robots to draw from the scenario's error distributions.
@@ -259,12 +262,19 @@ def resolve_path(text: str, base_dir: Path) -> str:
 def base_configs(spec: SweepSpec, *, base_dir: Path) -> tuple[Scenario, EstimatorConfig]:
     """The scenario (with ``duration_s``) and the estimator configuration every task starts
     from (before its robot is drawn and its grid point applied)."""
-    scenario = load_scenario(resolve_path(spec.scenario, base_dir))
+    try:
+        scenario = load_scenario(resolve_path(spec.scenario, base_dir))
+    except FileNotFoundError as e:  # say which key of the spec named it
+        raise ConfigError(f"the sweep spec's scenario: {e}") from None
     if spec.duration_s is not None:
         scenario = dc.replace(scenario, duration=spec.duration_s)
         scenario.validate()
-    estimator = (load_config(EstimatorConfig, filename=resolve_path(spec.estimator, base_dir))
-                 if spec.estimator else EstimatorConfig())
+    try:
+        estimator = (load_config(EstimatorConfig,
+                                 filename=resolve_path(spec.estimator, base_dir))
+                     if spec.estimator else EstimatorConfig())
+    except FileNotFoundError as e:
+        raise ConfigError(f"the sweep spec's estimator: {e}") from None
     return scenario, estimator
 
 

@@ -31,6 +31,7 @@ import io
 import math
 import os
 import re
+import typing
 from pathlib import Path
 from typing import Optional, Sequence
 
@@ -249,6 +250,9 @@ class CsvLinkImus:
 @dc.dataclass
 class CsvColumnMap:
     """Maps the columns of a CSV file to log channels (see docs/column_map.md)."""
+
+    #: What a file of this schema is called in messages (config.config_kind).
+    CONFIG_KIND: typing.ClassVar[str] = "column map"
 
     #: The header name of the time column and its unit (s, ms, us, ns or counter).
     time_column: str = "time"

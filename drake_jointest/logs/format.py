@@ -608,6 +608,9 @@ def _read_some_arrays(path: Path, wanted) -> tuple[dict[str, np.ndarray], list[s
     others; every member's header is checked either way."""
     where = str(path)
     if not zipfile.is_zipfile(path):  # np.load would read a bare .npy whole
+        if path.suffix.lower() in (".csv", ".bag", ".mcap", ".db3"):
+            raise DataError(f"{where}: not an .npz log; a CSV export or a ROS bag becomes one "
+                            f"with `drake-jointest import` (docs/column_map.md)")
         raise DataError(f"{where}: not an .npz archive (no zip directory; truncated?)")
     with np.load(path, allow_pickle=False) as npz:
         infos = npz.zip.infolist()

@@ -45,6 +45,7 @@ No ``from __future__ import annotations`` here: the dataclasses are YAML-loaded.
 import dataclasses as dc
 import math
 import os
+import typing
 from pathlib import Path
 from typing import Optional, Sequence
 
@@ -133,6 +134,9 @@ class LinkImuTopic(ImuTopic):
 @dc.dataclass
 class BagTopicMap:
     """Which topics of a bag become which log channels (see the module doc)."""
+
+    #: What a file of this schema is called in messages (config.config_kind).
+    CONFIG_KIND: typing.ClassVar[str] = "topic map"
 
     #: The robot model (meta["model"]; its gear ratios for joint-side values).
     model: str = ""

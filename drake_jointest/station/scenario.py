@@ -16,6 +16,7 @@ No ``from __future__ import annotations`` here: ``yaml_load_typed`` needs real a
 
 import dataclasses as dc
 import os
+import typing
 from pathlib import Path
 from typing import Optional
 
@@ -59,6 +60,9 @@ class ErrorDistribution:
 class Scenario:
     """One simulated run. ``seed`` seeds every random source (it is the sensors' seed; leave
     ``sensors.seed`` unset). ``duration`` None runs the whole trajectory."""
+
+    #: What a file of this schema is called in messages (config.config_kind).
+    CONFIG_KIND: typing.ClassVar[str] = "scenario"
 
     robot: RobotConfig = dc.field(default_factory=RobotConfig)
     sensors: SensorsConfig = dc.field(default_factory=SensorsConfig)

@@ -452,3 +452,26 @@ def test_methods_and_a_csv_given_as_a_log_are_refused_plainly(tmp_path):
     (tmp_path / "trace.csv").write_text("t;q\n0;1\n")
     with pytest.raises(DataError, match=r"trace.csv: not an .npz log; .*drake-jointest import"):
         load_log(tmp_path / "trace.csv")
+
+
+def test_systems_name_a_wrong_length_and_a_cell_names_its_clashing_systems():
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from drake_jointest.control.feedback import ActiveDamping, ActiveDampingConfig
+    from drake_jointest.estimators.prefilter import DiscreteLowPassFilter
+    from drake_jointest.station.sim_cell import AddSimulatedCell
+
+    with pytest.raises(ConfigError, match=r"kd must have 1 or 6 entries \(one per joint\), "
+                                          r"got 5"):
+        ActiveDamping(config=ActiveDampingConfig(), gear_ratio=np.ones(6), kd=np.ones(5),
+                      time_step=1e-3)
+    with pytest.raises(ConfigError, match=r"initial_value must have 1 or 3 entries"):
+        DiscreteLowPassFilter(width=3, cutoff_hz=100, sample_rate_hz=1000,
+                              initial_value=np.zeros(2))
+    DiscreteLowPassFilter(width=3, cutoff_hz=100, sample_rate_hz=1000, initial_value=1.0)
+    assert load_scenario("realistic_imu").sensors.link_imus.imus  # shipped, by name
+    builder = DiagramBuilder()
+    builder.AddNamedSystem("controller", ConstantVectorSource(np.zeros(1)))
+    with pytest.raises(ConfigError, match=r"already has systems named \['controller'\]"):
+        AddSimulatedCell(builder, load_scenario("ideal"))

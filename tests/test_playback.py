@@ -249,3 +249,60 @@ def test_repeated_time_stamp_is_refused_naming_the_sample():
     t[3] = t[2]
     with pytest.raises(DataError, match="strictly increasing; sample 3 is not after sample 2"):
         LogPlayback(log=Log(t=t, channels={"y": np.zeros((6, 1))}), period=H)
+
+
+def test_a_channel_of_the_wrong_shape_is_refused_before_drake_sees_it():
+    """Drake's own check of a bad spline ends the process (SystemExit); the playback names
+    the channel first."""
+    from pydrake.systems.framework import DiagramBuilder
+
+    from drake_jointest.logs.playback import AddLogPlayback
+
+    t = np.arange(100) * 1e-3
+    for bad in (np.zeros((99, 6)), np.zeros(100)):
+        with pytest.raises(DataError, match=r"LogPlayback: log: channel 'motor_position' must "
+                                            r"have shape \(T=100, width\)"):
+            AddLogPlayback(DiagramBuilder(), log=Log(t=t, channels={"motor_position": bad}))
+    with pytest.raises(DataError, match=r"strictly increasing; sample 1 is not after sample 0"):
+        AddLogPlayback(DiagramBuilder(), log=Log(t=t[::-1].copy(),
+                                                 channels={"motor_position": np.zeros((100, 6))}))
+
+
+def test_estimator_helpers_refuse_before_adding_and_warm_start_after_initialize():
+    """A refused Add* leaves the builder as it was; the (config, notes) of
+    configure_for_log is named; warm_start before Simulator.Initialize (the sensors read
+    zeros) is refused instead of settling the stages on zeros; a bad warm-start sample names
+    its port."""
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from drake_jointest.estimators.idk import SensorMount
+    from drake_jointest.estimators.load_side import (
+        AddLoadSideEstimatorCore,
+        EstimatorConfig,
+        LoadSideEstimatorCore,
+    )
+
+    config = EstimatorConfig().with_accel_mount(SensorMount(body="link_6", xyz=[0.1, 0, 0.05]))
+    builder = DiagramBuilder()
+    wrong = builder.AddSystem(ConstantVectorSource(np.zeros(14)))
+    with pytest.raises(ConfigError, match=r"has 15 values; the port .* has 14"):
+        AddLoadSideEstimatorCore(builder, config=config, time_step=1e-3,
+                                 sensors=wrong.get_output_port())
+    assert len(builder.GetSystems()) == 1
+    with pytest.raises(TypeError, match=r"configure_for_log returns \(config, notes\)"):
+        AddLoadSideEstimatorCore(builder, config=(config, []), time_step=1e-3,
+                                 sensors=wrong.get_output_port())
+    zeros = builder.AddSystem(ConstantVectorSource(np.zeros(15)))
+    core = AddLoadSideEstimatorCore(builder, config=config, time_step=1e-3,
+                                    sensors=zeros.get_output_port())
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    with pytest.raises(ConfigError, match=r"call it after Simulator.Initialize\(\)"):
+        core.warm_start(core.GetMyMutableContextFromRoot(context))
+    with pytest.raises(ConfigError, match=r"sample's 'motor_position' has 5 entries, expected 6"):
+        core.warm_start(core.GetMyMutableContextFromRoot(context),
+                        {"motor_position": np.zeros(5), "motor_torque": np.zeros(6),
+                         "ee_accel": [0, 0, 9.81]})
+    with pytest.raises(ConfigError, match=r"has no \['ee_accel'\]"):
+        LoadSideEstimatorCore(config=config, time_step=1e-3).stack(
+            {"motor_position": np.zeros(6), "motor_torque": np.zeros(6)})

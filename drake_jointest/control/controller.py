@@ -153,9 +153,9 @@ class MotorSideController(LeafSystem):
         name: MotorSideController
         input_ports:
         - motor_position
-        - q_desired
-        - v_desired
-        - a_desired
+        - q_desired (only without trajectory=)
+        - v_desired (only without trajectory=)
+        - a_desired (only without trajectory=)
         - torque_correction (optional)
         output_ports:
         - motor_torque

@@ -130,6 +130,9 @@ class ActiveDamping(LeafSystem):
         require_positive("time_step", time_step)
         require_positive("gear_ratio", N)
         require_positive("kd", kd)
+        if np.size(kd) not in (1, n):
+            raise ConfigError(f"kd must have 1 or {n} entries (one per joint), got "
+                              f"{np.size(kd)}")
         if not (isinstance(delay_ticks, int) and delay_ticks >= 0):
             raise ConfigError(f"delay_ticks must be an integer >= 0, got {delay_ticks!r}")
         g = np.broadcast_to(np.asarray(config.gain, dtype=float), (n,))

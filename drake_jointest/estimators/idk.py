@@ -816,8 +816,16 @@ class SensorChain:
 
 class KinematicStage(LeafSystem):
     """Common construction of the IDK stage and its variants: the model's shared rigid plant
-    with a context of its own and a sensor frame, the damped solver of eq. (15) for ``jacobian`` (a SensorKinematics method
-    name), and the sample period."""
+    with a context of its own and a sensor frame, the damped solver of eq. (15) for
+    ``jacobian`` (a SensorKinematics method name), and the sample period. A base class: its
+    subclasses declare their ports and list them; the one it declares is optional.
+
+    .. pydrake_system::
+
+        name: KinematicStage
+        input_ports:
+        - rough_valid (optional, declared by the subclass)
+    """
 
     def __init__(self, *, model: str, mount: SensorMount, damping: DampingConfig,
                  time_step: float, jacobian: str, prefix: str):

@@ -626,9 +626,20 @@ class LoadSideEstimatorCore(LeafSystem):
         return self.rough.num_joints
 
     def stack(self, sample: Mapping[str, np.ndarray]) -> np.ndarray:
-        """The ``sensors`` input vector of a ``sample`` (port name → value)."""
-        return np.concatenate([np.asarray(sample[name], float).reshape(size)
-                               for name, size in self.input_sizes.items()])
+        """The ``sensors`` input vector of a ``sample`` (port name → value); ConfigError
+        naming a missing port or one of the wrong size."""
+        missing = [name for name in self.input_sizes if name not in sample]
+        if missing:
+            raise ConfigError(f"the sensor sample has no {missing} (it needs "
+                              f"{list(self.input_sizes)})")
+        parts = []
+        for name, size in self.input_sizes.items():
+            value = np.asarray(sample[name], float)
+            if value.size != size:
+                raise ConfigError(f"the sensor sample's {name!r} has {value.size} entries, "
+                                  f"expected {size}")
+            parts.append(value.reshape(size))
+        return np.concatenate(parts)
 
     def step(self, Y: np.ndarray, X: np.ndarray, sample: Mapping[str, np.ndarray], *,
              run_kkf: bool = True) -> None:
@@ -670,6 +681,13 @@ class LoadSideEstimatorCore(LeafSystem):
         period (Remark 1) and must not count settling ticks as data."""
         u = (np.array(self._sensors.Eval(context), dtype=float) if sample is None
              else self.stack(sample))
+        n = self.num_joints
+        if sample is None and not np.any(u[2 * n:2 * n + 3]):
+            # Before Initialize the sources have not sampled yet: the stages would settle
+            # on zeros, and the KKF's static start would take them as data.
+            raise ConfigError("warm_start: the accelerometer input reads exactly 0 (one at "
+                              "rest reads gravity); call it after Simulator.Initialize(), or "
+                              "pass the resting sample=")
         Y = context.get_discrete_state(self._iy).get_value().copy()
         X = context.get_discrete_state(self._ix).get_value().copy()
         for _ in range(iterations):
@@ -833,14 +851,30 @@ def AddLoadSideEstimator(builder: DiagramBuilder, *, config: EstimatorConfig, ti
     ``prefilter`` False skips the online low-pass (used for the offline path, which filters
     with a zero-phase filter instead). Raises ConfigError naming a missing sensor port.
     """
+    _require_config(config)
     config.validate("estimator")
     require_positive("estimator.time_step", time_step)
     required = required_sensor_ports(config, sensor_ports)
-    estimator = builder.AddNamedSystem(name, LoadSideEstimator(
-        config=config, time_step=time_step, prefilter=prefilter))
+    # Built and checked before it is added: a refusal leaves the builder as it was.
+    estimator = LoadSideEstimator(config=config, time_step=time_step, prefilter=prefilter)
+    for port_name in required:
+        size, want = sensor_ports[port_name].size(), estimator.GetInputPort(port_name).size()
+        if size != want:
+            raise ConfigError(f"sensor port {port_name!r} has {size} values; the estimator "
+                              f"reads {want}")
+    builder.AddNamedSystem(name, estimator)
     for port_name in required:
         builder.Connect(sensor_ports[port_name], estimator.GetInputPort(port_name))
     return estimator
+
+
+def _require_config(config) -> None:
+    """TypeError unless ``config`` is an EstimatorConfig (``configure_for_log`` returns
+    (config, notes))."""
+    if not isinstance(config, EstimatorConfig):
+        raise TypeError(f"config must be an EstimatorConfig, got {type(config).__name__}"
+                        + (" (configure_for_log returns (config, notes))"
+                           if isinstance(config, tuple) else ""))
 
 
 def AddLoadSideEstimatorCore(builder: DiagramBuilder, *, config: EstimatorConfig,
@@ -851,11 +885,12 @@ def AddLoadSideEstimatorCore(builder: DiagramBuilder, *, config: EstimatorConfig
     motor_acceleration_desired)], :func:`estimator_input_ports`' order, e.g. a LogPlayback's
     ``stacked`` port), and returns it. Raises ConfigError when the port's size is not the
     stacked sample's."""
-    core = builder.AddNamedSystem(name, LoadSideEstimatorCore(
-        config=config, time_step=time_step, prefilter=prefilter))
+    _require_config(config)
+    core = LoadSideEstimatorCore(config=config, time_step=time_step, prefilter=prefilter)
     width = core.get_input_port().size()
     if sensors.size() != width:
         raise ConfigError(f"the estimator's stacked sensors input {dict(core.input_sizes)} has "
                           f"{width} values; the port {sensors.get_name()!r} has {sensors.size()}")
+    builder.AddNamedSystem(name, core)
     builder.Connect(sensors, core.get_input_port())
     return core

@@ -112,7 +112,12 @@ class DiscreteLowPassFilter(LeafSystem):
             y0 = np.zeros(width)
             self._start_at_first_sample = True
         else:
-            y0 = np.broadcast_to(np.asarray(initial_value, dtype=float), (width,)).copy()
+            value = np.asarray(initial_value, dtype=float)
+            if value.size not in (1, width):
+                raise ConfigError(f"initial_value must have 1 or {width} entries (the filter's "
+                                  f"width), got {value.size}")
+            y0 = np.broadcast_to(value.reshape(-1) if value.size > 1 else value,
+                                 (width,)).copy()
             if not np.all(np.isfinite(y0)):
                 raise ConfigError(f"initial_value must be finite, got {y0.tolist()}")
             self._start_at_first_sample = False

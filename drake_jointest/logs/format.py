@@ -374,7 +374,9 @@ def _check_time(t: np.ndarray, where: str) -> np.ndarray:
     return t
 
 
-def _check_channel(name: str, y: np.ndarray, num_samples: int, where: str) -> np.ndarray:
+def check_channel(name: str, y: np.ndarray, num_samples: int, where: str) -> np.ndarray:
+    """``y`` as a float64 channel of ``num_samples`` rows; DataError naming ``where`` and the
+    channel for a bad name, dtype or shape."""
     if not isinstance(name, str) or not _CHANNEL_NAME.match(name) or name in _RESERVED:
         raise DataError(f"{where}: invalid channel name {name!r} (letters, digits, '_'; not "
                         f"{_RESERVED})")
@@ -400,7 +402,7 @@ def validate_log(log: Log, *, required: Sequence[str] = (), expected_rate_hz: fl
     t = _check_time(np.asarray(log.t), source)
     log.t = t
     for name in list(log.channels):
-        log.channels[name] = _check_channel(name, log.channels[name], t.size, source)
+        log.channels[name] = check_channel(name, log.channels[name], t.size, source)
     missing = [name for name in required if name not in log.channels]
     if missing:
         raise DataError(f"{source}: missing required channels {missing}; channels present: "

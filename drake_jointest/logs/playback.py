@@ -42,7 +42,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import Demultiplexer, TrajectorySource
 from pydrake.trajectories import BsplineTrajectory
 
-from drake_jointest.logs.format import Log
+from drake_jointest.logs.format import Log, check_channel
 from drake_jointest.validation import (
     ConfigError,
     DataError,
@@ -211,6 +211,11 @@ class LogPlayback(Diagram):
         t = np.asarray(log.t, dtype=float)
         if t.ndim != 1 or t.size < 1:
             raise DataError(f"LogPlayback: log.t must be a non-empty 1-D array, got {t.shape}")
+        # Each channel's shape before any array reaches Drake, whose own refusal of a bad
+        # spline ends the process (the stamps are checked below).
+        for name, y in log.channels.items():
+            check_channel(name, y, t.size, "LogPlayback: log")
+        _check_increasing(t)
         names = list(log.channels) if channels is None else list(channels)
         if not names:
             raise ConfigError("LogPlayback.channels must name at least one channel, got []")
@@ -268,14 +273,19 @@ class LogPlayback(Diagram):
             [self._last_sample[:, None]]))
 
 
+def _check_increasing(t: np.ndarray) -> None:
+    """DataError naming the first sample not after its predecessor (a repeated knot would
+    silently drop a sample: an empty interval)."""
+    if np.any(np.diff(t) <= 0.0):
+        k = int(np.flatnonzero(np.diff(t) <= 0.0)[0])
+        raise DataError(f"LogPlayback: the sample times must be strictly increasing; sample "
+                        f"{k + 1} is not after sample {k}")
+
+
 def _zero_order_hold_source(knots: np.ndarray, values: list[np.ndarray]) -> TrajectorySource:
     """A TrajectorySource holding row k of the stacked ``values`` (each (T, w)) on
     [knots[k], knots[k + 1]) and the first/last row before/after the knots."""
-    if np.any(np.diff(knots) <= 0.0):
-        # A repeated knot would silently drop a sample (an empty interval).
-        k = int(np.flatnonzero(np.diff(knots) <= 0.0)[0])
-        raise DataError(f"LogPlayback: the sample times must be strictly increasing; sample "
-                        f"{k + 1} is not after sample {k}")
+    _check_increasing(knots)
     # One column per control point: the (T, w_total) stack, then a column view per sample
     # (the spline copies each into its own dense vector).
     samples = np.hstack(values) if len(values) > 1 else values[0]

@@ -39,7 +39,7 @@ from drake_jointest.validation import ConfigError, require_positive
 #: The folder of the shipped scenario files.
 SCENARIOS_DIR = Path(__file__).resolve().parent / "scenarios"
 #: The shipped scenarios, by name (``scenarios/NAME.yaml``).
-SCENARIOS = ("ideal", "realistic")
+SCENARIOS = ("ideal", "realistic", "realistic_imu")
 #: What the commands simulate when given no ``--scenario``.
 DEFAULT_SCENARIO = "realistic"
 

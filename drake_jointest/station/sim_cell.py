@@ -37,6 +37,7 @@ from drake_jointest.plant.elastic import AddElasticRobot, ElasticRobot
 from drake_jointest.plant.rigid import MakeRigidRobot, RigidRobot
 from drake_jointest.sensors import AddSensors, SensorBus
 from drake_jointest.station.scenario import Scenario
+from drake_jointest.validation import ConfigError
 
 #: Ground-truth ports of the elastic robot that are logged (docs/conventions.md).
 GROUND_TRUTH_PORTS = ("q_load", "v_load", "a_load", "q_motor", "v_motor", "tcp_pose",
@@ -108,6 +109,22 @@ def AddSimulatedCell(builder: DiagramBuilder, scenario: Scenario, *,
     outside the joint limits, before anything is simulated.
     """
     scenario.validate()
+    handles = _add_cell(builder, scenario, trajectory=trajectory,
+                        reference_offset=reference_offset,
+                        controller_torque_input=controller_torque_input)
+    # Drake refuses duplicate names only at Build, by ending the process: say it here.
+    names = [system.get_name() for system in builder.GetSystems()]
+    clash = sorted({name for name in names if names.count(name) > 1})
+    if clash:
+        raise ConfigError(f"the builder already has systems named {clash}, which the "
+                          f"simulated cell uses; build the cell in a builder without them")
+    return handles
+
+
+def _add_cell(builder: DiagramBuilder, scenario: Scenario, *,
+              trajectory: Optional[JointTrajectory], reference_offset: Optional[np.ndarray],
+              controller_torque_input: bool) -> SimulationHandles:
+    """:func:`AddSimulatedCell`'s systems."""
     rigid = MakeRigidRobot(scenario.robot.model)
     h = 1.0 / scenario.controller.rate_hz
     if trajectory is None:

@@ -124,13 +124,24 @@ def _declared_drives(record: dict) -> DriveParameters:
     return drives
 
 
+def _with_declared_drives(config: EstimatorConfig, declared: DriveParameters
+                          ) -> EstimatorConfig:
+    """``config`` over the source's ``declared`` nominal drives: those when the config gives
+    none, the fields its partial ``rough.drives`` leaves out otherwise."""
+    given = config.rough.drives
+    if given is None:
+        return config.with_drives(declared)
+    return config if given.is_complete else config.with_drives(given.over(declared))
+
+
 def configure_for_log(config: EstimatorConfig, log: Log, *, adopt_model: bool = True
                       ) -> tuple[EstimatorConfig, list[str]]:
     """``config`` completed from what ``log`` declares, and one line per thing worth saying.
 
     The nominal drives: ``config.rough.drives`` when given, else the log's
     ``meta["nominal_drives"]`` (what the robot's integrator declares), else the model's
-    drives.yaml; a field ``config.rough.drives`` leaves out is the log's (or the model's). The accelerometer mount: ``config.idk.accel`` when given (a disagreement with the log's
+    drives.yaml; a field ``config.rough.drives`` leaves out is the log's (or the model's).
+    The accelerometer mount: ``config.idk.accel`` when given (a disagreement with the log's
     ``meta["accel_mount"]`` is said), else the log's; ConfigError when neither has one. The
     model: the log's ``meta["model"]`` replaces ``config.model`` when ``adopt_model``
     (said), else a different one is refused.
@@ -143,12 +154,7 @@ def configure_for_log(config: EstimatorConfig, log: Log, *, adopt_model: bool = 
                               f"is {config.model!r}")
         config = config.with_model(model)
     if log.meta.get("nominal_drives") is not None:
-        declared_drives = _declared_drives(log.meta["nominal_drives"])
-        given = config.rough.drives
-        if given is None:
-            config = config.with_drives(declared_drives)
-        elif not given.is_complete:  # the fields the config leaves out: the log's
-            config = config.with_drives(given.over(declared_drives))
+        config = _with_declared_drives(config, _declared_drives(log.meta["nominal_drives"]))
     declared = log_accel_mount(log)
     if config.idk.accel is None:
         if declared is None:
@@ -170,12 +176,7 @@ def configure_for_scenario(config: EstimatorConfig, scenario: Scenario) -> Estim
     nominal accelerometer mount. No truth value of the scenario is read."""
     config = config.with_model(scenario.robot.model)
     if scenario.robot.drives is not None:
-        nominal = scenario.nominal_drives
-        given = config.rough.drives
-        if given is None:
-            config = config.with_drives(nominal)
-        elif not given.is_complete:  # the fields the config leaves out: the scenario's
-            config = config.with_drives(given.over(nominal))
+        config = _with_declared_drives(config, scenario.nominal_drives)
     if config.idk.accel is None:
         config = config.with_accel_mount(scenario.nominal_accel_mount())
     config.validate("estimator")

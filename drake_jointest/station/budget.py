@@ -21,7 +21,7 @@ not wall time; the figures are rounded up):
 * estimation (``estimate`` of the nominal methods on 5.5, 30 and 120 s logs: peak RSS 326,
   372 and 520-563 MB, CPU 2.5, 5.4 and 12.9 s): 1.7-1.9 KB and 0.09 ms per sample, rounded up
   to 2 KB and 0.1 ms; ``demo`` runs them twice (with the -Unc variants). ``estimate`` itself
-  now grows 0.92 KB per sample (it writes one group of methods at a time, EM runs joint by
+  now grows 0.80 KB per sample (bench) (it writes one group of methods at a time, EM runs joint by
   joint, its diagnostics are float32); 2 KB stays the bound for ``demo``, ``ilc`` and the
   sweep, which hold every method's estimates at once.
 * ``imu-demo`` (the 2-DOF gimbal, :func:`imu_run_budget`): 10 s against 60 s simulated, peak

@@ -475,3 +475,12 @@ def test_systems_name_a_wrong_length_and_a_cell_names_its_clashing_systems():
     builder.AddNamedSystem("controller", ConstantVectorSource(np.zeros(1)))
     with pytest.raises(ConfigError, match=r"already has systems named \['controller'\]"):
         AddSimulatedCell(builder, load_scenario("ideal"))
+
+
+def test_kkf_rows_of_the_wrong_joint_count_are_refused_with_the_config_prefix():
+    config = EstimatorConfig()
+    config = dc.replace(config, kkf=dc.replace(config.kkf, initial="config", R=[1e-8] * 5,
+                                               Q=[[1e-8, 0.0, 1e-6]] * 5,
+                                               P1=[[1e-8, 0.0, 1e-6]] * 5))
+    with pytest.raises(ConfigError, match=r"^estimator.kkf.R must have 6 entries"):
+        config.validate("estimator")

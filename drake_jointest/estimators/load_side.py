@@ -221,6 +221,8 @@ class EstimatorConfig:
         self.rough.validate(f"{p}rough")
         self.idk.validate(f"{p}idk")
         self.kkf.validate(f"{p}kkf")
+        if self.kkf.initial == "config":  # its per-joint rows against the model's joints
+            self.kkf.initial_arrays(len(self.nominal_drives().gear_ratio), f"{p}kkf")
         self.online_prefilter.validate(f"{p}online_prefilter")
         self.offline_prefilter.validate(f"{p}offline_prefilter")
         self.em.validate(f"{p}em")
@@ -236,7 +238,8 @@ class EstimatorConfig:
         return dc.replace(self, idk=dc.replace(self.idk, accel=mount))
 
     def nominal_drives(self) -> DriveParameters:
-        """The drive model of eq. (3): ``rough.drives`` or the model's drives.yaml."""
+        """The drive model of eq. (3): the model's drives.yaml with ``rough.drives``' fields
+        in its place."""
         return self.rough.nominal_drives(self.model)
 
     def with_drives(self, drives: DriveParameters) -> "EstimatorConfig":

@@ -484,3 +484,14 @@ def test_kkf_rows_of_the_wrong_joint_count_are_refused_with_the_config_prefix():
                                                P1=[[1e-8, 0.0, 1e-6]] * 5))
     with pytest.raises(ConfigError, match=r"^estimator.kkf.R must have 6 entries"):
         config.validate("estimator")
+
+
+def test_kkf_values_that_a_static_start_ignores_are_said(square_path_log):
+    from drake_jointest.station.estimation_diagram import configure_for_log
+
+    config = EstimatorConfig()
+    config = dc.replace(config, kkf=dc.replace(config.kkf, Q=[[1e-8, 0.0, 1e-6]] * 6))
+    _, notes = configure_for_log(config, square_path_log)
+    assert any(n.startswith("kkf.Q is not used: kkf.initial is 'static'") for n in notes)
+    assert not any("kkf." in n for n in configure_for_log(EstimatorConfig(),
+                                                          square_path_log)[1])

@@ -166,6 +166,13 @@ def configure_for_log(config: EstimatorConfig, log: Log, *, adopt_model: bool = 
         notes.append(f"the estimator config's accelerometer mount "
                      f"({_mount_text(config.idk.accel)}) overrides the log's "
                      f"({_mount_text(declared)})")
+    kkf = config.kkf
+    unused = [name for name in ("x1", "P1", "Q", "R") if getattr(kkf, name)]
+    if kkf.initial == "static" and unused:
+        verb = "is" if len(unused) == 1 else "are"
+        notes.append(f"kkf.{', kkf.'.join(unused)} {verb} not used: kkf.initial is 'static' "
+                     f"(the KKF starts from the log's static period); set it to 'config' to "
+                     f"use {'it' if len(unused) == 1 else 'them'}")
     config.validate("estimator")
     return config, notes
 

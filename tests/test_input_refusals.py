@@ -474,7 +474,7 @@ def test_systems_name_a_wrong_length_and_a_cell_names_its_clashing_systems():
     builder = DiagramBuilder()
     builder.AddNamedSystem("controller", ConstantVectorSource(np.zeros(1)))
     with pytest.raises(ConfigError, match=r"already has systems named \['controller'\]"):
-        AddSimulatedCell(builder, load_scenario("ideal"))
+        AddSimulatedCell(builder, scenario=load_scenario("ideal"))
 
 
 def test_kkf_rows_of_the_wrong_joint_count_are_refused_with_the_config_prefix():

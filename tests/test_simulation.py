@@ -234,7 +234,7 @@ def test_collect_log_keeps_the_first_samples_of_the_cell():
 
     short = dc.replace(SHORT, duration=0.03)
     builder = DiagramBuilder()
-    handles = AddSimulatedCell(builder, short)
+    handles = AddSimulatedCell(builder, scenario=short)
     diagram = builder.Build()
     simulator = Simulator(diagram)
     context = simulator.get_mutable_context()

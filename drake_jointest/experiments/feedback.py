@@ -124,7 +124,7 @@ def simulate_with_active_damping(scenario: Scenario, *, estimator: EstimatorConf
     :class:`LoopDiverged` when the loop diverges to NaN or inf."""
     estimator = configure_for_scenario(estimator, scenario)
     builder = DiagramBuilder()
-    cell = AddSimulatedCell(builder, scenario, trajectory=trajectory,
+    cell = AddSimulatedCell(builder, scenario=scenario, trajectory=trajectory,
                             controller_torque_input=True)
     h = cell.log_period
     est = AddLoadSideEstimator(builder, config=estimator, time_step=h,

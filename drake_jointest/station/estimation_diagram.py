@@ -265,7 +265,7 @@ def MakeEstimationDiagram(*, config: EstimatorConfig, source: str, log: Log | No
         if scenario is None:
             raise ConfigError("source 'sim' needs a scenario")
         config = configure_for_scenario(config, scenario)
-        sim_handles = AddSimulatedCell(builder, scenario)
+        sim_handles = AddSimulatedCell(builder, scenario=scenario)
         time_step = sim_handles.log_period
         ports = dict(sim_handles.sensors.ports)
         if config.rough.use_desired_acceleration:

@@ -87,7 +87,7 @@ def _log(builder: DiagramBuilder, ports: dict[str, OutputPort], period: float
     return sink, columns
 
 
-def AddSimulatedCell(builder: DiagramBuilder, scenario: Scenario, *,
+def AddSimulatedCell(builder: DiagramBuilder, *, scenario: Scenario,
                      trajectory: Optional[JointTrajectory] = None,
                      reference_offset: Optional[np.ndarray] = None,
                      controller_torque_input: bool = False) -> SimulationHandles:
@@ -171,7 +171,7 @@ def MakeSimulationDiagram(scenario: Scenario, **hooks) -> tuple[Diagram, Simulat
     """Builds the closed-loop simulation of ``scenario`` (see :func:`AddSimulatedCell`, whose
     keyword-only ``hooks`` it passes on)."""
     builder = DiagramBuilder()
-    handles = AddSimulatedCell(builder, scenario, **hooks)
+    handles = AddSimulatedCell(builder, scenario=scenario, **hooks)
     diagram = builder.Build()
     diagram.set_name("simulation")
     return diagram, handles

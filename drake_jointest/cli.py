@@ -154,9 +154,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 return 2
             return int(args._run(args) or 0)
     except KeyboardInterrupt as e:
-        what = "terminated (SIGTERM)" if isinstance(e, Terminated) else "interrupted"
-        print(f"{label}: {what}; {kept_output(args)}", file=sys.stderr)
-        return e.exit_status if isinstance(e, Terminated) else 130
+        return _interrupted(label, e, kept_output(args))
     except REFUSALS as e:
         _maybe_traceback(show_traceback)
         print(f"{label}: {one_line(e)}", file=sys.stderr)
@@ -182,12 +180,17 @@ def run_script(label: str, function: Callable[[], int | None]) -> int:
         with terminate_as_interrupt():
             return int(function() or 0)
     except KeyboardInterrupt as e:
-        what = "terminated (SIGTERM)" if isinstance(e, Terminated) else "interrupted"
-        print(f"{label}: {what}; {NOTHING_KEPT}", file=sys.stderr)
-        return e.exit_status if isinstance(e, Terminated) else 130
+        return _interrupted(label, e, NOTHING_KEPT)
     except REFUSALS as e:
         print(f"{label}: {one_line(e)}", file=sys.stderr)
         return 2
+
+
+def _interrupted(label: str, e: KeyboardInterrupt, kept: str) -> int:
+    """The one line of an interrupt (Ctrl-C: 130) or SIGTERM (143), saying what was kept."""
+    what = "terminated (SIGTERM)" if isinstance(e, Terminated) else "interrupted"
+    print(f"{label}: {what}; {kept}", file=sys.stderr)
+    return e.exit_status if isinstance(e, Terminated) else 130
 
 
 def skip_final_collection() -> None:

@@ -21,7 +21,7 @@ import re
 import types
 import typing
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Sequence, TypeVar
 
 import numpy as np
 import yaml
@@ -277,6 +277,20 @@ def check_against_schema(data: Any, schema: Any, field: str) -> None:
             check_against_schema(value, types_[key], f"{field}.{key}" if field else str(key))
         return
     # Any other type: yaml_load_typed decides.
+
+
+def shipped_or_file(name_or_file: str | os.PathLike, *, folder: Path,
+                    names: Sequence[str], kind: str) -> Path:
+    """The shipped ``folder/NAME.yaml`` for a name of ``names``, else ``name_or_file`` as a
+    path; ConfigError for a text that is neither a shipped name nor a YAML file (``kind``:
+    what it names, "scenario", "sweep spec")."""
+    text = str(name_or_file)
+    if text in names:
+        return folder / f"{text}.yaml"
+    if not text.endswith((".yaml", ".yml")) and not Path(text).exists():
+        raise ConfigError(f"{kind} {text!r} is neither a shipped {kind} ({', '.join(names)}) "
+                          f"nor a YAML file")
+    return Path(name_or_file)
 
 
 def config_kind(schema: Any) -> str:

@@ -70,8 +70,8 @@ def test_a_shipped_sweep_spec_loads_by_name():
     by_name, base = load_spec("realistic_20")
     by_file, _ = load_spec(ROOT / "drake_jointest/experiments/specs/realistic_20.yaml")
     assert by_name == by_file and base == ROOT / "drake_jointest/experiments/specs"
-    with pytest.raises(config.ConfigError, match=r"'realistic20' is neither a shipped spec "
-                                                 r"\(realistic_20\) nor a YAML file"):
+    with pytest.raises(config.ConfigError, match=r"'realistic20' is neither a shipped sweep "
+                                                 r"spec \(realistic_20\) nor a YAML file"):
         load_spec("realistic20")
 
 

@@ -42,7 +42,7 @@ from typing import Any, Optional
 import numpy as np
 
 from drake_jointest import __version__
-from drake_jointest.config import dump_config, load_config
+from drake_jointest.config import dump_config, load_config, shipped_or_file
 from drake_jointest.estimators.load_side import EstimatorConfig
 from drake_jointest.experiments.methods import (
     CALIBRATED_METHODS,
@@ -165,14 +165,8 @@ SPECS = tuple(sorted(p.stem for p in SPECS_DIR.glob("*.yaml")))
 def load_spec(name_or_file: str | os.PathLike) -> tuple[SweepSpec, Path]:
     """Loads and validates a shipped spec (by name: :data:`SPECS`) or a spec file; returns it
     and the folder its relative paths are in."""
-    text = str(name_or_file)
-    if text in SPECS:
-        name_or_file = SPECS_DIR / f"{text}.yaml"
-    elif not text.endswith((".yaml", ".yml")) and not Path(text).exists():
-        raise ConfigError(f"sweep spec {text!r} is neither a shipped spec "
-                          f"({', '.join(SPECS)}) nor a YAML file")
-    spec = load_config(SweepSpec, filename=name_or_file)
-    return spec, Path(name_or_file).resolve().parent
+    path = shipped_or_file(name_or_file, folder=SPECS_DIR, names=SPECS, kind="sweep spec")
+    return load_config(SweepSpec, filename=path), path.resolve().parent
 
 
 def robot_seed(spec_seed: int, robot: int) -> int:

@@ -284,8 +284,8 @@ def _check_increasing(t: np.ndarray) -> None:
 
 def _zero_order_hold_source(knots: np.ndarray, values: list[np.ndarray]) -> TrajectorySource:
     """A TrajectorySource holding row k of the stacked ``values`` (each (T, w)) on
-    [knots[k], knots[k + 1]) and the first/last row before/after the knots."""
-    _check_increasing(knots)
+    [knots[k], knots[k + 1]) and the first/last row before/after the knots (strictly
+    increasing: the stamps are checked by the constructor, :func:`_check_increasing`)."""
     # One column per control point: the (T, w_total) stack, then a column view per sample
     # (the spline copies each into its own dense vector).
     samples = np.hstack(values) if len(values) > 1 else values[0]

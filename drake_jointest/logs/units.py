@@ -196,7 +196,7 @@ def unwrapped_steps(raw: np.ndarray, *, wrap: float, held: bool = False
     raw = np.asarray(raw, dtype=float)
     d = np.diff(raw)
     d = np.where((d < 0.0) | ((d == 0.0) & (not held)), d + wrap, d)
-    bad = np.flatnonzero((d < 0.0) | (d >= 0.5 * wrap) | ((d == 0.0) & (not held))) + 1
+    bad = np.flatnonzero((d < 0.0) | (d >= 0.5 * wrap)) + 1   # (a clock's repeat: d = wrap)
     return d, bad
 
 

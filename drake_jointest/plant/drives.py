@@ -57,6 +57,9 @@ class DriveParameters:
             if f.name == "rated_torque" and not self.rated_torque:
                 continue  # optional
             require_length(f"{prefix}.{f.name}", getattr(self, f.name), n)
+        self._check_signs(prefix)
+
+    def _check_signs(self, prefix: str) -> None:
         for name in ("gear_ratio", "motor_inertia", "joint_stiffness", "rated_torque"):
             require_positive(f"{prefix}.{name}", getattr(self, name))
         for name in ("motor_damping", "motor_coulomb", "joint_damping", "load_damping",
@@ -74,11 +77,7 @@ class DriveParameters:
         n = len(getattr(self, given[0]))
         for name in given:
             require_length(f"{prefix}.{name}", getattr(self, name), n)
-        for name in ("gear_ratio", "motor_inertia", "joint_stiffness", "rated_torque"):
-            require_positive(f"{prefix}.{name}", getattr(self, name))
-        for name in ("motor_damping", "motor_coulomb", "joint_damping", "load_damping",
-                     "load_coulomb"):
-            require_nonnegative(f"{prefix}.{name}", getattr(self, name))
+        self._check_signs(prefix)
 
     @property
     def is_complete(self) -> bool:

@@ -22,7 +22,7 @@ from typing import Optional
 
 import numpy as np
 
-from drake_jointest.config import load_config
+from drake_jointest.config import load_config, shipped_or_file
 from drake_jointest.control.controller import ControllerConfig
 from drake_jointest.control.trajectory import CalibrationMoveConfig, SquarePathConfig
 from drake_jointest.estimators.idk import SensorMount
@@ -161,13 +161,8 @@ def scenario_name(name_or_file: str | os.PathLike) -> str:
 def load_scenario(name_or_file: str | os.PathLike) -> Scenario:
     """Loads and validates a shipped scenario (by name: :data:`SCENARIOS`) or a scenario YAML
     file (ConfigError names the field and value)."""
-    text = str(name_or_file)
-    if text in SCENARIOS:
-        return load_config(Scenario, filename=SCENARIOS_DIR / f"{text}.yaml")
-    if not text.endswith((".yaml", ".yml")) and not Path(text).exists():
-        raise ConfigError(f"scenario {text!r} is neither a shipped scenario "
-                          f"({', '.join(SCENARIOS)}) nor a YAML file")
-    return load_config(Scenario, filename=name_or_file)
+    return load_config(Scenario, filename=shipped_or_file(
+        name_or_file, folder=SCENARIOS_DIR, names=SCENARIOS, kind="scenario"))
 
 
 def default_scenario() -> Scenario:

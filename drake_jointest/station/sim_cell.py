@@ -12,6 +12,7 @@ link IMUs) appear zero-order held, and ``meta["rates"]`` gives each channel's tr
 
 from __future__ import annotations
 
+import collections
 import dataclasses as dc
 import math
 import sys
@@ -113,8 +114,8 @@ def AddSimulatedCell(builder: DiagramBuilder, *, scenario: Scenario,
                         reference_offset=reference_offset,
                         controller_torque_input=controller_torque_input)
     # Drake refuses duplicate names only at Build, by ending the process: say it here.
-    names = [system.get_name() for system in builder.GetSystems()]
-    clash = sorted({name for name in names if names.count(name) > 1})
+    counts = collections.Counter(system.get_name() for system in builder.GetSystems())
+    clash = sorted(name for name, count in counts.items() if count > 1)
     if clash:
         raise ConfigError(f"the builder already has systems named {clash}, which the "
                           f"simulated cell uses; build the cell in a builder without them")

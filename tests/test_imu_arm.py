@@ -11,6 +11,7 @@ from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from drake_jointest.estimators.imu_ekf import imu_configs_for_chain
 from drake_jointest.estimators.imu_fusion import (
     ImuFusionConfig,
+    encoder_velocity,
     jerk_process_noise,
     joint_frame_mounts,
     observability_warnings,
@@ -268,12 +269,12 @@ def test_estimate_and_evaluate_score_imu_methods(tmp_path, sim_log):
         np.testing.assert_allclose(report["joint_rms"][name]["pos_rad"], rms, rtol=1e-9)
 
 
-def _fusion_setup(sim_log, chain):
-    """The first 0.3 s of the arm log, its motor-side angle z, the fusion's constructor
+def _fusion_setup(sim_log, chain, duration: float = 0.3):
+    """The first ``duration`` of the arm log, its motor-side angle z, the fusion's constructor
     arguments ``kw`` and the batch run's IMU samples ``imu`` (Log.sample_rows)."""
     from drake_jointest.experiments.imu_arm import link_imus_of_log
 
-    log = sim_log.window(0.0, 0.3)
+    log = sim_log.window(0.0, duration)
     mounts = joint_frame_mounts(chain, link_imus_of_log(log).imus)
     N = np.asarray(log.meta["nominal_drives"]["gear_ratio"], dtype=float)
     z = log.channel("motor_position") / N
@@ -301,6 +302,79 @@ def test_the_system_equals_the_batch_run(sim_log, chain, correlated, fusion_syst
                                       "link_accel": log.channel("link_accel")}, **kw)
     # the sink publishes the state before each tick's update: row k+1 holds tick k's result
     np.testing.assert_allclose(data[1:T], batch.theta[:T - 1], rtol=0, atol=1e-12)
+
+
+def test_the_system_equals_the_batch_run_with_the_encoder_velocity(sim_log, chain,
+                                                                   fusion_system_theta):
+    # the velocity measurement and its tracked noise are system state too: the whole 1.5 s
+    # (the move included, where the tracked variance moves), against the batch run
+    log, z, kw, imu = _fusion_setup(sim_log, chain, duration=1.5)
+    N = np.asarray(log.meta["nominal_drives"]["gear_ratio"], dtype=float)
+    zv = encoder_velocity(t=log.t, motor_position=log.channel("motor_position"), gear_ratio=N)
+    T = log.num_samples
+    batch = run_imu_fusion(**imu, **kw, motor_velocity=zv)
+    without = run_imu_fusion(**imu, **kw)
+    assert np.max(np.abs(batch.theta_dot - without.theta_dot)) > 1e-3   # it is used
+    data = fusion_system_theta(log, {"motor_angle": z, "motor_velocity": zv,
+                                      "link_gyro": log.channel("link_gyro"),
+                                      "link_accel": log.channel("link_accel")}, **kw)
+    np.testing.assert_allclose(data[1:T], batch.theta[:T - 1], rtol=0, atol=1e-12)
+
+
+def test_encoder_velocity_is_the_causal_backward_difference():
+    # a quadratic's backward difference is its slope at the midpoint, exactly; the first
+    # tick and the ticks next to a missing sample have none
+    t = np.arange(6) * 1e-3
+    q_m = np.column_stack([3.0 * t ** 2, -t]) * [[100.0, 50.0]]
+    q_m[3, 1] = np.nan
+    v = encoder_velocity(t=t, motor_position=q_m, gear_ratio=np.array([100.0, 50.0]))
+    assert np.isnan(v[0]).all()
+    np.testing.assert_allclose(v[1:, 0], 6.0 * (t[1:] + t[:-1]) / 2, rtol=1e-12)
+    assert np.isnan(v[3, 1]) and np.isnan(v[4, 1])
+    np.testing.assert_allclose(v[[1, 2, 5], 1], -1.0, rtol=1e-12)
+
+
+def test_the_velocity_noise_tracks_the_deflection_rate_variance():
+    # residuals of known variance s + g (g the gyro's): the running estimate settles at s
+    # (within its window's sampling error), rises within the attack time and falls over the
+    # window
+    from drake_jointest.estimators.imu_fusion import _track_velocity_noise
+    rng = np.random.default_rng(3)
+    rate, fall, rise, g = 75.0, 0.5, 0.13, 1e-6
+    vpar = np.array([1 / (rate * fall), 1 / (rate * rise), 4.0, 1e-6])
+    sv = np.zeros(1)
+    track = []
+    for s in (1e-4, 1e-6):
+        for r in rng.normal(0.0, math.sqrt(s + g), int(3 * rate)):
+            _track_velocity_noise(sv, r, g, vpar)
+            track.append(sv[0])
+    track = np.array(track)
+    n = int(3 * rate)
+    # the quick rise and slow fall hold it above the mean square: 1.7-1.9x s over seeds 0-4
+    # of a Gaussian residual (the scale of 2 is on top of it, docs/imu_arm.md)
+    assert 1.2e-4 < np.mean(track[n // 2:n]) < 2.5e-4
+    assert track[int(0.3 * rate)] > 0.3e-4              # risen within 0.3 s of the start
+    assert track[n + int(0.2 * rate)] > 1e-5            # not yet fallen 0.2 s after the drop
+    assert np.mean(track[n + int(2.0 * rate):]) < 1e-5  # fallen after 4 windows
+
+
+def test_the_encoder_velocity_fixes_the_wrist_velocity_without_losing_angle(sim_log):
+    # on the realistic arm's first 1.5 s: between two IMU samples the filter without it
+    # coasts on its acceleration; measured J6 velocity RMS 18.2 -> 1.6 mrad/s, angle RMS
+    # 0.995-1.006x on every joint
+    from drake_jointest.experiments.imu_arm import imu_estimates
+    from drake_jointest.experiments.methods import estimate_methods
+    N = np.asarray(sim_log.meta["nominal_drives"]["gear_ratio"], dtype=float)
+    q_rough = estimate_methods(sim_log, methods=["InvKine"]).estimates["InvKine"].q
+    q, v = sim_log.channel("q_load"), sim_log.channel("v_load")
+    rms = {}
+    for on in (True, False):
+        f = imu_estimates(sim_log, methods=["EKF+Motor"], q_rough=q_rough, gear_ratio=N,
+                          fusion=ImuFusionConfig(use_motor_velocity=on)).fusion
+        rms[on] = (np.sqrt(np.mean((f.theta - q) ** 2, axis=0)),
+                   np.sqrt(np.mean((f.theta_dot - v) ** 2, axis=0)))
+    assert rms[True][1][5] < 0.25 * rms[False][1][5], rms
+    assert np.all(rms[True][0] <= 1.02 * rms[False][0]), rms[True][0] / rms[False][0]
 
 
 def test_the_shipped_imu_scenario_is_the_realistic_one_with_link_imus():

@@ -13,6 +13,18 @@ samples at their own rate (75 Hz in the paper) on the tick where each was taken:
   change slowly with the load, so they are not white at the encoder rate);
 - motor-side measurement, every tick: z_m = q_l° = N^-1 q_m - delta (eq. 3) = theta + delta_m
   + encoder quantization;
+- motor-side velocity, every tick where given: z_v = N^-1 (q_m,k - q_m,k-1) / dt (the
+  encoder's backward difference) = theta_dot + the deflection rate. The deflection rate is
+  not white (it rings at the joint's modes and follows the load), so its variance is
+  measured as the filter runs rather than chosen: on each IMU sample the gyro gives
+  theta_dot (its innovation added to the predicted rate) independently of z_v, and the
+  running mean square of z_v minus that, the gyro's predicted noise taken off, is the
+  deflection rate's variance s (:func:`_track_velocity_noise`: fast when it rises, over
+  ``velocity_noise_window_s`` when it falls, which holds it 1.7-1.9x above a Gaussian
+  residual's variance); the measurement noise is
+  ``velocity_noise_scale``^2 max(s, floor^2), the scale standing for the correlation that
+  a white model ignores. Without it the filter coasts on its acceleration between two IMU
+  samples (13 ms), and its velocity error on the wrist is 4x KKF-Online's (docs/imu_arm.md);
 - psi: a hand-mounted IMU turned by psi about the joint axis reads gravity as if the joint
   were turned by psi, which no IMU-only filter can tell from theta; the motor-side angle can
   (delta_m's prior is far tighter than a mount's), so it is a state: the accelerometer rows
@@ -252,6 +264,25 @@ class ImuFusionConfig:
     consider_upstream_angles: bool = True
     #: Use the motor-side measurement (False: IMU only).
     use_motor: bool = True
+    #: Use the encoder's velocity (``motor_velocity`` given to :func:`run_imu_fusion`, or the
+    #: system's ``motor_velocity`` input connected) as a measurement of theta_dot, with use_motor.
+    use_motor_velocity: bool = True
+    #: The velocity measurement's noise std over the measured std of the deflection rate
+    #: (module docstring): 2 stands for the correlation of a rate that rings at the joint's
+    #: modes. Chosen over 13 drawn arms (docs/imu_arm.md): 1.5 lets J4's angle follow the
+    #: deflection (worse than KKF-Online on 7 of 13 arms instead of 3), 3 gives back half
+    #: of the velocity gained.
+    velocity_noise_scale: float = 2.0
+    #: Time [s] over which the deflection rate's measured variance falls when the rate calms
+    #: (per IMU sample, 1 / (rate * window) of the way to the new square).
+    velocity_noise_window_s: float = 0.5
+    #: Time [s] over which it rises: short, so that the first swing of a move is not fused
+    #: with the variance of the rest before it (with the rise as slow as the fall, J4 is
+    #: worse than KKF-Online on 5 of 13 arms).
+    velocity_noise_attack_s: float = 0.13
+    #: Least std of the velocity measurement's noise [rad/s] before the scale (at rest the
+    #: deflection does not move and the measured variance is the gyro's noise less itself).
+    velocity_noise_floor: float = 1e-3
     #: Initial std of the bias (None: sigma_w over the static window's length).
     initial_bias_std: list[float] | None = None
     #: Initial std of theta (without the motor-side angle), theta_dot, theta_ddot.
@@ -281,6 +312,9 @@ class ImuFusionConfig:
         if self.accel_correlated_std is not None:
             require_nonnegative(f"{pre}accel_correlated_std", self.accel_correlated_std)
         require_positive(f"{pre}accel_resolution", self.accel_resolution)
+        for name in ("velocity_noise_scale", "velocity_noise_window_s",
+                     "velocity_noise_attack_s", "velocity_noise_floor"):
+            require_positive(f"{pre}{name}", getattr(self, name))
 
 
 
@@ -376,6 +410,16 @@ def _update_consider(P, Pxc, Pcc, x, H, innov, R, nis):
 
 
 @kernel
+def _track_velocity_noise(sv, residual, gyro_var, vpar):
+    """The deflection rate's running variance ``sv`` (one joint) after one IMU sample whose
+    gyro says theta_dot with noise ``gyro_var``, ``residual`` the encoder velocity minus it;
+    ``vpar`` = [fall, rise, scale^2, floor^2] (per-sample weights of the running mean)."""
+    e2 = residual * residual - gyro_var
+    lam = vpar[1] if e2 > sv[0] else vpar[0]
+    sv[0] += lam * (e2 - sv[0])
+
+
+@kernel
 def _tilt_transpose(ex, ey, Rt):
     """Rt <- R(eps)^T = exp(-[eps]x) for the mount tilt eps = (ex, ey, 0) (Rodrigues)."""
     a2 = ex * ex + ey * ey
@@ -399,11 +443,13 @@ def _tilt_transpose(ex, ey, Rt):
 
 @kernel
 def fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, cc_var, lsb, cc_up, z_k,
-                Rm_k, use_motor, predict, has_imu, gyro_m, accel_m, Rg, Ra, x, P, Pxc, y_prev,
+                Rm_k, zv_k, sv, vpar, use_motor, predict, has_imu, gyro_m, accel_m, Rg, Ra, x, P, Pxc, y_prev,
                 nis_imu_m, nis_motor_k):
     """One encoder tick of the fused cascade (module docstring), in place on ``x`` (n, NX) and
     ``P`` (n, NX, NX): prediction (when ``predict``), the motor-side angles ``z_k`` (n,; NaN:
-    none) with variances ``Rm_k``, and with ``has_imu`` the IMU sample ``gyro_m`` (n),
+    none) with variances ``Rm_k``, the encoder velocities ``zv_k`` (n,; NaN: none) with the
+    noise of the deflection rate's running variance ``sv`` (n,, updated on each IMU sample;
+    ``vpar`` (n, 4): :func:`_track_velocity_noise`'s), and with ``has_imu`` the IMU sample ``gyro_m`` (n),
     ``accel_m`` (3n) in the joint frames, per-sample noise ``Rg`` (n,), ``Ra`` (n, 3, 3), and
     ``lever_var`` (n,) the variance of the lever arm's tolerance per axis [m^2], ``S_ax``
     (n, 3) each gyro's axis s in J_i (``gyro_m`` is its reading over s_z). ``cc_var`` > 0:
@@ -423,6 +469,8 @@ def fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, cc_var, 
     H1 = np.zeros((1, NX))
     H1[0, 0] = 1.0
     H1[0, 4] = 1.0
+    Hv = np.zeros((1, NX))
+    Hv[0, 1] = 1.0
     H4 = np.zeros((4, NX))
     R1 = np.empty((1, 1))
     R4 = np.empty((4, 4))
@@ -446,6 +494,10 @@ def fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, cc_var, 
             R1[0, 0] = Rm_k[i]
             _update(P[i], Pxc[i], x[i], H1, innov1, R1, nis)
             nis_motor_k[i] = nis[0]
+        if use_motor and math.isfinite(zv_k[i]):
+            innov1[0] = zv_k[i] - x[i, 1]
+            R1[0, 0] = vpar[i, 2] * max(sv[i], vpar[i, 3])
+            _update(P[i], Pxc[i], x[i], Hv, innov1, R1, nis)
     if has_imu:
         w[:] = 0.0
         a[:] = 0.0
@@ -534,6 +586,10 @@ def fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, cc_var, 
                     C_up[j] = P[j, :3, :3]
                 add_upstream_noise(R_JF, p_JF_J, g0, th, thd, thdd, C_up, i, xi, D[i], cp, sp,
                                    True, False, S_ax[i], R4)
+                if use_motor and math.isfinite(zv_k[i]):
+                    # the gyro's theta_dot (prediction + innovation) does not contain z_v
+                    _track_velocity_noise(sv[i:i + 1], zv_k[i] - xi[1] - innov4[0], R4[0, 0],
+                                          vpar[i])
                 if cc_var > 0.0:
                     # the upstream angles' part is correlated too (their errors stay put in a
                     # hold: J2's is J3's, their axes parallel): out of the white noise, into
@@ -623,9 +679,9 @@ def ee_update(R_JF, p_JF_J, g0, x, P, Pxc, f_m, d_ee, R_ee, tilt_var, lever_var,
 
 @kernel
 def fusion_run(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, cc_var, lsb, cc_up,
-               z_motor, Rm, use_motor, imu_tick, gyro, accel, Rg, Ra, ee_tick, ee, d_ee, R_ee,
+               z_motor, Rm, z_vel, sv, vpar, use_motor, imu_tick, gyro, accel, Rg, Ra, ee_tick, ee, d_ee, R_ee,
                ee_var, x, P, Pxc, y_prev, out_x, out_var, nis_imu, nis_motor, nis_ee):
-    """:func:`fusion_tick` over T encoder ticks: ``z_motor``, ``Rm`` (T, n); ``imu_tick`` (T,)
+    """:func:`fusion_tick` over T encoder ticks: ``z_motor``, ``Rm``, ``z_vel`` (T, n); ``imu_tick`` (T,)
     the index of the IMU sample taken at that tick or -1; ``gyro`` (M, n), ``accel`` (M, 3n);
     ``ee_tick`` (T,) likewise for the end-effector accelerometer's samples ``ee`` (E, 3)
     (:func:`ee_update` with ``d_ee``, ``R_ee`` and ``ee_var`` = [tilt, lever] variances).
@@ -637,12 +693,12 @@ def fusion_run(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, cc_var, l
         m = imu_tick[k]
         if m >= 0:
             fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, cc_var, lsb, cc_up,
-                        z_motor[k], Rm[k], use_motor, k > 0, True, gyro[m], accel[m], Rg, Ra, x,
-                        P, Pxc, y_prev, nis_imu[m], nis_motor[k])
+                        z_motor[k], Rm[k], z_vel[k], sv, vpar, use_motor, k > 0, True, gyro[m],
+                        accel[m], Rg, Ra, x, P, Pxc, y_prev, nis_imu[m], nis_motor[k])
         else:
             fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, cc_var, lsb, cc_up,
-                        z_motor[k], Rm[k], use_motor, k > 0, False, gyro[0], accel[0], Rg, Ra, x,
-                        P, Pxc, y_prev, scratch, nis_motor[k])
+                        z_motor[k], Rm[k], z_vel[k], sv, vpar, use_motor, k > 0, False, gyro[0],
+                        accel[0], Rg, Ra, x, P, Pxc, y_prev, scratch, nis_motor[k])
         e = ee_tick[k]
         if e >= 0:
             ee_update(R_JF, p_JF_J, g0, x, P, Pxc, ee[e], d_ee, R_ee, ee_var[0], ee_var[1],
@@ -747,12 +803,14 @@ class _FusionData:
     args: tuple          # (R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, cc_var,
     #                      lsb, cc_up)
     Rm: np.ndarray       # (n,) motor-side variance per tick
+    vpar: np.ndarray     # (n, 4) the velocity noise's tracking (_track_velocity_noise)
     Rg: np.ndarray       # (n,)
     Ra: np.ndarray       # (n, 3, 3)
     x0: np.ndarray       # (n, NX)
     P0: np.ndarray       # (n, NX, NX)
     sigma_gamma: np.ndarray
     use_motor: bool
+    use_velocity: bool
 
     @staticmethod
     def Make(*, chain: SerialChain, mounts: JointFrameMounts, config: ImuFusionConfig,
@@ -820,8 +878,25 @@ class _FusionData:
         args = (chain.R_JF, chain.p_JF_J, chain.g_F0, np.ascontiguousarray(mounts.offsets),
                 float(dt), jerk_process_noise(dt, sg), sb ** 2, sd ** 2, lever_var,
                 mounts.gyro_axis, cc_std ** 2, lsb, bool(config.consider_upstream_angles))
-        return _FusionData(args=args, Rm=sm ** 2, Rg=Rg, Ra=Ra, x0=x, P0=P, sigma_gamma=sg,
-                           use_motor=bool(config.use_motor))
+        # the running variance moves by 1 / (samples in the window) per IMU sample
+        vpar = np.column_stack([np.minimum(1.0, 1.0 / (rate * config.velocity_noise_window_s)),
+                                np.minimum(1.0, 1.0 / (rate * config.velocity_noise_attack_s)),
+                                np.full(n, config.velocity_noise_scale ** 2),
+                                np.full(n, config.velocity_noise_floor ** 2)])
+        return _FusionData(args=args, Rm=sm ** 2, vpar=vpar, Rg=Rg, Ra=Ra, x0=x, P0=P,
+                           sigma_gamma=sg, use_motor=bool(config.use_motor),
+                           use_velocity=bool(config.use_motor and config.use_motor_velocity))
+
+
+def encoder_velocity(*, t: np.ndarray, motor_position: np.ndarray,
+                     gear_ratio: np.ndarray) -> np.ndarray:
+    """The fusion's velocity measurement (T, n): N^-1 q_m's backward difference over the
+    log's ticks ``t`` (causal: tick k uses ticks k-1 and k; NaN on the first tick and next to
+    a missing sample). ``motor_position`` (T, n) at the motor, ``gear_ratio`` (n,)."""
+    q = np.asarray(motor_position, dtype=float) / np.asarray(gear_ratio, dtype=float)
+    v = np.full(q.shape, np.nan)
+    v[1:] = np.diff(q, axis=0) / np.diff(np.asarray(t, dtype=float))[:, None]
+    return v
 
 
 def run_imu_fusion(*, chain: SerialChain, mounts: JointFrameMounts, config: ImuFusionConfig,
@@ -832,7 +907,8 @@ def run_imu_fusion(*, chain: SerialChain, mounts: JointFrameMounts, config: ImuF
                    sigma_gamma: np.ndarray | None = None,
                    static_gyro_var: np.ndarray | None = None,
                    static_accel_var: np.ndarray | None = None,
-                   ee_accel: EndEffectorAccel | None = None) -> ImuFusionResult:
+                   ee_accel: EndEffectorAccel | None = None,
+                   motor_velocity: np.ndarray | None = None) -> ImuFusionResult:
     """The fused cascade over a log's encoder grid ``t`` (T,).
 
     ``imu_rows`` (M,): the tick at which IMU sample m is used; ``link_gyro`` (M, n),
@@ -850,7 +926,9 @@ def run_imu_fusion(*, chain: SerialChain, mounts: JointFrameMounts, config: ImuF
     (n,), ``static_accel_var`` (3n,, sensor frames): the IMU samples' variance over the static
     start (:func:`static_noise_variances`), a floor on the data sheet's white noise;
     ``ee_accel``: the end-effector accelerometer as a measurement of the last joint
-    (:func:`end_effector_accel`; None: not used). The same numbers as
+    (:func:`end_effector_accel`; None: not used); ``motor_velocity`` (T, n): N^-1 q_m's
+    backward difference (:func:`encoder_velocity`; None, or ``config.use_motor_velocity``
+    False: not used; NaN: none on that tick). The same numbers as
     :class:`ImuEncoderFusion` fed the same samples on the same ticks."""
     n = chain.num_joints
     t = np.asarray(t, dtype=float)
@@ -883,6 +961,12 @@ def run_imu_fusion(*, chain: SerialChain, mounts: JointFrameMounts, config: ImuF
     else:
         z = np.full((T, n), np.nan)
     Rm = np.ascontiguousarray(np.broadcast_to(data.Rm, (T, n)))
+    zv = np.full((T, n), np.nan)
+    if data.use_velocity and motor_velocity is not None:
+        zv = np.ascontiguousarray(motor_velocity, dtype=float)
+        if zv.shape != (T, n):
+            raise DataError(f"motor_velocity must be ({T}, {n}), got {zv.shape}")
+    sv = np.zeros(n)
     x, P = data.x0.copy(), data.P0.copy()
     sg, Rg, Ra = data.sigma_gamma, data.Rg, data.Ra
     out_x = np.empty((T, n, NX))
@@ -906,9 +990,9 @@ def run_imu_fusion(*, chain: SerialChain, mounts: JointFrameMounts, config: ImuF
     nis_ee = np.full(ee.shape[0], np.nan)
     Pxc = np.zeros((n, NX, 4))
     y_prev = np.full((n, 3), np.nan)
-    fusion_run(*data.args, z, Rm, data.use_motor, imu_tick, gyro, accel, Rg, Ra, ee_tick, ee,
-               d_ee, R_ee, ee_var, x, P, Pxc, y_prev, out_x, out_var, nis_imu, nis_motor,
-               nis_ee)
+    fusion_run(*data.args, z, Rm, zv, sv, data.vpar, data.use_motor, imu_tick, gyro, accel, Rg,
+               Ra, ee_tick, ee, d_ee, R_ee, ee_var, x, P, Pxc, y_prev, out_x, out_var, nis_imu,
+               nis_motor, nis_ee)
     return ImuFusionResult(theta=out_x[:, :, 0].copy(), theta_dot=out_x[:, :, 1].copy(),
                            theta_ddot=out_x[:, :, 2].copy(), gyro_bias=out_x[:, :, 3].copy(),
                            motor_offset=out_x[:, :, 4].copy(),
@@ -926,6 +1010,7 @@ class ImuEncoderFusion(LeafSystem):
         name: ImuEncoderFusion
         input_ports:
         - motor_angle
+        - motor_velocity (optional)
         - link_gyro
         - link_accel
         - ee_accel (only with ``ee_accel=``)
@@ -938,6 +1023,10 @@ class ImuEncoderFusion(LeafSystem):
 
     - ``motor_angle`` (n): q_l° of eq. (3) (e.g. the rough estimator's ``q_rough``), radians
       at the link; a non-finite entry skips that joint's update.
+    - ``motor_velocity`` (n): N^-1 q_m's backward difference (rad/s at the link):
+      :func:`encoder_velocity`'s row for the same tick, as the batch run takes it (a
+      ``DiscreteDerivative`` of the encoders over the gear ratios is a discrete system
+      itself and gives the previous tick's); unconnected or non-finite: not used.
     - ``link_gyro`` (n), ``link_accel`` (3n): the IMUs as on the sensor bus (held between
       samples). A new IMU sample is taken on the first tick strictly after j / imu_rate_hz
       (the instant sample j was taken; at the same instant the held value may be the previous
@@ -989,6 +1078,7 @@ class ImuEncoderFusion(LeafSystem):
         self._no_motor = np.full(n, np.nan)
         self._nis = np.empty((2, n))
         self._motor = self.DeclareVectorInputPort("motor_angle", n)
+        self._velocity = self.DeclareVectorInputPort("motor_velocity", n)
         self._gyro = self.DeclareVectorInputPort("link_gyro", n)
         self._accel = self.DeclareVectorInputPort("link_accel", 3 * n)
         self._ee = None
@@ -1003,6 +1093,8 @@ class ImuEncoderFusion(LeafSystem):
         # the accelerometer's correlated error: cross-covariance, last predicted readings
         self._Pxc = self.DeclareDiscreteState(np.zeros(n * NX * 4))
         self._y_prev = self.DeclareDiscreteState(np.full(3 * n, np.nan))
+        # the deflection rate's running variance (the velocity measurement's noise)
+        self._sv = self.DeclareDiscreteState(np.zeros(n))
         # ticks done, end-effector accelerometer and each IMU's samples taken so far
         self._count = self.DeclareDiscreteState(np.zeros(2 + n))
         for name, k in (("theta", 0), ("theta_dot", 1), ("theta_ddot", 2), ("gyro_bias", 3)):
@@ -1033,12 +1125,15 @@ class ImuEncoderFusion(LeafSystem):
         d = self._data
         z = (np.ascontiguousarray(self._motor.Eval(context), dtype=float) if d.use_motor
              else self._no_motor)
+        zv = (np.ascontiguousarray(self._velocity.Eval(context), dtype=float)
+              if d.use_velocity and self._velocity.HasValue(context) else self._no_motor)
+        sv = discrete_state.get_mutable_vector(self._sv).get_mutable_value()
         gyro = self._mounts.gyro_in_joint_frames(self._gyro.Eval(context)[None])[0]
         accel = self._mounts.accel_in_joint_frames(self._accel.Eval(context)[None])[0]
         if has_imu and not new.all():   # IMUs on their own clocks: the others hold no sample
             gyro = np.where(new, gyro, np.nan)
             accel = np.where(np.repeat(new, 3), accel, np.nan)
-        fusion_tick(*d.args, z, d.Rm, d.use_motor, k > 0, has_imu,
+        fusion_tick(*d.args, z, d.Rm, zv, sv, d.vpar, d.use_motor, k > 0, has_imu,
                     np.ascontiguousarray(gyro), np.ascontiguousarray(accel), d.Rg, d.Ra, x, P,
                     Pxc, y_prev, self._nis[0], self._nis[1])
         if self._ee is not None:
@@ -1071,6 +1166,7 @@ def _ee_arguments(ee: "EndEffectorAccel", config: ImuFusionConfig) -> tuple:
 
 def AddImuEncoderFusion(builder: DiagramBuilder, *, name: str = "imu_encoder_fusion",
                         motor_angle: OutputPort | None = None,
+                        motor_velocity: OutputPort | None = None,
                         link_gyro: OutputPort | None = None,
                         link_accel: OutputPort | None = None,
                         ee_accel_port: OutputPort | None = None,
@@ -1080,6 +1176,7 @@ def AddImuEncoderFusion(builder: DiagramBuilder, *, name: str = "imu_encoder_fus
     ``kwargs`` has ``ee_accel``); ConfigError for a port of the wrong size."""
     system = builder.AddNamedSystem(name, ImuEncoderFusion(**kwargs))
     pairs = [(system.GetInputPort("motor_angle"), motor_angle),
+             (system.GetInputPort("motor_velocity"), motor_velocity),
              (system.GetInputPort("link_gyro"), link_gyro),
              (system.GetInputPort("link_accel"), link_accel)]
     if ee_accel_port is not None:

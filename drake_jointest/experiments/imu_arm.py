@@ -51,6 +51,7 @@ from drake_jointest.estimators.imu_fusion import (
     EndEffectorAccel,
     ImuFusionConfig,
     ImuFusionResult,
+    encoder_velocity,
     end_effector_accel,
     jerk_noise_from_trajectory,
     joint_frame_mounts,
@@ -251,7 +252,9 @@ def imu_estimates(log: Log, *, methods, gear_ratio: np.ndarray, q_rough: np.ndar
                              static_window_s=window_s,
                              sigma_gamma=None if cfg.sigma_gamma is not None else sigma_gamma,
                              static_gyro_var=static_gyro_var,
-                             static_accel_var=static_accel_var, ee_accel=ee)
+                             static_accel_var=static_accel_var, ee_accel=ee,
+                             motor_velocity=encoder_velocity(t=t, motor_position=q_m,
+                                                             gear_ratio=gear_ratio))
         out.fusions[name] = res
         if name == "EKF+Motor":
             out.fusion = res

@@ -278,7 +278,7 @@ class ImuFusionConfig:
     velocity_noise_window_s: float = 0.5
     #: Time [s] over which it rises: short, so that the first swing of a move is not fused
     #: with the variance of the rest before it (with the rise as slow as the fall, J4 is
-    #: worse than KKF-Online on 5 of 13 arms).
+    #: worse than KKF-Online on 10 of 13 arms instead of 3, up to +25 %).
     velocity_noise_attack_s: float = 0.13
     #: Least std of the velocity measurement's noise [rad/s] before the scale (at rest the
     #: deflection does not move and the measured variance is the gyro's noise less itself).

@@ -83,7 +83,8 @@ def test_bank_equals_batch_forward_pass(mode):
     _, out = _run_bank(config, y, u)
     w = (config.window_q, config.window_r) if mode == "adaptive" else (0, 0)
     f = kalman_filter(y, u, DT, X1, np.diag([1e-4, 1e-2]), np.diag([1e-12, 1e-6]),
-                      1e-6, gate_chi2=25.0, window_q=w[0], window_r=w[1])
+                      1e-6, gate_chi2=25.0, window_q=w[0], window_r=w[1],
+                      r_floor=1e-6)   # r_floor: initial, the config's R
     _check_against(out, f)
     assert out["measurement_valid"][300, 1] == 0.0 and out["measurement_valid"].sum() == 1196
     if mode == "adaptive":
@@ -97,7 +98,7 @@ def test_bank_equals_batch_forward_pass(mode):
 
 def test_adaptive_bank_equals_plain_numpy_transcription_of_the_paper():
     y, u = _data(300, seed=1)
-    config = _config("adaptive")
+    config = _config("adaptive", r_floor="none")
     _, out = _run_bank(config, y, u)
     A = np.array([[1.0, DT], [0.0, 1.0]])
     B = np.array([0.5 * DT * DT, DT])
@@ -128,6 +129,24 @@ def test_adaptive_bank_equals_plain_numpy_transcription_of_the_paper():
                                    [Q[0, 0], Q[0, 1], Q[1, 1], R], rtol=1e-7)
 
 
+@pytest.mark.parametrize("r_floor", ["initial", "none"])
+def test_the_r_floor_holds_r_at_its_initial_value(r_floor):
+    # y far less noisy than the config's R says: (24b) drives R down towards y's noise; the
+    # floor stops it at the initial R, and the bank equals the batch pass either way
+    y, u = _data(600, seed=4)
+    config = _config("adaptive", r_floor=r_floor)
+    _, out = _run_bank(config, y, u)
+    R = out["noise_covariance"].reshape(-1, N, 4)[:, :, 3]
+    f = kalman_filter(y, u, DT, X1, np.diag([1e-4, 1e-2]), np.diag([1e-12, 1e-6]), 1e-6,
+                      window_q=50, window_r=80, r_floor=1e-6 if r_floor == "initial" else None)
+    _check_against(out, f)
+    if r_floor == "initial":
+        assert R.min() == 1e-6 and np.mean(R == 1e-6) > 0.5   # it binds
+    else:
+        # the paper's rule: R drifts below y's own noise (1e-6); measured 0.46-0.51e-6
+        assert R[-1].max() < 0.6e-6
+
+
 @pytest.mark.parametrize("mode", ["fixed", "adaptive"])
 def test_static_start_matches_remark_1_and_batch(mode):
     y, u = _data(500, seed=2)
@@ -144,7 +163,7 @@ def test_static_start_matches_remark_1_and_batch(mode):
     mask[0] = True
     w = (config.window_q, config.window_r) if mode == "adaptive" else (0, 0)
     f = kalman_filter(y[ns - 1:], u[ns - 1:], DT, x1, P1, Q, R, mask=mask, window_q=w[0],
-                      window_r=w[1])
+                      window_r=w[1], r_floor=R)   # r_floor: initial, Remark 1's R
     # During the warm-up the bank outputs the running mean with zero velocity.
     np.testing.assert_allclose(out["q_estimate"][:ns], np.cumsum(y[:ns], 0) /
                                np.arange(1, ns + 1)[:, None], rtol=1e-12)

@@ -232,7 +232,7 @@ def test_eq24a_is_the_exact_lag_one_moment_plus_the_derived_excess():
         q = np.array([Q[0, 0], Q[0, 1], Q[1, 1]])
         adapt_step(q, r, xf[0], xf[1], Pf[0, 0], Pf[0, 1], Pf[1, 1], x[0], x[1], P[0, 0],
                P[0, 1], P[1, 1], Pc[0, 0], Pc[0, 1], Pc[1, 0], Pc[1, 1], u, y, DT, 0.5, 0.0,
-               1e-300)
+               1e-300, 0.0)
         o = 2.0 * q - np.array([Q[0, 0], Q[0, 1], Q[1, 1]])
         np.testing.assert_allclose(o, [expected[0, 0], expected[0, 1], expected[1, 1]],
                                    rtol=1e-9, atol=1e-12)

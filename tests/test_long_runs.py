@@ -24,7 +24,7 @@ from drake_jointest.estimators.imu_ekf import (
     cascade_step,
 )
 from drake_jointest.estimators.kkf import AddKinematicKalmanFilterBank, KkfConfig
-from drake_jointest.estimators.kkf_batch import kalman_filter
+from drake_jointest.estimators.kkf_batch import initial_conditions_from_static, kalman_filter
 from drake_jointest.experiments.imu_gimbal import HandMotionConfig, hand_motion
 from drake_jointest.kinematics import SerialChain
 from drake_jointest.logs.format import Log
@@ -154,7 +154,7 @@ def test_two_minutes_through_the_leaf_system_bank_match_the_batch_math():
         assert_spd_sym3(cov[:, 3 * j], cov[:, 3 * j + 1], cov[:, 3 * j + 2], f"joint {j}")
     f = kalman_filter(y, u, H, np.array(config.x1), np.tile(np.diag([1e-6, 1e-4]), (n, 1, 1)),
                       np.tile(Qm, (n, 1, 1)), np.full(n, SIGMA_Y ** 2), window_q=500,
-                      window_r=500)
+                      window_r=500, r_floor=SIGMA_Y ** 2)   # the bank's r_floor: initial
     np.testing.assert_allclose(qe, f.x_filt[:, :, 0], rtol=0, atol=1e-12)
     e = qe - q[:, :n]
     m = int(30.0 / H)
@@ -220,3 +220,27 @@ def test_one_hour_of_the_cascade_imu_ekf_at_75hz():
     assert np.all(errors[-1] <= 1.3 * errors[0]) and np.all(errors[0] <= 1.3 * errors[-1]), \
         np.degrees(errors)
     assert memory[-1] - memory[1] < 1 << 20, memory
+
+
+def test_the_r_floor_stops_the_adaptive_filter_drifting_in_a_two_minute_hold():
+    """A robot at rest for two minutes (y = a constant + white noise, u = white noise, the
+    sizes of the realistic robot's J1): eq. (24b) alone keeps lowering R and (24a) raising Q,
+    so the velocity noise grows (measured 11.1 -> 17.7 mrad/s RMS, 1-10 s against 100-119 s);
+    with R floored at Remark 1's (kkf.r_floor: initial) it stays put (10.3 -> 10.1)."""
+    rng = np.random.default_rng(5)
+    T, S = int(120.0 / H), 500
+    y = 0.3 + 60e-6 * rng.normal(size=(T, 1))
+    u = 4.0 * rng.normal(size=(T, 1))
+    x1, P1, Q, R = initial_conditions_from_static(y, u, H, static_samples=S)
+    growth = {}
+    for name, floor in (("none", None), ("initial", R)):
+        f = kalman_filter(y[S:], u[S:], H, x1, P1, Q, R, window_q=500, window_r=500,
+                          r_floor=floor)
+        v = f.x_filt[:, 0, 1]   # the truth is 0
+        early = np.sqrt(np.mean(v[int(1.0 / H):int(10.0 / H)] ** 2))
+        late = np.sqrt(np.mean(v[int(100.0 / H):int(119.0 / H)] ** 2))
+        growth[name] = late / early
+        if name == "initial":
+            assert f.noise_covariance[:, 0, 3].min() >= R[0]
+    assert growth["none"] > 1.4, growth
+    assert growth["initial"] < 1.1, growth

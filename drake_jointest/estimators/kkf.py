@@ -75,6 +75,15 @@ class KkfConfig:
     #: Innovation gate: reject y_k when e²/s exceeds this chi-square(1) value; 0 = off.
     #: (e.g. 10.83 = 0.1 % false-rejection rate.)
     gate_chi2: float = 0.0
+    #: "initial": the adapted R (24b) never goes below its initial value (Remark 1's var(y)
+    #: of the static period, or the config's R); "none": eq. (24b) alone, the paper's rule.
+    #: Why: (24b) averages the posterior residual, which shrinks with R, so R drifts to the
+    #: "follow y" point far below y's noise (docs/online_filter.md), and it keeps drifting
+    #: while the robot rests: over a 120 s run of the realistic robot (the square path, then
+    #: a hold) J1's R fell from 3.8e-9 to 2.4e-11 and Q22 rose 7x, and KKF-Online's J1
+    #: velocity error in the hold grew from 12 to 23 mrad/s (Motor's: 0). The noise of y at
+    #: rest (eq. 3's torque noise through the stiffness) does not vanish in motion.
+    r_floor: str = "initial"
     #: Eigenvalue floor keeping adapted Q, R SPD.
     covariance_floor: float = DEFAULT_COVARIANCE_FLOOR
     #: σ_u² [(rad/s²)²] inflating the prediction along B when a_estimate is non-finite.
@@ -83,6 +92,7 @@ class KkfConfig:
     def validate(self, prefix: str = "kkf") -> None:
         require_choice(f"{prefix}.mode", self.mode, ["adaptive", "fixed"])
         require_choice(f"{prefix}.initial", self.initial, ["static", "config"])
+        require_choice(f"{prefix}.r_floor", self.r_floor, ["initial", "none"])
         for name in ("window_q", "window_r"):
             w = getattr(self, name)
             if not (isinstance(w, int) and w >= 1):
@@ -122,10 +132,10 @@ class KkfConfig:
 # Internal state group layout: [step, u_prev (n), u_prev_ok (n), then the static-period
 # accumulators sum_y, sum_y2, sum_u, sum_u2, y_ref, u_ref, count_y, count_u (n each), then
 # clean (n): the previous tick was a measurement update after a valid input
-# (kkf_batch.adapt_q_allowed)].
+# (kkf_batch.adapt_q_allowed), then the least R (n; KkfConfig.r_floor)].
 (_I_UPREV, _I_UOK, _I_SY, _I_SY2, _I_SU, _I_SU2, _I_YREF, _I_UREF, _I_NY, _I_NU,
- _I_CLEAN) = range(11)
-_I_SLOTS = 11
+ _I_CLEAN, _I_RMIN) = range(12)
+_I_SLOTS = 12
 
 
 @kernel
@@ -145,12 +155,13 @@ def bank_step(qs, vs, P, E, N, M, I, y, u, params):
     """One tick for all joints, in place on the state groups. Returns 1 when the static
     period has just ended (the caller then installs the initial conditions), else 0.
 
-    params = [dt, gate, u_var, 1/N_Q, 1/N_R, floor, static_samples, x1_from_first] (one
-    array: every argument of a numba call costs dispatch time).
+    params = [dt, gate, u_var, 1/N_Q, 1/N_R, floor, static_samples, x1_from_first, r_floor
+    on] (one array: every argument of a numba call costs dispatch time).
     """
     dt, gate, u_var, inv_nq, inv_nr, floor = (params[0], params[1], params[2], params[3],
                                               params[4], params[5])
     static_samples, x1_from_first = int(params[6]), params[7] != 0.0
+    r_floor_on = params[8] != 0.0
     n = qs.shape[0]
     step = int(I[0])
     q = np.empty(3)
@@ -193,7 +204,8 @@ def bank_step(qs, vs, P, E, N, M, I, y, u, params):
             c11, c12, c21, c22 = cross_covariance(a11, a12, a22, k1, k2, dt)
             r = adapt_step(q, r, fq, fv, f11, f12, f22, aq, av, a11, a12, a22,
                        c11, c12, c21, c22, uk, yj, dt,
-                       adapt_q_allowed(I[1 + n * _I_CLEAN + j] != 0.0, inv_nq), inv_nr, floor)
+                       adapt_q_allowed(I[1 + n * _I_CLEAN + j] != 0.0, inv_nq), inv_nr, floor,
+                       I[1 + n * _I_RMIN + j] if r_floor_on else 0.0)
             N[4 * j], N[4 * j + 1], N[4 * j + 2], N[4 * j + 3] = q[0], q[1], q[2], r
         qs[j], vs[j] = fq, fv
         P[3 * j], P[3 * j + 1], P[3 * j + 2] = f11, f12, f22
@@ -265,7 +277,8 @@ class KinematicKalmanFilterBank(LeafSystem):
         self._params = np.array([
             self._dt, config.gate_chi2, config.input_missing_variance,
             1.0 / config.window_q if adaptive else 0.0, 1.0 / config.window_r if adaptive else 0.0,
-            config.covariance_floor, self._static_samples, float(x1_from_first)])
+            config.covariance_floor, self._static_samples, float(x1_from_first),
+            float(config.r_floor == "initial")])
 
         self._q_rough = self.DeclareVectorInputPort("q_rough", n)
         self._a_estimate = self.DeclareVectorInputPort("a_estimate", n)
@@ -280,7 +293,9 @@ class KinematicKalmanFilterBank(LeafSystem):
             index = self.DeclareDiscreteState(BasicVector(np.asarray(value, dtype=float)))
             self.DeclareStateOutputPort(name, index)
             self._groups.append(index)
-        self._groups.append(self.DeclareDiscreteState(np.zeros(1 + _I_SLOTS * n)))  # internal
+        internal = np.zeros(1 + _I_SLOTS * n)
+        internal[1 + n * _I_RMIN:1 + n * (_I_RMIN + 1)] = R  # replaced after a static warm-up
+        self._groups.append(self.DeclareDiscreteState(internal))
         self.DeclarePeriodicDiscreteUpdateEvent(period_sec=self._dt, offset_sec=0.0,
                                                 update=self._update)
 
@@ -325,6 +340,7 @@ def install_static_conditions(qs, vs, P, E, N, M, I, *, dt: float, floor: float)
     vs[:] = 0.0
     P[:] = np.column_stack([P1[:, 0, 0], P1[:, 0, 1], P1[:, 1, 1]]).ravel()
     N[:] = np.column_stack([Q[:, 0, 0], Q[:, 0, 1], Q[:, 1, 1], R]).ravel()
+    I[1 + n * _I_RMIN:1 + n * (_I_RMIN + 1)] = R
 
 
 def AddKinematicKalmanFilterBank(builder: DiagramBuilder, *, num_joints: int, time_step: float,

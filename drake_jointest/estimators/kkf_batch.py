@@ -124,8 +124,9 @@ def floor_spd(a, b, c, floor):
 
 @kernel
 def adapt_step(q, r, xq, xv, f11, f12, f22, pq, pv, a11, a12, a22, c11, c12, c21, c22,
-           u, y, dt, inv_nq, inv_nr, floor):
-    """eq. (24a,b) + (25a,b) for one joint; q = (Q11, Q12, Q22) in/out array view, returns R.
+           u, y, dt, inv_nq, inv_nr, floor, r_min):
+    """eq. (24a,b) + (25a,b) for one joint; q = (Q11, Q12, Q22) in/out array view, returns R
+    (never below ``r_min``: :attr:`~drake_jointest.estimators.kkf.KkfConfig.r_floor`).
 
     x_{k|k} = (xq, xv), P_{k|k} = f, x_{k-1|k-1} = (pq, pv), P_{k-1|k-1} = a,
     P_{(k,k-1)|k} = c. ``inv_nq`` = 0 leaves Q as is, ``inv_nr`` = 0 leaves R (callers pass
@@ -152,7 +153,7 @@ def adapt_step(q, r, xq, xv, f11, f12, f22, pq, pv, a11, a12, a22, c11, c12, c21
         q[0], q[1], q[2] = floor_spd(n11, n12, n22, floor)
     if inv_nr > 0.0:
         e = y - xq
-        r = max((1.0 - inv_nr) * r + inv_nr * (e * e + f11), floor)   # eq. (24b), (25b)
+        r = max((1.0 - inv_nr) * r + inv_nr * (e * e + f11), floor, r_min)   # (24b), (25b)
     return r
 
 
@@ -191,8 +192,9 @@ def adapt_q_allowed(prev_clean, inv_nq):
 # ----------------------------------------------------------------------------------------------
 @kernel
 def _filter_kernel(y, y_ok, u, u_ok, dt, x1, P1, Q, R, gate, u_var, inv_nq, inv_nr, floor,
-                   xp, Pp, xf, Pf, Pc, innov, svar, used, QR, loglik):
-    """Forward recursion (19a-f) for all joints; adaptive (24)-(25) when inv_nq/inv_nr > 0.
+                   r_min, xp, Pp, xf, Pf, Pc, innov, svar, used, QR, loglik):
+    """Forward recursion (19a-f) for all joints; adaptive (24)-(25) when inv_nq/inv_nr > 0,
+    the adapted R of joint j never below ``r_min[j]``.
 
     Q (n, 3) and R (n,) are the (initial) noise covariances; QR (n, T, 4) receives the
     covariances used at each step when adapting (pass shape (n, 0, 4) otherwise).
@@ -236,7 +238,7 @@ def _filter_kernel(y, y_ok, u, u_ok, dt, x1, P1, Q, R, gate, u_var, inv_nq, inv_
                 if adaptive and ok and uok:
                     r = adapt_step(q, r, fq, fv, f11, f12, f22, aq, av, a11, a12, a22,
                                c11, c12, c21, c22, uk, y[j, k], dt,
-                               adapt_q_allowed(clean, inv_nq), inv_nr, floor)
+                               adapt_q_allowed(clean, inv_nq), inv_nr, floor, r_min[j])
             elif store_cross:
                 Pc[j, k, 0], Pc[j, k, 1], Pc[j, k, 2], Pc[j, k, 3] = 0.0, 0.0, 0.0, 0.0
             clean = ok and uok
@@ -509,8 +511,10 @@ def _prepare_data(y, u, dt, mask):
 
 
 def _run_filter(yt, yok, ut, uok, dt, x1s, P1s, Qs, Rs, gate, u_var, inv_nq=0.0, inv_nr=0.0,
-                floor=DEFAULT_COVARIANCE_FLOOR, work=None):
+                floor=DEFAULT_COVARIANCE_FLOOR, work=None, r_min=None):
     n, T = yt.shape
+    r_min = np.zeros(n) if r_min is None else np.ascontiguousarray(
+        np.broadcast_to(np.asarray(r_min, dtype=float), (n,)))
     if work is None:
         work = _alloc_work(n, T)
     xp, Pp, xf, Pf, Pc, innov, svar, used = work[:8]
@@ -518,7 +522,7 @@ def _run_filter(yt, yok, ut, uok, dt, x1s, P1s, Qs, Rs, gate, u_var, inv_nq=0.0,
     QR = np.empty((n, T if adaptive else 0, 4))
     ll = np.empty(n)
     _filter_kernel(yt, yok, ut, uok, float(dt), x1s, P1s, Qs, Rs, float(gate), float(u_var),
-                   float(inv_nq), float(inv_nr), float(floor), xp, Pp, xf, Pf, Pc, innov, svar,
+                   float(inv_nq), float(inv_nr), float(floor), r_min, xp, Pp, xf, Pf, Pc, innov, svar,
                    used, QR, ll)
     return work, QR if adaptive else None, ll
 
@@ -543,12 +547,15 @@ def _filter_result(work, QR, ll):
 def kalman_filter(y, u, dt, x1, P1, Q, R, mask=None, *, gate_chi2: float = 0.0,
                   input_missing_variance: float = DEFAULT_INPUT_MISSING_VARIANCE,
                   window_q: int = 0, window_r: int = 0,
-                  covariance_floor: float = DEFAULT_COVARIANCE_FLOOR) -> FilterResult:
+                  covariance_floor: float = DEFAULT_COVARIANCE_FLOOR,
+                  r_floor=None) -> FilterResult:
     """Forward pass (19a-f) over (T, n) arrays; all joints at once.
 
     x1 (n, 2) or (2,); P1, Q (n, 2, 2) or (2, 2); R (n,) or scalar. ``mask`` (T, n) or (T,)
     True marks a y sample to ignore. ``window_q``/``window_r`` > 0 adapt Q/R online by
     eq. (24)-(25) (the reference path of the online bank's adaptive mode); 0 keeps them fixed.
+    ``r_floor`` (n,) or scalar: the adapted R never goes below it (the bank's ``r_floor:
+    initial`` passes the initial R; None: no floor, the paper's rule).
     """
     yt, yok, ut, uok = _prepare_data(y, u, dt, mask)
     n = yt.shape[0]
@@ -558,7 +565,8 @@ def kalman_filter(y, u, dt, x1, P1, Q, R, mask=None, *, gate_chi2: float = 0.0,
         raise ConfigError(f"window_q/window_r must be >= 0, got {window_q}, {window_r}")
     work, QR, ll = _run_filter(yt, yok, ut, uok, dt, x1s, P1s, Qs, Rs, gate_chi2,
                                input_missing_variance, 1.0 / window_q if window_q else 0.0,
-                               1.0 / window_r if window_r else 0.0, covariance_floor)
+                               1.0 / window_r if window_r else 0.0, covariance_floor,
+                               r_min=r_floor)
     return _filter_result(work, QR, ll)
 
 

@@ -23,8 +23,8 @@ samples at their own rate (75 Hz in the paper) on the tick where each was taken:
   ``velocity_noise_window_s`` when it falls, which holds it 1.7-1.9x above a Gaussian
   residual's variance); the measurement noise is
   ``velocity_noise_scale``^2 max(s, floor^2), the scale standing for the correlation that
-  a white model ignores. Without it the filter coasts on its acceleration between two IMU
-  samples (13 ms), and its velocity error on the wrist is 4x KKF-Online's (docs/imu_arm.md);
+  a white model ignores. Without it the filter coasted on its acceleration between two IMU
+  samples (13 ms), and its velocity error on the wrist was 4x KKF-Online's (docs/imu_arm.md);
 - psi: a hand-mounted IMU turned by psi about the joint axis reads gravity as if the joint
   were turned by psi, which no IMU-only filter can tell from theta; the motor-side angle can
   (delta_m's prior is far tighter than a mount's), so it is a state: the accelerometer rows
@@ -265,20 +265,22 @@ class ImuFusionConfig:
     #: Use the motor-side measurement (False: IMU only).
     use_motor: bool = True
     #: Use the encoder's velocity (``motor_velocity`` given to :func:`run_imu_fusion`, or the
-    #: system's ``motor_velocity`` input connected) as a measurement of theta_dot, with use_motor.
+    #: system's ``motor_velocity`` input connected) as a measurement of theta_dot (with
+    #: use_motor).
     use_motor_velocity: bool = True
     #: The velocity measurement's noise std over the measured std of the deflection rate
     #: (module docstring): 2 stands for the correlation of a rate that rings at the joint's
-    #: modes. Chosen over 13 drawn arms (docs/imu_arm.md): 1.5 lets J4's angle follow the
-    #: deflection (worse than KKF-Online on 7 of 13 arms instead of 3), 3 gives back half
-    #: of the velocity gained.
+    #: modes. Chosen over the realistic arm and 12 drawn ones (docs/imu_arm.md, measured
+    #: against KKF-Online before kkf.r_floor): 1.5 lets J4's angle follow the deflection
+    #: (worse than KKF-Online on 7 of 13 arms instead of 3), 3 gives back half of the
+    #: velocity gained.
     velocity_noise_scale: float = 2.0
     #: Time [s] over which the deflection rate's measured variance falls when the rate calms
     #: (per IMU sample, 1 / (rate * window) of the way to the new square).
     velocity_noise_window_s: float = 0.5
     #: Time [s] over which it rises: short, so that the first swing of a move is not fused
     #: with the variance of the rest before it (with the rise as slow as the fall, J4 is
-    #: worse than KKF-Online on 10 of 13 arms instead of 3, up to +25 %).
+    #: worse than KKF-Online on 10 of 13 arms instead of 3, up to +25 %, as measured above).
     velocity_noise_attack_s: float = 0.13
     #: Least std of the velocity measurement's noise [rad/s] before the scale (at rest the
     #: deflection does not move and the measured variance is the gyro's noise less itself).
@@ -443,13 +445,14 @@ def _tilt_transpose(ex, ey, Rt):
 
 @kernel
 def fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, cc_var, lsb, cc_up, z_k,
-                Rm_k, zv_k, sv, vpar, use_motor, predict, has_imu, gyro_m, accel_m, Rg, Ra, x, P, Pxc, y_prev,
-                nis_imu_m, nis_motor_k):
+                Rm_k, zv_k, sv, vpar, use_motor, predict, has_imu, gyro_m, accel_m, Rg, Ra, x,
+                P, Pxc, y_prev, nis_imu_m, nis_motor_k):
     """One encoder tick of the fused cascade (module docstring), in place on ``x`` (n, NX) and
     ``P`` (n, NX, NX): prediction (when ``predict``), the motor-side angles ``z_k`` (n,; NaN:
     none) with variances ``Rm_k``, the encoder velocities ``zv_k`` (n,; NaN: none) with the
     noise of the deflection rate's running variance ``sv`` (n,, updated on each IMU sample;
-    ``vpar`` (n, 4): :func:`_track_velocity_noise`'s), and with ``has_imu`` the IMU sample ``gyro_m`` (n),
+    ``vpar`` (n, 4): :func:`_track_velocity_noise`'s), and with ``has_imu`` the IMU sample
+    ``gyro_m`` (n),
     ``accel_m`` (3n) in the joint frames, per-sample noise ``Rg`` (n,), ``Ra`` (n, 3, 3), and
     ``lever_var`` (n,) the variance of the lever arm's tolerance per axis [m^2], ``S_ax``
     (n, 3) each gyro's axis s in J_i (``gyro_m`` is its reading over s_z). ``cc_var`` > 0:
@@ -679,10 +682,12 @@ def ee_update(R_JF, p_JF_J, g0, x, P, Pxc, f_m, d_ee, R_ee, tilt_var, lever_var,
 
 @kernel
 def fusion_run(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, cc_var, lsb, cc_up,
-               z_motor, Rm, z_vel, sv, vpar, use_motor, imu_tick, gyro, accel, Rg, Ra, ee_tick, ee, d_ee, R_ee,
-               ee_var, x, P, Pxc, y_prev, out_x, out_var, nis_imu, nis_motor, nis_ee):
-    """:func:`fusion_tick` over T encoder ticks: ``z_motor``, ``Rm``, ``z_vel`` (T, n); ``imu_tick`` (T,)
-    the index of the IMU sample taken at that tick or -1; ``gyro`` (M, n), ``accel`` (M, 3n);
+               z_motor, Rm, z_vel, sv, vpar, use_motor, imu_tick, gyro, accel, Rg, Ra, ee_tick,
+               ee, d_ee, R_ee, ee_var, x, P, Pxc, y_prev, out_x, out_var, nis_imu, nis_motor,
+               nis_ee):
+    """:func:`fusion_tick` over T encoder ticks: ``z_motor``, ``Rm``, ``z_vel`` (T, n);
+    ``imu_tick`` (T,) the index of the IMU sample taken at that tick or -1; ``gyro`` (M, n),
+    ``accel`` (M, 3n);
     ``ee_tick`` (T,) likewise for the end-effector accelerometer's samples ``ee`` (E, 3)
     (:func:`ee_update` with ``d_ee``, ``R_ee`` and ``ee_var`` = [tilt, lever] variances).
     Writes out_x (T, n, NX), out_var (T, n, NX) (diagonal of P), nis_imu (M, n), nis_motor

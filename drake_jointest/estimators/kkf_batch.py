@@ -522,8 +522,8 @@ def _run_filter(yt, yok, ut, uok, dt, x1s, P1s, Qs, Rs, gate, u_var, inv_nq=0.0,
     QR = np.empty((n, T if adaptive else 0, 4))
     ll = np.empty(n)
     _filter_kernel(yt, yok, ut, uok, float(dt), x1s, P1s, Qs, Rs, float(gate), float(u_var),
-                   float(inv_nq), float(inv_nr), float(floor), r_min, xp, Pp, xf, Pf, Pc, innov, svar,
-                   used, QR, ll)
+                   float(inv_nq), float(inv_nr), float(floor), r_min, xp, Pp, xf, Pf, Pc, innov,
+                   svar, used, QR, ll)
     return work, QR if adaptive else None, ll
 
 

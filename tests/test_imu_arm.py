@@ -373,6 +373,10 @@ def test_the_encoder_velocity_fixes_the_wrist_velocity_without_losing_angle(sim_
                           fusion=ImuFusionConfig(use_motor_velocity=on)).fusion
         rms[on] = (np.sqrt(np.mean((f.theta - q) ** 2, axis=0)),
                    np.sqrt(np.mean((f.theta_dot - v) ** 2, axis=0)))
+        if on:
+            # the velocity's reported variance still covers its error (chi^2(1)'s 95 % band)
+            nees_v = (f.theta_dot - v) ** 2 / f.variance[:, :, 1]
+            assert np.all(np.mean(nees_v < 5.024, axis=0) >= 0.9), np.mean(nees_v < 5.024, 0)
     assert rms[True][1][5] < 0.25 * rms[False][1][5], rms
     assert np.all(rms[True][0] <= 1.02 * rms[False][0]), rms[True][0] / rms[False][0]
 

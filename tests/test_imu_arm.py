@@ -374,9 +374,10 @@ def test_the_encoder_velocity_fixes_the_wrist_velocity_without_losing_angle(sim_
         rms[on] = (np.sqrt(np.mean((f.theta - q) ** 2, axis=0)),
                    np.sqrt(np.mean((f.theta_dot - v) ** 2, axis=0)))
         if on:
-            # the velocity's reported variance still covers its error (chi^2(1)'s 95 % band)
+            # the velocity's reported variance still covers its error: inside chi^2(1)'s 95 %
+            # band at least 95 % of the time (measured 0.965-1.0 per joint here)
             nees_v = (f.theta_dot - v) ** 2 / f.variance[:, :, 1]
-            assert np.all(np.mean(nees_v < 5.024, axis=0) >= 0.9), np.mean(nees_v < 5.024, 0)
+            assert np.all(np.mean(nees_v < 5.024, axis=0) >= 0.95), np.mean(nees_v < 5.024, 0)
     assert rms[True][1][5] < 0.25 * rms[False][1][5], rms
     assert np.all(rms[True][0] <= 1.02 * rms[False][0]), rms[True][0] / rms[False][0]
 
@@ -571,3 +572,10 @@ def test_a_considered_error_is_not_averaged_away():
                 assert P[0, 0] >= P0 * sc ** 2 / (P0 + sc ** 2)
     assert 0.8 < np.mean(ratios[True]) < 1.25
     assert np.mean(ratios[False]) > 10.0
+
+
+def test_bad_encoder_velocity_settings_are_refused_naming_the_field():
+    for field, bad in (("velocity_noise_attack_s", [0.1, 0.2]), ("velocity_noise_scale", 0.0),
+                       ("velocity_noise_floor", -1e-3), ("use_motor_velocity", "no")):
+        with pytest.raises(ConfigError, match=field):
+            ImuFusionConfig(**{field: bad}).validate("fusion")

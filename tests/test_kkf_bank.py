@@ -211,3 +211,13 @@ def test_config_validation_and_yaml():
         AddKinematicKalmanFilterBank(DiagramBuilder(), num_joints=2, time_step=DT,
                                      config=KkfConfig(initial="config", R=[1.0],
                                                       P1=[[1, 0, 1]], Q=[[1, 0, 1]]))
+
+
+def test_a_bad_r_floor_is_refused_naming_it():
+    y, u = _data(20)
+    with pytest.raises(ConfigError, match="r_floor"):
+        KkfConfig(r_floor="static").validate("kkf")
+    for bad in ([1e-6, 1e-6], [-1.0], [np.nan]):
+        with pytest.raises(ConfigError, match="r_floor"):
+            kalman_filter(y, u, DT, X1, np.diag([1e-4, 1e-2]), np.diag([1e-12, 1e-6]), 1e-6,
+                          window_r=5, r_floor=bad)

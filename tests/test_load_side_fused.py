@@ -169,19 +169,25 @@ def stages_in_sequence(channels: dict, *, config: EstimatorConfig) -> dict:
     return {name: np.array(r) for name, r in rows.items()}
 
 
-def test_fused_update_is_the_stage_kernels_in_sequence():
+@pytest.mark.parametrize("r_floor", ["initial", "none"])
+def test_fused_update_is_the_stage_kernels_in_sequence(r_floor):
     """The path every stage system exists for (paper prefilter mode, no motor-side prior):
     every output of the fused core, stepped over a moving log whose KKF static period ends
-    inside it, equals the stage kernels run one after the other on each sample."""
+    inside it, equals the stage kernels run one after the other on each sample, with the
+    KKF's R floor on and off (the flag reaches the fused core through the bank's
+    parameters)."""
     config = configure_for_scenario(EstimatorConfig(), load_scenario("ideal"))
     config = dc.replace(config, online_prefilter=PrefilterConfig(
-        mode="paper", motor_side_prior_leverage=0.0))
+        mode="paper", motor_side_prior_leverage=0.0),
+        kkf=dc.replace(config.kkf, r_floor=r_floor))
     channels = smooth_log(1200, seed=11).channels
     fused = run_core(channels, config=config, prefilter=True)
     stages = stages_in_sequence(channels, config=config)
     assert stages["kkf_measurement_valid"][-1].all()  # the KKF runs past its static period
     for name, value in stages.items():
         np.testing.assert_array_equal(fused[name], value, err_msg=name)
+    params, _ = LoadSideEstimatorCore(config=config, time_step=DT).kkf.kernel_arguments()
+    assert params[8] == (1.0 if r_floor == "initial" else 0.0)
 
 
 def test_motor_side_prior_publishes_the_stage_acceleration_bit_for_bit():

@@ -24,7 +24,10 @@ from drake_jointest.estimators.imu_ekf import (
     cascade_step,
 )
 from drake_jointest.estimators.kkf import AddKinematicKalmanFilterBank, KkfConfig
-from drake_jointest.estimators.kkf_batch import initial_conditions_from_static, kalman_filter
+from drake_jointest.estimators.kkf_batch import (
+    initial_conditions_from_static,
+    kalman_filter,
+)
 from drake_jointest.experiments.imu_gimbal import HandMotionConfig, hand_motion
 from drake_jointest.kinematics import SerialChain
 from drake_jointest.logs.format import Log

@@ -271,9 +271,9 @@ class ImuFusionConfig:
     #: The velocity measurement's noise std over the measured std of the deflection rate
     #: (module docstring): 2 stands for the correlation of a rate that rings at the joint's
     #: modes. Chosen over the realistic arm and 12 drawn ones (docs/imu_arm.md, measured
-    #: against KKF-Online before kkf.r_floor): 1.5 lets J4's angle follow the deflection
-    #: (worse than KKF-Online on 7 of 13 arms instead of 3), 3 gives back half of the
-    #: velocity gained.
+    #: against KKF-Online before kkf.r_floor): with a 0.3 s fall, 1.5 lets J4's angle follow
+    #: the deflection (worse than KKF-Online on 7 of 13 arms against 5 with 2); 3 costs
+    #: velocity (J6 1.06x KKF-Online against 0.89x with 2 on the first 3 arms, 1 s fall).
     velocity_noise_scale: float = 2.0
     #: Time [s] over which the deflection rate's measured variance falls when the rate calms
     #: (per IMU sample, 1 / (rate * window) of the way to the new square).
@@ -316,7 +316,14 @@ class ImuFusionConfig:
         require_positive(f"{pre}accel_resolution", self.accel_resolution)
         for name in ("velocity_noise_scale", "velocity_noise_window_s",
                      "velocity_noise_attack_s", "velocity_noise_floor"):
-            require_positive(f"{pre}{name}", getattr(self, name))
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ConfigError(f"{pre}{name} must be one number, got {value!r}")
+            require_positive(f"{pre}{name}", value)
+        for name in ("use_motor", "use_motor_velocity"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"{pre}{name} must be true or false, got "
+                                  f"{getattr(self, name)!r}")
 
 
 
@@ -591,6 +598,7 @@ def fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, cc_var, 
                                    True, False, S_ax[i], R4)
                 if use_motor and math.isfinite(zv_k[i]):
                     # the gyro's theta_dot (prediction + innovation) does not contain z_v
+                    # (but for this tick's z_v correction of the bias estimate, small)
                     _track_velocity_noise(sv[i:i + 1], zv_k[i] - xi[1] - innov4[0], R4[0, 0],
                                           vpar[i])
                 if cc_var > 0.0:

@@ -15,10 +15,10 @@ static sample the state is set to x̂ = [mean, 0], P = P_1, Q, R of
 at the next sample (the static period's last sample plays the role of a masked first sample).
 
 Adaptive R (24b) averages the posterior residual (y − q̂_k|k)² + P_k|k,11, which shrinks with R:
-on the realistic square path R settles 5-23x below the static var(y) and the estimate
-follows y = q̂_l°. Measured (docs/online_filter.md): a floor at the static variance or an
-innovation-based R (mean of e² − P⁻₁₁) changes the whole-run errors by < 10 % once q̂_l° no
-longer lags, so the paper's rule stays.
+without a floor R settles 5-23x below the static var(y) on the realistic square path, the
+estimate follows y = q̂_l°, and in a hold R keeps falling and the velocity noise keeps growing
+(docs/online_filter.md). So by default (``KkfConfig.r_floor``: initial) R never goes below its
+initial value, Remark 1's var(y); ``r_floor: none`` is the paper's rule.
 """
 
 import dataclasses as dc
@@ -252,7 +252,9 @@ class KinematicKalmanFilterBank(LeafSystem):
     (24a) would return Q̂_k itself anyway), and skips Q (not R) on the tick right after such a
     tick and on the first tick after the static period: there (24a) has an excess
     proportional to Q itself that made Q grow without bound under dropouts
-    (:func:`~drake_jointest.estimators.kkf_batch.adapt_q_allowed`).
+    (:func:`~drake_jointest.estimators.kkf_batch.adapt_q_allowed`). With ``config.r_floor``
+    "initial" the adapted R never goes below its initial value (Remark 1's var(y) of the
+    static period, or the config's R), kept per joint in the internal state.
     """
 
     def __init__(self, *, num_joints: int, time_step: float, config: KkfConfig):

@@ -513,8 +513,14 @@ def _prepare_data(y, u, dt, mask):
 def _run_filter(yt, yok, ut, uok, dt, x1s, P1s, Qs, Rs, gate, u_var, inv_nq=0.0, inv_nr=0.0,
                 floor=DEFAULT_COVARIANCE_FLOOR, work=None, r_min=None):
     n, T = yt.shape
-    r_min = np.zeros(n) if r_min is None else np.ascontiguousarray(
-        np.broadcast_to(np.asarray(r_min, dtype=float), (n,)))
+    if r_min is None:
+        r_min = np.zeros(n)
+    else:
+        r_min = np.asarray(r_min, dtype=float).reshape(-1)
+        if r_min.size not in (1, n) or not (np.isfinite(r_min).all() and (r_min >= 0).all()):
+            raise ConfigError(f"r_floor must be one or {n} finite values >= 0, got "
+                              f"{r_min.tolist()}")
+        r_min = np.ascontiguousarray(np.broadcast_to(r_min, (n,)))
     if work is None:
         work = _alloc_work(n, T)
     xp, Pp, xf, Pf, Pc, innov, svar, used = work[:8]

@@ -1,7 +1,8 @@
 """The IMU-arm study of issue #20: the realistic arm with one IMU per link, per joint RMS and
 peak error of Motor, KKF-Online, KKF-Offline, EKF, EKF+Motor and EKF+Motor+EE over the
 square path and a longer run (drift), with the fused filters' NEES and NIS. Writes
-OUT/imu_arm.json and OUT/imu_arm.md. With ``--robots N``: instead, the square path on N robots
+OUT/imu_arm.json, OUT/imu_arm.md and, for the square path, the per-joint error versus time
+of Motor, KKF-Online and EKF+Motor (OUT/imu_arm_angle.png, OUT/imu_arm_velocity.png). With ``--robots N``: instead, the square path on N robots
 drawn from the scenario's distribution (seeds 0..N-1), EKF+Motor / KKF-Online and
 KKF-Online / Motor per joint over them (OUT/imu_arm_robots.json and .md).
 
@@ -17,6 +18,7 @@ from pathlib import Path
 from drake_jointest.cli import run_script
 from drake_jointest.experiments.imu_arm import STUDY_METHODS, run_study, study_markdown
 from drake_jointest.experiments.imu_arm_robots import robots_markdown, robots_study
+from drake_jointest.experiments.plotting import save_figure
 from drake_jointest.fileio import check_output_file, write_text_atomic
 from drake_jointest.station.scenario import load_scenario
 
@@ -38,8 +40,10 @@ def main() -> int:
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     say = lambda line: print(line, file=sys.stderr)  # noqa: E731
     scenario = load_scenario(args.scenario)
+    figures = {kind: out / f"imu_arm_{kind}.png" for kind in ("angle", "velocity")}
     names = ("imu_arm_robots.json", "imu_arm_robots.md") if args.robots > 0 else (
-        "imu_arm.json", "imu_arm.md")
+        "imu_arm.json", "imu_arm.md") + (() if args.skip_square else
+                                         tuple(p.name for p in figures.values()))
     for name in names:
         check_output_file(out / name, force=args.force)  # refuse before minutes of work
     if args.robots > 0:
@@ -52,7 +56,9 @@ def main() -> int:
         return 0
     runs = {}
     if not args.skip_square:
-        runs["square path"] = run_study(scenario, duration=None, methods=methods, say=say)
+        runs["square path"] = run_study(
+            scenario, duration=None, methods=methods, say=say,
+            figures=lambda kind, fig: save_figure(fig, figures[kind], force=args.force))
     if args.long > 0:
         runs[f"{args.long:g} s run"] = run_study(scenario, duration=args.long, methods=methods,
                                                  say=say)

@@ -579,3 +579,19 @@ def test_bad_encoder_velocity_settings_are_refused_naming_the_field():
                        ("velocity_noise_floor", -1e-3), ("use_motor_velocity", "no")):
         with pytest.raises(ConfigError, match=field):
             ImuFusionConfig(**{field: bad}).validate("fusion")
+
+
+def test_the_study_figures_draw_each_methods_error_per_joint(sim_log, tmp_path):
+    from drake_jointest.experiments.imu_arm import FIGURE_METHODS, error_figures
+    from drake_jointest.experiments.methods import estimate_methods
+    from drake_jointest.experiments.plotting import save_figure
+    est = estimate_methods(sim_log, methods=list(FIGURE_METHODS)).estimates
+    figs = error_figures(sim_log, est)
+    v = sim_log.channel("v_load")
+    ax = figs["velocity"].axes[5]                       # joint 6
+    lines = {line.get_label(): line for line in ax.get_lines()}
+    assert list(lines) == list(FIGURE_METHODS)
+    np.testing.assert_allclose(lines["EKF+Motor"].get_ydata(),
+                               np.degrees(np.abs(est["EKF+Motor"].v[:, 5] - v[:, 5])))
+    for kind, fig in figs.items():
+        assert save_figure(fig, tmp_path / f"{kind}.png").stat().st_size > 10_000

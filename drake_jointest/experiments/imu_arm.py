@@ -332,17 +332,42 @@ def joint_errors_deg(estimate: np.ndarray, truth: np.ndarray, mask: np.ndarray |
 STUDY_METHODS = ("Motor", "KKF-Online", "KKF-Offline", "EKF", "EKF+Motor", "EKF+Motor+EE")
 
 
+#: The methods drawn in the study's error-versus-time figures.
+FIGURE_METHODS = ("Motor", "KKF-Online", "EKF+Motor")
+
+
 def run_study(scenario, *, duration: float | None, methods=STUDY_METHODS,
-              say: Optional[Callable[[str], None]] = None) -> dict:
+              say: Optional[Callable[[str], None]] = None,
+              figures: Optional[Callable[[str, "object"], None]] = None) -> dict:
     """Simulates ``scenario`` with link IMUs (:func:`imu_arm_scenario`) for ``duration``
-    (None: the trajectory) and scores ``methods`` on it (:func:`score_methods`)."""
+    (None: the trajectory) and scores ``methods`` on it (:func:`score_methods`).
+    ``figures(kind, fig)``, when given, receives the angle and velocity error figures
+    (:func:`error_figures`, kind "angle" / "velocity")."""
     from drake_jointest.station.sim_cell import simulate
-    return score_methods(simulate(imu_arm_scenario(scenario, duration=duration)),
-                         methods=methods, say=say)
+    log = simulate(imu_arm_scenario(scenario, duration=duration))
+    scores = score_methods(log, methods=methods, say=say, figures=figures)
+    return scores
+
+
+def error_figures(log: Log, estimates, *, methods=FIGURE_METHODS) -> dict:
+    """|error| versus time per joint of ``methods`` (those of them in ``estimates``, a
+    MethodEstimates): {"angle": Figure [mdeg], "velocity": Figure [deg/s]}."""
+    from drake_jointest.experiments.plotting import plot_joint_errors
+    names = [m for m in methods if m in estimates.names]
+    q, v = log.channel("q_load"), log.channel("v_load")
+    wrap = lambda e: (e + np.pi) % (2 * np.pi) - np.pi  # noqa: E731
+    return {
+        "angle": plot_joint_errors(log.t, {m: wrap(estimates[m].q - q) for m in names},
+                                   ylabel="|angle error| [mdeg]", scale=1e3 * 180 / np.pi,
+                                   title="Link IMUs on the arm: angle error"),
+        "velocity": plot_joint_errors(log.t, {m: estimates[m].v - v for m in names},
+                                      ylabel="|velocity error| [deg/s]", scale=180 / np.pi,
+                                      title="Link IMUs on the arm: velocity error")}
 
 
 def score_methods(log: Log, *, methods=STUDY_METHODS,
-                  say: Optional[Callable[[str], None]] = None) -> dict:
+                  say: Optional[Callable[[str], None]] = None,
+                  figures: Optional[Callable[[str, "object"], None]] = None) -> dict:
     """Runs ``methods`` on the simulated ``log`` and returns per method the RMS and peak angle
     error and the RMS velocity error per joint (deg, deg/s, over the whole run), plus the
     fused filters' NEES coverage (fraction of samples inside chi^2(1)'s 95 % band, per
@@ -351,6 +376,9 @@ def score_methods(log: Log, *, methods=STUDY_METHODS,
         estimate_methods,  # methods imports this
     )
     result = estimate_methods(log, methods=list(methods), progress=say)
+    if figures is not None:
+        for kind, fig in error_figures(log, result.estimates).items():
+            figures(kind, fig)
     q = log.channel("q_load")
     v = log.channel("v_load")
     table = {}

@@ -28,6 +28,8 @@ METHOD_STYLE = {
     "EKF": dict(color="tab:blue", linestyle="-", linewidth=1.2),
     "UKF": dict(color="tab:purple", linestyle="-", linewidth=1.0),
     "GYRO": dict(color="tab:red", linestyle="--", linewidth=1.0),
+    "EKF+Motor": dict(color="tab:purple", linestyle="-", linewidth=1.1),
+    "EKF+Motor+EE": dict(color="tab:brown", linestyle=":", linewidth=1.1),
     "ACC": dict(color="tab:orange", linestyle="-", linewidth=0.8, alpha=0.8),
 }
 

@@ -59,6 +59,7 @@ from drake_jointest.estimators.imu_fusion import (
     run_imu_fusion,
     static_noise_variances,
 )
+from drake_jointest.experiments.metrics import wrap_angle
 from drake_jointest.kinematics.chain import SerialChain
 from drake_jointest.logs.format import Log
 from drake_jointest.logs.imu_samples import (
@@ -237,9 +238,11 @@ def imu_estimates(log: Log, *, methods, gear_ratio: np.ndarray, q_rough: np.ndar
     if "ACC" in methods:
         th = acc_angles(chain, link_accel=a_J)
         out.q["ACC"], out.v["ACC"] = _carry(t, ticks, th, np.zeros_like(th), T)
-    for name in MOTOR_FUSED_METHODS:
-        if name not in methods:
-            continue
+    fused = [name for name in MOTOR_FUSED_METHODS if name in methods]
+    # the encoders' velocity, the same measurement for every fused method
+    v_motor = (encoder_velocity(t=t, motor_position=q_m, gear_ratio=gear_ratio) if fused
+               else None)
+    for name in fused:
         if q_rough is None:
             raise ConfigError(f"{name} needs the motor-side angle of eq. (3) (q_rough)")
         ee = (end_effector_accel_of_log(log, chain=chain, initial_theta=theta0,
@@ -253,8 +256,7 @@ def imu_estimates(log: Log, *, methods, gear_ratio: np.ndarray, q_rough: np.ndar
                              sigma_gamma=None if cfg.sigma_gamma is not None else sigma_gamma,
                              static_gyro_var=static_gyro_var,
                              static_accel_var=static_accel_var, ee_accel=ee,
-                             motor_velocity=encoder_velocity(t=t, motor_position=q_m,
-                                                             gear_ratio=gear_ratio))
+                             motor_velocity=v_motor)
         out.fusions[name] = res
         if name == "EKF+Motor":
             out.fusion = res
@@ -321,7 +323,7 @@ def imu_arm_scenario(scenario, *, lever_arm_m: float = 0.1, rate_hz: float = 75.
 def joint_errors_deg(estimate: np.ndarray, truth: np.ndarray, mask: np.ndarray | None = None
                      ) -> tuple[list[float], list[float]]:
     """Per joint RMS and peak of the wrapped angle error (deg)."""
-    e = (np.asarray(estimate) - np.asarray(truth) + np.pi) % (2 * np.pi) - np.pi
+    e = wrap_angle(np.asarray(estimate) - np.asarray(truth))
     if mask is not None:
         e = e[mask]
     e = np.degrees(e)
@@ -344,9 +346,8 @@ def run_study(scenario, *, duration: float | None, methods=STUDY_METHODS,
     ``figures(kind, fig)``, when given, receives the angle and velocity error figures
     (:func:`error_figures`, kind "angle" / "velocity")."""
     from drake_jointest.station.sim_cell import simulate
-    log = simulate(imu_arm_scenario(scenario, duration=duration))
-    scores = score_methods(log, methods=methods, say=say, figures=figures)
-    return scores
+    return score_methods(simulate(imu_arm_scenario(scenario, duration=duration)),
+                         methods=methods, say=say, figures=figures)
 
 
 def error_figures(log: Log, estimates, *, methods=FIGURE_METHODS) -> dict:
@@ -355,9 +356,8 @@ def error_figures(log: Log, estimates, *, methods=FIGURE_METHODS) -> dict:
     from drake_jointest.experiments.plotting import plot_joint_errors
     names = [m for m in methods if m in estimates.names]
     q, v = log.channel("q_load"), log.channel("v_load")
-    wrap = lambda e: (e + np.pi) % (2 * np.pi) - np.pi  # noqa: E731
     return {
-        "angle": plot_joint_errors(log.t, {m: wrap(estimates[m].q - q) for m in names},
+        "angle": plot_joint_errors(log.t, {m: wrap_angle(estimates[m].q - q) for m in names},
                                    ylabel="|angle error| [mdeg]", scale=1e3 * 180 / np.pi,
                                    title="Link IMUs on the arm: angle error"),
         "velocity": plot_joint_errors(log.t, {m: estimates[m].v - v for m in names},

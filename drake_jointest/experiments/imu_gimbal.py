@@ -68,6 +68,7 @@ from drake_jointest.estimators.imu_ekf import (
     run_cascade_imu_ekf,
 )
 from drake_jointest.experiments import plotting
+from drake_jointest.experiments.metrics import wrap_angle
 from drake_jointest.kinematics.chain import SerialChain
 from drake_jointest.plant.models import model_path
 from drake_jointest.plant.rigid import SharedRigidRobot
@@ -346,10 +347,6 @@ class ImuExperimentResults:
     def error_deg(self, method: str) -> np.ndarray:
         """Estimation error (N, 2) in degrees, wrapped to [-180, 180)."""
         return np.degrees(wrap_angle(self.estimates[method] - self.q))
-
-
-def wrap_angle(x: np.ndarray) -> np.ndarray:
-    return (np.asarray(x) + np.pi) % (2 * np.pi) - np.pi
 
 
 def nominal_chain() -> SerialChain:

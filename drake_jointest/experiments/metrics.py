@@ -21,6 +21,11 @@ from drake_jointest.plant.rigid import RigidRobot
 from drake_jointest.validation import ConfigError, DataError
 
 
+def wrap_angle(x: np.ndarray) -> np.ndarray:
+    """Angles (or angle errors) wrapped to [-pi, pi)."""
+    return (np.asarray(x) + np.pi) % (2 * np.pi) - np.pi
+
+
 def rms(x: np.ndarray, axis: int | None = None) -> np.ndarray | float:
     """Root mean square of ``x`` (over all entries, or along ``axis``)."""
     value = np.sqrt(np.mean(np.square(np.asarray(x, dtype=float)), axis=axis))

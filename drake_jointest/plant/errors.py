@@ -30,6 +30,7 @@ from typing import Optional
 
 import numpy as np
 
+from drake_jointest.jit import kernel
 from drake_jointest.plant.drives import DriveParameters
 from drake_jointest.validation import (
     ConfigError,
@@ -387,12 +388,40 @@ class ReducerLaw:
                      self.soft_deflection + (a - T_t) / self.stiffness)
         return np.sign(tau) * (self.backlash + e)
 
+    def _hysteresis_rate(self) -> np.ndarray:
+        H = self.hysteresis_torque
+        return np.where(H > 0.0, self.hysteresis_stiffness / np.where(H > 0.0, H, 1.0), 0.0)
+
     def hysteresis_step(self, z: np.ndarray, change: np.ndarray) -> np.ndarray:
         """z after the deflection changed by ``change`` (exact Dahl solution)."""
         H = self.hysteresis_torque
         s = np.sign(change)
-        rate = np.where(H > 0.0, self.hysteresis_stiffness / np.where(H > 0.0, H, 1.0), 0.0)
-        return s * H + (z - s * H) * np.exp(-rate * np.abs(change))
+        return s * H + (z - s * H) * np.exp(-self._hysteresis_rate() * np.abs(change))
+
+    def torque_history(self, delta: np.ndarray) -> np.ndarray:
+        """τ_s(δ) + z along a deflection history ``delta`` (T, n), the gear friction relaxed
+        (z = 0) at the first sample as the plant starts it: the torque the reducer carries,
+        for fits of this law to a log (compiled: the Dahl element is a recursion in time)."""
+        delta = np.ascontiguousarray(delta, dtype=float)
+        z = np.empty_like(delta)
+        H = np.broadcast_to(self.hysteresis_torque, delta.shape[1:]).astype(float)
+        rate = np.broadcast_to(self._hysteresis_rate(), delta.shape[1:]).astype(float)
+        _dahl_history(delta, H, rate, z)
+        return self.spring_torque(delta) + z
+
+
+@kernel
+def _dahl_history(delta, H, rate, z):
+    """z (T, n) of :meth:`ReducerLaw.hysteresis_step` applied along ``delta`` from z = 0."""
+    T, n = delta.shape
+    for i in range(n):
+        zi = 0.0
+        for k in range(T):
+            change = delta[k, i] - delta[k - 1, i] if k > 0 else 0.0
+            if H[i] > 0.0 and change != 0.0:
+                s = 1.0 if change > 0.0 else -1.0
+                zi = s * H[i] + (zi - s * H[i]) * math.exp(-rate[i] * abs(change))
+            z[k, i] = zi
 
 
 # --------------------------------------------------------------------------------------------

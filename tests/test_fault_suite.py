@@ -150,13 +150,19 @@ def near_clean(runs, clean_runs, method, rel=0.10):
         assert g <= (1.0 + rel) * r, (method, what, g, r)
 
 
-@pytest.mark.parametrize("case", [
-    "accel dropouts 5 %", "accel burst 200 ms", "accel spikes 10 σ, 0.5 %",
-    "timestamp jitter ±0.2 h",
-    "skipped sample at 2.5 s"])
-def test_online_estimates_stay_finite_and_near_the_clean_run(case, clean, results):
+@pytest.mark.parametrize("case, rel", [
+    ("accel dropouts 5 %", 0.10),
+    # The encoders' velocity (kkf.use_motor_velocity) took the clean run's KKF-Online velocity
+    # from 9.89 to 9.30 mrad/s; the burst run's moved less (10.65 to 10.39), so its ratio
+    # rose from 1.08 to 1.12: without the accelerometer the filter coasts on the held
+    # acceleration, and the encoder velocity (the deflection rate in it) helps least there.
+    ("accel burst 200 ms", 0.15),
+    ("accel spikes 10 σ, 0.5 %", 0.10),
+    ("timestamp jitter ±0.2 h", 0.10),
+    ("skipped sample at 2.5 s", 0.10)])
+def test_online_estimates_stay_finite_and_near_the_clean_run(case, rel, clean, results):
     assert_finite(results[case], ONLINE)
-    near_clean(results[case], clean[2], ONLINE)
+    near_clean(results[case], clean[2], ONLINE, rel=rel)
 
 
 def test_online_estimate_under_saturation_stays_finite_and_bounded(clean, results):

@@ -11,12 +11,12 @@ from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from drake_jointest.estimators.imu_ekf import imu_configs_for_chain
 from drake_jointest.estimators.imu_fusion import (
     ImuFusionConfig,
-    encoder_velocity,
     jerk_process_noise,
     joint_frame_mounts,
     observability_warnings,
     run_imu_fusion,
 )
+from drake_jointest.estimators.velocity_noise import encoder_velocity
 from drake_jointest.experiments.methods import check_methods
 from drake_jointest.kinematics.chain import SerialChain
 from drake_jointest.logs.format import Log, make_meta
@@ -338,7 +338,7 @@ def test_the_velocity_noise_tracks_the_deflection_rate_variance():
     # residuals of known variance s + g (g the gyro's): the running estimate settles at s
     # (within its window's sampling error), rises within the attack time and falls over the
     # window
-    from drake_jointest.estimators.imu_fusion import _track_velocity_noise
+    from drake_jointest.estimators.velocity_noise import track_velocity_noise
     rng = np.random.default_rng(3)
     rate, fall, rise, g = 75.0, 0.5, 0.13, 1e-6
     vpar = np.array([1 / (rate * fall), 1 / (rate * rise), 4.0, 1e-6])
@@ -346,7 +346,7 @@ def test_the_velocity_noise_tracks_the_deflection_rate_variance():
     track = []
     for s in (1e-4, 1e-6):
         for r in rng.normal(0.0, math.sqrt(s + g), int(3 * rate)):
-            _track_velocity_noise(sv, r, g, vpar)
+            track_velocity_noise(sv, r, g, vpar)
             track.append(sv[0])
     track = np.array(track)
     n = int(3 * rate)

@@ -34,16 +34,20 @@ def _data(T, seed=0):
     return y, u
 
 
-def _run_bank(config, y, u):
-    """Feeds (y, u) through a ZOH TrajectorySource; returns every output after each tick."""
+def _run_bank(config, y, u, z_v=None):
+    """Feeds (y, u) (and the encoder velocity ``z_v``, when given) through a ZOH
+    TrajectorySource; returns every output after each tick."""
     T = y.shape[0]
     builder = DiagramBuilder()
     t = np.arange(T + 1) * DT
-    Y = np.vstack([np.hstack([y, u]), np.hstack([y[-1:], u[-1:]])]).T
+    signals = [y, u] + ([] if z_v is None else [z_v])
+    Y = np.vstack([np.hstack(signals), np.hstack([x[-1:] for x in signals])]).T
     src = builder.AddSystem(TrajectorySource(PiecewisePolynomial.ZeroOrderHold(t, Y)))
-    demux = builder.AddSystem(Demultiplexer([N, N]))
-    kkf = AddKinematicKalmanFilterBank(builder, num_joints=N, time_step=DT, config=config)
+    demux = builder.AddSystem(Demultiplexer([N] * len(signals)))
     builder.Connect(src.get_output_port(), demux.get_input_port())
+    kkf = AddKinematicKalmanFilterBank(
+        builder, num_joints=N, time_step=DT, config=config,
+        motor_velocity=None if z_v is None else demux.get_output_port(2))
     builder.Connect(demux.get_output_port(0), kkf.GetInputPort("q_rough"))
     builder.Connect(demux.get_output_port(1), kkf.GetInputPort("a_estimate"))
     diagram = builder.Build()
@@ -94,6 +98,105 @@ def test_bank_equals_batch_forward_pass(mode):
     else:
         np.testing.assert_array_equal(out["noise_covariance"][-1],
                                       np.tile([1e-12, 0.0, 1e-6, 1e-6], N))
+
+
+def _encoder_velocity(T, seed):
+    """q̇_l plus a 'deflection rate' that rings after t = 0.15 s and calms, with NaN gaps."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(T) * DT
+    v = -2 * np.pi * 0.7 * np.sin(2 * np.pi * 0.7 * t)[:, None] * AMPLITUDE
+    ring = 0.02 * np.exp(-(t - 0.15) / 0.05) * np.sin(2 * np.pi * 20 * t) * (t > 0.15)
+    z = v + ring[:, None] + rng.normal(scale=1e-4, size=v.shape)
+    z[[0, 90, 91, 250], [0, 1, 1, 2]] = np.nan
+    return z
+
+
+VELOCITY_NOISE = (2.0, 0.5, 0.13, 1e-3, 25.0)   # KkfConfig's defaults
+
+
+@pytest.mark.parametrize("mode", ["fixed", "adaptive"])
+def test_bank_with_the_encoder_velocity_equals_the_batch_pass(mode):
+    y, u = _data(400, seed=4)
+    y[[50, 200], [0, 2]] = np.nan
+    z_v = _encoder_velocity(400, seed=5)
+    config = _config(mode)
+    assert config.use_motor_velocity  # the default
+    _, out = _run_bank(config, y, u, z_v)
+    w = (config.window_q, config.window_r) if mode == "adaptive" else (0, 0)
+    f = kalman_filter(y, u, DT, X1, np.diag([1e-4, 1e-2]), np.diag([1e-12, 1e-6]), 1e-6,
+                      window_q=w[0], window_r=w[1], r_floor=1e-6, motor_velocity=z_v,
+                      velocity_noise=VELOCITY_NOISE)
+    _check_against(out, f)
+    # ... and it changes the estimate; with use_motor_velocity off the input is ignored.
+    plain = kalman_filter(y, u, DT, X1, np.diag([1e-4, 1e-2]), np.diag([1e-12, 1e-6]), 1e-6,
+                          window_q=w[0], window_r=w[1], r_floor=1e-6)
+    assert np.abs(plain.x_filt[:, :, 1] - f.x_filt[:, :, 1]).max() > 1e-3
+    _, off = _run_bank(_config(mode, use_motor_velocity=False), y, u, z_v)
+    _check_against(off, plain)
+
+
+def test_static_start_with_the_encoder_velocity_matches_the_batch_pass():
+    y, u = _data(500, seed=6)
+    y[:200] = 0.1 + np.random.default_rng(11).normal(scale=1e-3, size=(200, N))
+    u[:200] = np.random.default_rng(12).normal(scale=0.3, size=(200, N))
+    z_v = _encoder_velocity(500, seed=7)
+    config = KkfConfig(initial="static", static_duration_s=0.2)
+    kkf, out = _run_bank(config, y, u, z_v)
+    ns = kkf.static_samples
+    x1, P1, Q, R = initial_conditions_from_static(y, u, DT, static_samples=ns)
+    mask = np.zeros((len(y) - ns + 1, N), bool)
+    mask[0] = True
+    f = kalman_filter(y[ns - 1:], u[ns - 1:], DT, x1, P1, Q, R, mask=mask,
+                      window_q=config.window_q, window_r=config.window_r, r_floor=R,
+                      motor_velocity=z_v[ns - 1:], velocity_noise=VELOCITY_NOISE)
+    _check_against({k: v[ns:] for k, v in out.items()}, f, skip=1)
+
+
+def test_the_encoder_velocity_holds_the_velocity_at_rest_and_lets_go_in_motion():
+    """At rest the filter's velocity is the integrated input noise held only by y; with the
+    encoder's velocity (a deflection rate of zero) it follows that. When the deflection
+    starts to ring, the tracked noise rises and the filter leaves the encoder velocity for
+    the model again (within the attack time, 0.13 s)."""
+    T = 3000
+    rng = np.random.default_rng(8)
+    t = np.arange(T) * DT
+    q_l = np.zeros((T, 1))
+    v_l = np.zeros((T, 1))
+    y = q_l + rng.normal(scale=3e-5, size=(T, 1))
+    u = rng.normal(scale=2.0, size=(T, 1))
+    # From 2 s the encoder (motor side) rings against the resting link: a deflection rate.
+    ring = np.where(t >= 2.0, 0.05 * np.sin(2 * np.pi * 15 * t), 0.0)[:, None]
+    z_v = v_l + ring
+    kw = dict(window_q=500, window_r=500, r_floor=9e-10)
+    x1, P1, Q = np.zeros(2), np.diag([9e-10, 4e-6]), np.diag([1e-12, 4e-6])
+    plain = kalman_filter(y, u, DT, x1, P1, Q, 9e-10, **kw)
+    fused = kalman_filter(y, u, DT, x1, P1, Q, 9e-10, **kw, motor_velocity=z_v,
+                          velocity_noise=VELOCITY_NOISE)
+    rest = (t > 0.5) & (t < 2.0)
+    ringing = t > 2.3
+    rms = lambda f, sel: np.sqrt(np.mean((f.x_filt[sel, 0, 1] - v_l[sel, 0]) ** 2))  # noqa
+    # Measured 1.0 against 4.8 mrad/s: the floor (2 x 1 mrad/s) is what is left.
+    assert rms(fused, rest) < 0.25 * rms(plain, rest)
+    # The ringing (35 mrad/s RMS) is the encoder's, not the link's: it is let go, and the
+    # filter is as good as without it (measured 5.4 against 5.1 mrad/s).
+    assert rms(fused, ringing) < 1.1 * rms(plain, ringing)
+    P = fused.P_filt
+    assert np.allclose(P, P.transpose(0, 1, 3, 2))
+    assert (np.linalg.eigvalsh(P) > 0).all()
+
+
+def test_bad_velocity_noise_settings_are_refused_naming_them():
+    for name, bad in (("use_motor_velocity", 1), ("velocity_noise_scale", 0.0),
+                      ("velocity_noise_window_s", [0.5]), ("velocity_noise_attack_s", -1.0),
+                      ("velocity_noise_floor", True)):
+        with pytest.raises(ConfigError, match=name):
+            KkfConfig(**{name: bad}).validate("kkf")
+    y, u = _data(50)
+    with pytest.raises(ConfigError, match="velocity_noise"):
+        kalman_filter(y, u, DT, X1, np.eye(2), np.eye(2), 1.0, motor_velocity=y)
+    with pytest.raises(ConfigError, match="velocity_noise"):
+        kalman_filter(y, u, DT, X1, np.eye(2), np.eye(2), 1.0, motor_velocity=y,
+                      velocity_noise=(2.0, 0.5, 0.0, 1e-3))
 
 
 def test_adaptive_bank_equals_plain_numpy_transcription_of_the_paper():

@@ -143,15 +143,23 @@ def stages_in_sequence(channels: dict, *, config: EstimatorConfig) -> dict:
     idk_args = idk.kernel_arguments(detect_saturation=False)
     kkf_params, floor = kkf.kernel_arguments()
     no_qdd = np.zeros(0)
+    last_q_m = []
+
+    def encoder_velocity(q_m):
+        """N⁻¹q̇_m: the raw encoder's Euler difference (0 on the first sample)."""
+        v = (q_m - last_q_m[0]) * rough_args.inv_N / DT if last_q_m else np.zeros(n)
+        last_q_m[:] = [q_m.copy()]
+        return v
 
     def tick(u, run_kkf):
+        z_v = encoder_velocity(u[:n])
         lowpass_step(lp.sos, lp.zi, z, yf, started, u)
         rough_stage_step(yf[:n], yf[n:2 * n], no_qdd, rx, rq, rv, rvalid, *rough_args)
         idk_stage_step(rq, rv, yf[2 * n:2 * n + 3], rvalid[0] > 0.5, a, res, sing, gated, sat,
                        v_int, hidden, ivalid, *idk_args)
         if run_kkf:
             y = rq.copy() if rvalid[0] > 0.5 else np.full(n, np.nan)
-            if bank_step(kq, kv, kP, kE, kN, kM, kI, y, a, kkf_params):
+            if bank_step(kq, kv, kP, kE, kN, kM, kI, y, a, z_v, kkf_params):
                 install_static_conditions(kq, kv, kP, kE, kN, kM, kI, dt=DT, floor=floor)
 
     U = np.hstack([channels[name] for name in core.input_sizes])
@@ -169,17 +177,18 @@ def stages_in_sequence(channels: dict, *, config: EstimatorConfig) -> dict:
     return {name: np.array(r) for name, r in rows.items()}
 
 
-@pytest.mark.parametrize("r_floor", ["initial", "none"])
-def test_fused_update_is_the_stage_kernels_in_sequence(r_floor):
+@pytest.mark.parametrize("r_floor, velocity", [("initial", True), ("none", True),
+                                               ("initial", False)])
+def test_fused_update_is_the_stage_kernels_in_sequence(r_floor, velocity):
     """The path every stage system exists for (paper prefilter mode, no motor-side prior):
     every output of the fused core, stepped over a moving log whose KKF static period ends
     inside it, equals the stage kernels run one after the other on each sample, with the
-    KKF's R floor on and off (the flag reaches the fused core through the bank's
-    parameters)."""
+    KKF's R floor on and off and the encoder velocity (the raw encoder's Euler difference)
+    taken or not (the flags reach the fused core through the bank's parameters)."""
     config = configure_for_scenario(EstimatorConfig(), load_scenario("ideal"))
     config = dc.replace(config, online_prefilter=PrefilterConfig(
         mode="paper", motor_side_prior_leverage=0.0),
-        kkf=dc.replace(config.kkf, r_floor=r_floor))
+        kkf=dc.replace(config.kkf, r_floor=r_floor, use_motor_velocity=velocity))
     channels = smooth_log(1200, seed=11).channels
     fused = run_core(channels, config=config, prefilter=True)
     stages = stages_in_sequence(channels, config=config)
@@ -188,6 +197,11 @@ def test_fused_update_is_the_stage_kernels_in_sequence(r_floor):
         np.testing.assert_array_equal(fused[name], value, err_msg=name)
     params, _ = LoadSideEstimatorCore(config=config, time_step=DT).kkf.kernel_arguments()
     assert params[8] == (1.0 if r_floor == "initial" else 0.0)
+    assert params[9] == (1.0 if velocity else 0.0)
+    if velocity:  # ... and taking it changes the estimate
+        off = dc.replace(config, kkf=dc.replace(config.kkf, use_motor_velocity=False))
+        without = run_core(channels, config=off, prefilter=True)
+        assert np.abs(without["v_estimate"] - fused["v_estimate"]).max() > 1e-4
 
 
 def test_motor_side_prior_publishes_the_stage_acceleration_bit_for_bit():

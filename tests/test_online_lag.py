@@ -120,8 +120,9 @@ def test_leverage_is_the_diagonal_of_the_row_space_projection():
         assert out.sum() == pytest.approx(3.0, abs=1e-12)
 
 
-def _align(on: bool) -> EstimatorConfig:
-    return EstimatorConfig(online_prefilter=PrefilterConfig(align_accelerometer_joints=on))
+def _align(on: bool, velocity: bool = True) -> EstimatorConfig:
+    config = EstimatorConfig(online_prefilter=PrefilterConfig(align_accelerometer_joints=on))
+    return dc.replace(config, kkf=dc.replace(config.kkf, use_motor_velocity=velocity))
 
 
 def test_motor_side_prior_changes_only_the_kkf_input_of_low_leverage_joints(short_log):
@@ -145,6 +146,25 @@ def aligned(short_log):
             estimate_from_log(short_log, _align(False), prefilter=True).outputs)
 
 
+@pytest.fixture(scope="module")
+def aligned_y_only(short_log):
+    """Aligned, the KKF without the encoder velocity: its posterior is the y update's."""
+    return estimate_from_log(short_log, _align(True, velocity=False), prefilter=True).outputs
+
+
+def _published_delays(short_log, d=3):
+    """N⁻¹q_m, its Euler difference, both d samples late, and the joints the aligned KKF
+    delays (J1-J3 on this arm)."""
+    config, _ = configure_for_log(EstimatorConfig(), short_log)
+    inv_N = 1.0 / np.asarray(config.nominal_drives().gear_ratio, float)
+    h = short_log.sample_period
+    q_m = short_log.channels["motor_position"] * inv_N
+    v_m = np.diff(q_m, axis=0, prepend=q_m[:1]) / h
+    late = np.vstack([np.repeat(q_m[:1], d, 0), q_m[:-d]])
+    late_v = np.vstack([np.repeat(v_m[:1], d, 0), v_m[:-d]])
+    return q_m, v_m, late, late_v, np.array([True, True, True, False, False, False])
+
+
 def test_alignment_changes_only_the_kkf_of_the_accelerometer_joints(aligned):
     """align_accelerometer_joints leaves every stage output and the wrist's KKF as they are;
     J1-J3's estimates change."""
@@ -156,7 +176,7 @@ def test_alignment_changes_only_the_kkf_of_the_accelerometer_joints(aligned):
         assert (np.abs(on[name][:, :3] - off[name][:, :3]).max(axis=0) > 0.0).all(), name
 
 
-def test_aligned_kkf_reads_the_rough_estimate_three_samples_late(short_log, aligned):
+def test_aligned_kkf_reads_the_rough_estimate_three_samples_late(short_log, aligned_y_only):
     """The KKF of J1-J3 updates with y_{k−3} (⌈2.18⌉ samples: the 100 Hz prefilter's group
     delay at 1 kHz), the wrist's with y_k, and J1-J3 publish x̂ brought to sample k: q̂̇ =
     x̂_v + N⁻¹(q̇_m,k − q̇_m,k−3), q̂ = x̂_q + N⁻¹(q_m,k − q_m,k−3) − 3Δt (N⁻¹q̇_m,k−3 − x̂_v)
@@ -164,15 +184,9 @@ def test_aligned_kkf_reads_the_rough_estimate_three_samples_late(short_log, alig
     the static period x̂ is the running mean of y with zero velocity; after it the update of
     eq. (19d) leaves y − q̂_{k|k} = e (1 − k1) with the gain k1 = P_{k|k,11}/R (R of the tick
     before: the published noise covariance is the one the next tick uses)."""
-    on, _ = aligned
-    config, _ = configure_for_log(EstimatorConfig(), short_log)
-    inv_N = 1.0 / np.asarray(config.nominal_drives().gear_ratio, float)
+    on = aligned_y_only
     d, h = 3, short_log.sample_period
-    q_m = short_log.channels["motor_position"] * inv_N
-    v_m = np.diff(q_m, axis=0, prepend=q_m[:1]) / h
-    late = np.vstack([np.repeat(q_m[:1], d, 0), q_m[:-d]])
-    late_v = np.vstack([np.repeat(v_m[:1], d, 0), v_m[:-d]])
-    delayed = np.array([True, True, True, False, False, False])
+    q_m, v_m, late, late_v, delayed = _published_delays(short_log, d)
     dq = np.where(delayed, q_m - late, 0.0)
     dv = np.where(delayed, v_m - late_v, 0.0)
     y = on["q_rough"]
@@ -195,6 +209,31 @@ def test_aligned_kkf_reads_the_rough_estimate_three_samples_late(short_log, alig
     # Read y_k instead (no delay) and the identity fails on J1-J3 by the motion over 3 samples.
     wrong = y[static + 1:] - e * (1.0 - k1)
     assert (np.abs(x_q - wrong)[:, :3].max(axis=0) > 1e-6).all()
+
+
+def test_aligned_kkf_takes_the_encoder_velocity_three_samples_late(short_log):
+    """With the encoder velocity (the default) the delayed filter of J1-J3 takes N⁻¹q̇_m,k−3,
+    the velocity of the sample its y belongs to; the wrist's takes N⁻¹q̇_m,k. Read on the
+    fused kernel's own scratch (the velocity it handed the bank this tick)."""
+    from drake_jointest.estimators import load_side
+
+    config, _ = configure_for_log(_align(True), short_log)
+    core = load_side.LoadSideEstimatorCore(config=config, time_step=short_log.sample_period)
+    context = core.CreateDefaultContext()
+    Y = context.get_discrete_state(0).get_value().copy()
+    X = context.get_discrete_state(1).get_value().copy()
+    ints, F = core._kernel_args
+    fo = ints[load_side._IF:]
+    scratch = slice(int(fo[8]) + 1, int(fo[9]))
+    q_m, v_m, late, late_v, delayed = _published_delays(short_log, core.kkf_delay_samples)
+    taken = []
+    for k in range(600):
+        core.step(Y, X, {name: short_log.channels[name][k] for name in core.input_sizes})
+        taken.append(F[scratch].copy())
+    taken = np.array(taken)
+    np.testing.assert_allclose(taken[10:], np.where(delayed, late_v, v_m)[10:600], rtol=0,
+                               atol=1e-9)
+    assert np.abs(late_v - v_m)[10:600, :3].max() > 1e-4  # the two differ on this path
 
 
 def test_smoothed_prior_solve_against_numpy(short_log, aligned):

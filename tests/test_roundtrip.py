@@ -166,7 +166,9 @@ def test_fused_update_equals_the_chain_of_stage_systems(live_run):
     u = np.where(low, a_m + L ** 2 * (a - a_m), a)
     kkf = _stage(lambda b: AddKinematicKalmanFilterBank(b, num_joints=n, time_step=h,
                                                         config=config.kkf),
-                 {"q_rough": rough["q_rough"][settle:], "a_estimate": u[settle:]},
+                 {"q_rough": rough["q_rough"][settle:], "a_estimate": u[settle:],
+                  # kkf.use_motor_velocity: the raw encoder's N⁻¹q̇_m, as the fused core's
+                  "motor_velocity": v_m[settle:]},
                  h, ["q_estimate", "v_estimate", "covariance", "innovation",
                      "measurement_valid"])
     expected = {"q_rough": rough["q_rough"][settle:], "v_rough": rough["v_rough"][settle:],

@@ -69,7 +69,11 @@ def test_stiffness_bound_refuses_a_log_without_ground_truth():
 
 
 def test_summary_counts_the_robots_within_15_percent_and_the_table_shows_them():
-    from drake_jointest.experiments.stiffness_bound import FITS, stiffness_markdown, summarize
+    from drake_jointest.experiments.stiffness_bound import (
+        FITS,
+        stiffness_markdown,
+        summarize,
+    )
 
     rows = {0: {name: [1.0, 0.80, 1.20] for name in FITS},
             1: {name: [1.1, 0.86, 1.16] for name in FITS}}

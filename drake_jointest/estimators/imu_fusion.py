@@ -19,7 +19,7 @@ samples at their own rate (75 Hz in the paper) on the tick where each was taken:
   measured as the filter runs rather than chosen: on each IMU sample the gyro gives
   theta_dot (its innovation added to the predicted rate) independently of z_v, and the
   running mean square of z_v minus that, the gyro's predicted noise taken off, is the
-  deflection rate's variance s (:func:`_track_velocity_noise`: fast when it rises, over
+  deflection rate's variance s (:mod:`.velocity_noise`: fast when it rises, over
   ``velocity_noise_window_s`` when it falls, which holds it 1.7-1.9x above a Gaussian
   residual's variance); the measurement noise is
   ``velocity_noise_scale``^2 max(s, floor^2), the scale standing for the correlation that
@@ -60,6 +60,10 @@ from drake_jointest.estimators.imu_upstream import (
     add_tilt_noise,
     add_upstream_noise,
     up_state,
+)
+from drake_jointest.estimators.velocity_noise import (
+    track_velocity_noise,
+    velocity_noise_weights,
 )
 from drake_jointest.jit import kernel
 from drake_jointest.kinematics.chain import SerialChain
@@ -419,16 +423,6 @@ def _update_consider(P, Pxc, Pcc, x, H, innov, R, nis):
 
 
 @kernel
-def _track_velocity_noise(sv, residual, gyro_var, vpar):
-    """The deflection rate's running variance ``sv`` (one joint) after one IMU sample whose
-    gyro says theta_dot with noise ``gyro_var``, ``residual`` the encoder velocity minus it;
-    ``vpar`` = [fall, rise, scale^2, floor^2] (per-sample weights of the running mean)."""
-    e2 = residual * residual - gyro_var
-    lam = vpar[1] if e2 > sv[0] else vpar[0]
-    sv[0] += lam * (e2 - sv[0])
-
-
-@kernel
 def _tilt_transpose(ex, ey, Rt):
     """Rt <- R(eps)^T = exp(-[eps]x) for the mount tilt eps = (ex, ey, 0) (Rodrigues)."""
     a2 = ex * ex + ey * ey
@@ -458,7 +452,7 @@ def fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, cc_var, 
     ``P`` (n, NX, NX): prediction (when ``predict``), the motor-side angles ``z_k`` (n,; NaN:
     none) with variances ``Rm_k``, the encoder velocities ``zv_k`` (n,; NaN: none) with the
     noise of the deflection rate's running variance ``sv`` (n,, updated on each IMU sample;
-    ``vpar`` (n, 4): :func:`_track_velocity_noise`'s), and with ``has_imu`` the IMU sample
+    ``vpar`` (n, 4): :func:`.velocity_noise.track_velocity_noise`'s), and with ``has_imu`` the IMU sample
     ``gyro_m`` (n),
     ``accel_m`` (3n) in the joint frames, per-sample noise ``Rg`` (n,), ``Ra`` (n, 3, 3), and
     ``lever_var`` (n,) the variance of the lever arm's tolerance per axis [m^2], ``S_ax``
@@ -599,7 +593,7 @@ def fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, cc_var, 
                 if use_motor and math.isfinite(zv_k[i]):
                     # the gyro's theta_dot (prediction + innovation) does not contain z_v
                     # (but for this tick's z_v correction of the bias estimate, small)
-                    _track_velocity_noise(sv[i:i + 1], zv_k[i] - xi[1] - innov4[0], R4[0, 0],
+                    track_velocity_noise(sv[i:i + 1], zv_k[i] - xi[1] - innov4[0], R4[0, 0],
                                           vpar[i])
                 if cc_var > 0.0:
                     # the upstream angles' part is correlated too (their errors stay put in a
@@ -816,7 +810,7 @@ class _FusionData:
     args: tuple          # (R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, cc_var,
     #                      lsb, cc_up)
     Rm: np.ndarray       # (n,) motor-side variance per tick
-    vpar: np.ndarray     # (n, 4) the velocity noise's tracking (_track_velocity_noise)
+    vpar: np.ndarray     # (n, 4) the velocity noise's tracking (velocity_noise_weights)
     Rg: np.ndarray       # (n,)
     Ra: np.ndarray       # (n, 3, 3)
     x0: np.ndarray       # (n, NX)
@@ -892,24 +886,14 @@ class _FusionData:
                 float(dt), jerk_process_noise(dt, sg), sb ** 2, sd ** 2, lever_var,
                 mounts.gyro_axis, cc_std ** 2, lsb, bool(config.consider_upstream_angles))
         # the running variance moves by 1 / (samples in the window) per IMU sample
-        vpar = np.column_stack([np.minimum(1.0, 1.0 / (rate * config.velocity_noise_window_s)),
-                                np.minimum(1.0, 1.0 / (rate * config.velocity_noise_attack_s)),
-                                np.full(n, config.velocity_noise_scale ** 2),
-                                np.full(n, config.velocity_noise_floor ** 2)])
+        vpar = velocity_noise_weights(rate_hz=np.broadcast_to(rate, (n,)),
+                                      window_s=config.velocity_noise_window_s,
+                                      attack_s=config.velocity_noise_attack_s,
+                                      scale=config.velocity_noise_scale,
+                                      floor=config.velocity_noise_floor)
         return _FusionData(args=args, Rm=sm ** 2, vpar=vpar, Rg=Rg, Ra=Ra, x0=x, P0=P,
                            sigma_gamma=sg, use_motor=bool(config.use_motor),
                            use_velocity=bool(config.use_motor and config.use_motor_velocity))
-
-
-def encoder_velocity(*, t: np.ndarray, motor_position: np.ndarray,
-                     gear_ratio: np.ndarray) -> np.ndarray:
-    """The fusion's velocity measurement (T, n): N^-1 q_m's backward difference over the
-    log's ticks ``t`` (causal: tick k uses ticks k-1 and k; NaN on the first tick and next to
-    a missing sample). ``motor_position`` (T, n) at the motor, ``gear_ratio`` (n,)."""
-    q = np.asarray(motor_position, dtype=float) / np.asarray(gear_ratio, dtype=float)
-    v = np.full(q.shape, np.nan)
-    v[1:] = np.diff(q, axis=0) / np.diff(np.asarray(t, dtype=float))[:, None]
-    return v
 
 
 def run_imu_fusion(*, chain: SerialChain, mounts: JointFrameMounts, config: ImuFusionConfig,
@@ -940,7 +924,7 @@ def run_imu_fusion(*, chain: SerialChain, mounts: JointFrameMounts, config: ImuF
     start (:func:`static_noise_variances`), a floor on the data sheet's white noise;
     ``ee_accel``: the end-effector accelerometer as a measurement of the last joint
     (:func:`end_effector_accel`; None: not used); ``motor_velocity`` (T, n): N^-1 q_m's
-    backward difference (:func:`encoder_velocity`; None, or ``config.use_motor_velocity``
+    backward difference (:func:`.velocity_noise.encoder_velocity`; None, or ``config.use_motor_velocity``
     False: not used; NaN: none on that tick). The same numbers as
     :class:`ImuEncoderFusion` fed the same samples on the same ticks."""
     n = chain.num_joints
@@ -1037,7 +1021,7 @@ class ImuEncoderFusion(LeafSystem):
     - ``motor_angle`` (n): q_l° of eq. (3) (e.g. the rough estimator's ``q_rough``), radians
       at the link; a non-finite entry skips that joint's update.
     - ``motor_velocity`` (n): N^-1 q_m's backward difference (rad/s at the link):
-      :func:`encoder_velocity`'s row for the same tick, as the batch run takes it (a
+      :func:`.velocity_noise.encoder_velocity`'s row for the same tick, as the batch run takes it (a
       ``DiscreteDerivative`` of the encoders over the gear ratios is a discrete system
       itself and gives the previous tick's); unconnected or non-finite: not used.
     - ``link_gyro`` (n), ``link_accel`` (3n): the IMUs as on the sensor bus (held between

@@ -19,13 +19,27 @@ without a floor R settles 5-23x below the static var(y) on the realistic square 
 estimate follows y = q̂_l°, and in a hold R keeps falling and the velocity noise keeps growing
 (docs/online_filter.md). So by default (``KkfConfig.r_floor``: initial) R never goes below its
 initial value, Remark 1's var(y); ``r_floor: none`` is the paper's rule.
+
+The encoders' velocity (``KkfConfig.use_motor_velocity``, the ``motor_velocity`` input
+N⁻¹q̇_m): after the y update each tick takes it as a second measurement of q̇_l
+(:func:`~drake_jointest.estimators.velocity_noise.kkf_velocity_step`), its noise the deflection
+rate's variance tracked from its own innovation. Without it, at rest the filter's velocity is
+the accelerometer's integrated noise held only by y: over a 120 s realistic run with the
+robot at rest after the square path, J1-J3's velocity error in the hold was 8.4 / 3.8 / 5.1
+mrad/s against Motor's 0.02; with it 0.4 / 1.0 / 1.1 (docs/online_filter.md). In motion it
+follows the accelerometer as before: its innovation grows with the deflection rate.
 """
 
 import dataclasses as dc
 import math
 
 import numpy as np
-from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
+from pydrake.systems.framework import (
+    BasicVector,
+    DiagramBuilder,
+    LeafSystem,
+    OutputPort,
+)
 
 from drake_jointest.estimators.kkf_batch import (
     DEFAULT_COVARIANCE_FLOOR,
@@ -38,6 +52,10 @@ from drake_jointest.estimators.kkf_batch import (
     predict_step,
     static_initial_conditions,
     update_step,
+)
+from drake_jointest.estimators.velocity_noise import (
+    kkf_velocity_step,
+    velocity_noise_weights,
 )
 from drake_jointest.jit import kernel
 from drake_jointest.validation import (
@@ -84,6 +102,23 @@ class KkfConfig:
     #: velocity error in the hold grew from 12 to 23 mrad/s (Motor's: 0). The noise of y at
     #: rest (eq. 3's torque noise through the stiffness) does not vanish in motion.
     r_floor: str = "initial"
+    #: Take the encoders' velocity (the ``motor_velocity`` input, N⁻¹q̇_m) as a second
+    #: measurement of q̇_l on every tick (module doc); false, or the input unconnected: y alone,
+    #: the paper's filter.
+    use_motor_velocity: bool = True
+    #: Its noise std over the tracked std of the deflection rate (2: a rate that rings at the
+    #: modes is not white; as the fusion's, :class:`~.imu_fusion.ImuFusionConfig`).
+    velocity_noise_scale: float = 2.0
+    #: Time [s] over which the tracked variance falls when the deflection rate calms.
+    velocity_noise_window_s: float = 0.5
+    #: Time [s] over which it rises (short: the first swing of a move is not fused with the
+    #: calm before it).
+    velocity_noise_attack_s: float = 0.13
+    #: Least std of the velocity measurement's noise [rad/s] before the scale.
+    velocity_noise_floor: float = 1e-3
+    #: Reject an encoder velocity whose innovation e²/S exceeds this chi-square(1) value
+    #: (an encoder glitch's spike; 0 = off). It still raises the tracked noise, clipped.
+    velocity_gate_chi2: float = 25.0
     #: Eigenvalue floor keeping adapted Q, R SPD.
     covariance_floor: float = DEFAULT_COVARIANCE_FLOOR
     #: σ_u² [(rad/s²)²] inflating the prediction along B when a_estimate is non-finite.
@@ -100,6 +135,16 @@ class KkfConfig:
         require_nonnegative(f"{prefix}.gate_chi2", self.gate_chi2)
         require_positive(f"{prefix}.covariance_floor", self.covariance_floor)
         require_nonnegative(f"{prefix}.input_missing_variance", self.input_missing_variance)
+        if not isinstance(self.use_motor_velocity, bool):
+            raise ConfigError(f"{prefix}.use_motor_velocity must be true or false, got "
+                              f"{self.use_motor_velocity!r}")
+        for name in ("velocity_noise_scale", "velocity_noise_window_s",
+                     "velocity_noise_attack_s", "velocity_noise_floor"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ConfigError(f"{prefix}.{name} must be one number, got {value!r}")
+            require_positive(f"{prefix}.{name}", value)
+        require_nonnegative(f"{prefix}.velocity_gate_chi2", self.velocity_gate_chi2)
         if self.initial == "static":
             require_positive(f"{prefix}.static_duration_s", self.static_duration_s)
             return
@@ -132,10 +177,13 @@ class KkfConfig:
 # Internal state group layout: [step, u_prev (n), u_prev_ok (n), then the static-period
 # accumulators sum_y, sum_y2, sum_u, sum_u2, y_ref, u_ref, count_y, count_u (n each), then
 # clean (n): the previous tick was a measurement update after a valid input
-# (kkf_batch.adapt_q_allowed), then the least R (n; KkfConfig.r_floor)].
+# (kkf_batch.adapt_q_allowed), then the least R (n; KkfConfig.r_floor), then the tracked
+# variance of the deflection rate (n; the encoder velocity's noise, velocity_noise)].
 (_I_UPREV, _I_UOK, _I_SY, _I_SY2, _I_SU, _I_SU2, _I_YREF, _I_UREF, _I_NY, _I_NU,
- _I_CLEAN, _I_RMIN) = range(12)
-_I_SLOTS = 12
+ _I_CLEAN, _I_RMIN, _I_SV) = range(13)
+_I_SLOTS = 13
+#: Where the encoder velocity's settings sit in the bank's params (:func:`bank_step`).
+_P_VELOCITY = 9
 
 
 @kernel
@@ -151,17 +199,21 @@ def _accumulate(I, n, slot_sum, slot_sum2, slot_ref, slot_count, j, x):
 
 
 @kernel
-def bank_step(qs, vs, P, E, N, M, I, y, u, params):
+def bank_step(qs, vs, P, E, N, M, I, y, u, z_v, params):
     """One tick for all joints, in place on the state groups. Returns 1 when the static
     period has just ended (the caller then installs the initial conditions), else 0.
+    ``z_v`` (n): the encoder velocity N⁻¹q̇_m, NaN where there is none.
 
     params = [dt, gate, u_var, 1/N_Q, 1/N_R, floor, static_samples, x1_from_first, r_floor
-    on] (one array: every argument of a numba call costs dispatch time).
+    on, encoder velocity on, then its weights of velocity_noise_weights (5)] (one array:
+    every argument of a numba call costs dispatch time).
     """
     dt, gate, u_var, inv_nq, inv_nr, floor = (params[0], params[1], params[2], params[3],
                                               params[4], params[5])
     static_samples, x1_from_first = int(params[6]), params[7] != 0.0
     r_floor_on = params[8] != 0.0
+    velocity_on = params[_P_VELOCITY] != 0.0
+    vpar = params[_P_VELOCITY + 1:_P_VELOCITY + 6]
     n = qs.shape[0]
     step = int(I[0])
     q = np.empty(3)
@@ -207,6 +259,10 @@ def bank_step(qs, vs, P, E, N, M, I, y, u, params):
                        adapt_q_allowed(I[1 + n * _I_CLEAN + j] != 0.0, inv_nq), inv_nr, floor,
                        I[1 + n * _I_RMIN + j] if r_floor_on else 0.0)
             N[4 * j], N[4 * j + 1], N[4 * j + 2], N[4 * j + 3] = q[0], q[1], q[2], r
+        if step > 0 and velocity_on and math.isfinite(z_v[j]):
+            base = 1 + n * _I_SV + j
+            fq, fv, f11, f12, f22, _ = kkf_velocity_step(fq, fv, f11, f12, f22, z_v[j],
+                                                         I[base:base + 1], vpar)
         qs[j], vs[j] = fq, fv
         P[3 * j], P[3 * j + 1], P[3 * j + 2] = f11, f12, f22
         E[j] = e
@@ -229,6 +285,7 @@ class KinematicKalmanFilterBank(LeafSystem):
         input_ports:
         - q_rough
         - a_estimate
+        - motor_velocity (optional)
         output_ports:
         - q_estimate
         - v_estimate
@@ -237,7 +294,9 @@ class KinematicKalmanFilterBank(LeafSystem):
         - noise_covariance
         - measurement_valid
 
-    ``q_rough`` (n) is y_k = q̂_l° (eq. 3), ``a_estimate`` (n) is u_k = q̂̈_l (eq. 13-16).
+    ``q_rough`` (n) is y_k = q̂_l° (eq. 3), ``a_estimate`` (n) is u_k = q̂̈_l (eq. 13-16),
+    ``motor_velocity`` (n) the encoders' N⁻¹q̇_m (rad/s at the link; taken with
+    ``config.use_motor_velocity``, module doc; unconnected or NaN: y alone).
     Outputs (all state, so the bank can sit in a feedback loop; they hold the result of the
     latest tick): ``q_estimate``, ``v_estimate`` (n) = x̂_{k|k}; ``covariance`` (3n) =
     [P11, P12, P22] of P_{k|k} per joint (joint j at 3j..3j+2); ``innovation`` (n) = y_k -
@@ -280,10 +339,18 @@ class KinematicKalmanFilterBank(LeafSystem):
             self._dt, config.gate_chi2, config.input_missing_variance,
             1.0 / config.window_q if adaptive else 0.0, 1.0 / config.window_r if adaptive else 0.0,
             config.covariance_floor, self._static_samples, float(x1_from_first),
-            float(config.r_floor == "initial")])
+            float(config.r_floor == "initial"), float(config.use_motor_velocity),
+            *velocity_noise_weights(rate_hz=1.0 / self._dt,
+                                    window_s=config.velocity_noise_window_s,
+                                    attack_s=config.velocity_noise_attack_s,
+                                    scale=config.velocity_noise_scale,
+                                    floor=config.velocity_noise_floor,
+                                    gate=config.velocity_gate_chi2)])
+        self._no_velocity = np.full(n, np.nan)
 
         self._q_rough = self.DeclareVectorInputPort("q_rough", n)
         self._a_estimate = self.DeclareVectorInputPort("a_estimate", n)
+        self._motor_velocity = self.DeclareVectorInputPort("motor_velocity", n)
         groups = [
             ("q_estimate", x1[:, 0]), ("v_estimate", x1[:, 1]), ("covariance", P1.ravel()),
             ("innovation", np.zeros(n)),
@@ -316,7 +383,9 @@ class KinematicKalmanFilterBank(LeafSystem):
 
     def _update(self, context, discrete_state):
         views = [discrete_state.get_mutable_value(i) for i in self._groups]
-        if bank_step(*views, self._q_rough.Eval(context), self._a_estimate.Eval(context),
+        z_v = (self._motor_velocity.Eval(context) if self._motor_velocity.HasValue(context)
+               else self._no_velocity)
+        if bank_step(*views, self._q_rough.Eval(context), self._a_estimate.Eval(context), z_v,
                       self._params):
             install_static_conditions(*views, dt=self._dt,
                                       floor=self._config.covariance_floor)
@@ -346,10 +415,15 @@ def install_static_conditions(qs, vs, P, E, N, M, I, *, dt: float, floor: float)
 
 
 def AddKinematicKalmanFilterBank(builder: DiagramBuilder, *, num_joints: int, time_step: float,
-                                 config: KkfConfig, name: str = "kkf"
+                                 config: KkfConfig, name: str = "kkf",
+                                 motor_velocity: OutputPort | None = None
                                  ) -> KinematicKalmanFilterBank:
-    """Adds a :class:`KinematicKalmanFilterBank` named ``name`` to ``builder``; returns it."""
+    """Adds a :class:`KinematicKalmanFilterBank` named ``name`` to ``builder``; returns it.
+    ``motor_velocity``: an output port of N⁻¹q̇_m to connect to its ``motor_velocity``
+    input (None: left unconnected, y alone)."""
     system = builder.AddSystem(KinematicKalmanFilterBank(num_joints=num_joints,
                                                          time_step=time_step, config=config))
     system.set_name(name)
+    if motor_velocity is not None:
+        builder.Connect(motor_velocity, system.GetInputPort("motor_velocity"))
     return system

@@ -33,6 +33,10 @@ import math
 
 import numpy as np
 
+from drake_jointest.estimators.velocity_noise import (
+    kkf_velocity_step,
+    velocity_noise_weights,
+)
 from drake_jointest.jit import kernel
 from drake_jointest.validation import ConfigError, DataError
 
@@ -192,9 +196,11 @@ def adapt_q_allowed(prev_clean, inv_nq):
 # ----------------------------------------------------------------------------------------------
 @kernel
 def _filter_kernel(y, y_ok, u, u_ok, dt, x1, P1, Q, R, gate, u_var, inv_nq, inv_nr, floor,
-                   r_min, xp, Pp, xf, Pf, Pc, innov, svar, used, QR, loglik):
+                   r_min, z_v, vpar, xp, Pp, xf, Pf, Pc, innov, svar, used, QR, loglik):
     """Forward recursion (19a-f) for all joints; adaptive (24)-(25) when inv_nq/inv_nr > 0,
-    the adapted R of joint j never below ``r_min[j]``.
+    the adapted R of joint j never below ``r_min[j]``; with ``z_v`` (n, T) (shape (n, 0):
+    none) the encoder velocity as a second measurement after each y update from k = 1
+    (:func:`~drake_jointest.estimators.velocity_noise.kkf_velocity_step`, weights ``vpar``).
 
     Q (n, 3) and R (n,) are the (initial) noise covariances; QR (n, T, 4) receives the
     covariances used at each step when adapting (pass shape (n, 0, 4) otherwise).
@@ -202,10 +208,13 @@ def _filter_kernel(y, y_ok, u, u_ok, dt, x1, P1, Q, R, gate, u_var, inv_nq, inv_
     n, T = y.shape
     adaptive = inv_nq > 0.0 or inv_nr > 0.0
     store_cross = Pc.shape[1] > 0  # EM passes (n, 0, 4): the smoother has its own lag-one form
+    velocity = z_v.shape[1] > 0
     q = np.empty(3)
+    sv = np.zeros(1)
     for j in range(n):
         q[0], q[1], q[2] = Q[j, 0], Q[j, 1], Q[j, 2]
         r = R[j]
+        sv[0] = 0.0
         ll = 0.0
         clean = False  # step k-1 was a measurement update after a valid input (adapt_q_allowed)
         for k in range(T):
@@ -226,8 +235,6 @@ def _filter_kernel(y, y_ok, u, u_ok, dt, x1, P1, Q, R, gate, u_var, inv_nq, inv_
             Pp[j, k, 0], Pp[j, k, 1], Pp[j, k, 2] = p11, p12, p22
             fq, fv, f11, f12, f22, e, s, ok, k1, k2 = update_step(pq, pv, p11, p12, p22,
                                                                y[j, k], y_ok[j, k], r, gate)
-            xf[j, k, 0], xf[j, k, 1] = fq, fv
-            Pf[j, k, 0], Pf[j, k, 1], Pf[j, k, 2] = f11, f12, f22
             innov[j, k], svar[j, k], used[j, k] = e, s, ok
             if ok:
                 ll -= 0.5 * (_LOG_2PI + math.log(s) + e * e / s)
@@ -241,6 +248,11 @@ def _filter_kernel(y, y_ok, u, u_ok, dt, x1, P1, Q, R, gate, u_var, inv_nq, inv_
                                adapt_q_allowed(clean, inv_nq), inv_nr, floor, r_min[j])
             elif store_cross:
                 Pc[j, k, 0], Pc[j, k, 1], Pc[j, k, 2], Pc[j, k, 3] = 0.0, 0.0, 0.0, 0.0
+            if velocity and k > 0 and math.isfinite(z_v[j, k]):
+                fq, fv, f11, f12, f22, _ = kkf_velocity_step(fq, fv, f11, f12, f22, z_v[j, k],
+                                                             sv, vpar)
+            xf[j, k, 0], xf[j, k, 1] = fq, fv
+            Pf[j, k, 0], Pf[j, k, 1], Pf[j, k, 2] = f11, f12, f22
             clean = ok and uok
         loglik[j] = ll
 
@@ -511,8 +523,10 @@ def _prepare_data(y, u, dt, mask):
 
 
 def _run_filter(yt, yok, ut, uok, dt, x1s, P1s, Qs, Rs, gate, u_var, inv_nq=0.0, inv_nr=0.0,
-                floor=DEFAULT_COVARIANCE_FLOOR, work=None, r_min=None):
+                floor=DEFAULT_COVARIANCE_FLOOR, work=None, r_min=None, z_v=None, vpar=None):
     n, T = yt.shape
+    z_v = np.zeros((n, 0)) if z_v is None else z_v
+    vpar = np.zeros(5) if vpar is None else vpar
     if r_min is None:
         r_min = np.zeros(n)
     else:
@@ -528,8 +542,8 @@ def _run_filter(yt, yok, ut, uok, dt, x1s, P1s, Qs, Rs, gate, u_var, inv_nq=0.0,
     QR = np.empty((n, T if adaptive else 0, 4))
     ll = np.empty(n)
     _filter_kernel(yt, yok, ut, uok, float(dt), x1s, P1s, Qs, Rs, float(gate), float(u_var),
-                   float(inv_nq), float(inv_nr), float(floor), r_min, xp, Pp, xf, Pf, Pc, innov,
-                   svar, used, QR, ll)
+                   float(inv_nq), float(inv_nr), float(floor), r_min, z_v, vpar, xp, Pp, xf, Pf,
+                   Pc, innov, svar, used, QR, ll)
     return work, QR if adaptive else None, ll
 
 
@@ -554,7 +568,7 @@ def kalman_filter(y, u, dt, x1, P1, Q, R, mask=None, *, gate_chi2: float = 0.0,
                   input_missing_variance: float = DEFAULT_INPUT_MISSING_VARIANCE,
                   window_q: int = 0, window_r: int = 0,
                   covariance_floor: float = DEFAULT_COVARIANCE_FLOOR,
-                  r_floor=None) -> FilterResult:
+                  r_floor=None, motor_velocity=None, velocity_noise=None) -> FilterResult:
     """Forward pass (19a-f) over (T, n) arrays; all joints at once.
 
     x1 (n, 2) or (2,); P1, Q (n, 2, 2) or (2, 2); R (n,) or scalar. ``mask`` (T, n) or (T,)
@@ -562,6 +576,12 @@ def kalman_filter(y, u, dt, x1, P1, Q, R, mask=None, *, gate_chi2: float = 0.0,
     eq. (24)-(25) (the reference path of the online bank's adaptive mode); 0 keeps them fixed.
     ``r_floor`` (n,) or scalar: the adapted R never goes below it (the bank's ``r_floor:
     initial`` passes the initial R; None: no floor, the paper's rule).
+    ``motor_velocity`` (T, n): the encoder velocity N⁻¹q̇_m (NaN: none that sample) taken as
+    a second measurement of q̇_l after each y update from the second sample on, with
+    ``velocity_noise`` = (scale, window_s, attack_s, floor, gate) of
+    :func:`~drake_jointest.estimators.velocity_noise.velocity_noise_weights` (the bank's
+    ``use_motor_velocity``); None: y alone. ``x_filt``, ``P_filt`` are then the posterior
+    after both.
     """
     yt, yok, ut, uok = _prepare_data(y, u, dt, mask)
     n = yt.shape[0]
@@ -569,10 +589,28 @@ def kalman_filter(y, u, dt, x1, P1, Q, R, mask=None, *, gate_chi2: float = 0.0,
     Qs, Rs = as_covariances("Q", Q, n, scalar=False), as_covariances("R", R, n, scalar=True)
     if window_q < 0 or window_r < 0:
         raise ConfigError(f"window_q/window_r must be >= 0, got {window_q}, {window_r}")
+    z_v = vpar = None
+    if motor_velocity is not None:
+        z_v = np.asarray(motor_velocity, dtype=float)
+        z_v = z_v[:, None] if z_v.ndim == 1 else z_v
+        if z_v.shape != (yt.shape[1], n):
+            raise DataError(f"motor_velocity must have the shape of y, {(yt.shape[1], n)}, "
+                            f"got {z_v.shape}")
+        if velocity_noise is None or len(velocity_noise) != 5:
+            raise ConfigError("velocity_noise must be (scale, window_s, attack_s, floor, gate) "
+                              f"with motor_velocity, got {velocity_noise!r}")
+        scale, window_s, attack_s, floor, gate = (float(v) for v in velocity_noise)
+        if not (all(math.isfinite(v) and v > 0 for v in (scale, window_s, attack_s, floor))
+                and math.isfinite(gate) and gate >= 0):
+            raise ConfigError(f"velocity_noise must be positive and finite (the gate >= 0), "
+                              f"got {velocity_noise!r}")
+        z_v = np.ascontiguousarray(z_v.T)
+        vpar = velocity_noise_weights(rate_hz=1.0 / dt, window_s=window_s, attack_s=attack_s,
+                                      scale=scale, floor=floor, gate=gate)
     work, QR, ll = _run_filter(yt, yok, ut, uok, dt, x1s, P1s, Qs, Rs, gate_chi2,
                                input_missing_variance, 1.0 / window_q if window_q else 0.0,
                                1.0 / window_r if window_r else 0.0, covariance_floor,
-                               r_min=r_floor)
+                               r_min=r_floor, z_v=z_v, vpar=vpar)
     return _filter_result(work, QR, ll)
 
 

@@ -97,6 +97,7 @@ from drake_jointest.estimators.idk import (
     idk_stage_step,
 )
 from drake_jointest.estimators.kkf import (
+    _P_VELOCITY,
     KinematicKalmanFilterBank,
     KkfConfig,
     bank_step,
@@ -301,8 +302,8 @@ _I_WIDTH, _I_QDD, _I_LINK, _I_DROP, _I_DEFLECTION, _I_ALIGN, _I_DELAY = range(7)
 # parameters, then the offsets of the float array's segments; the float64 one holds the
 # segments _F_SEGMENTS in that order (the prefilter's sos (sections, 6) and zi (sections, 2),
 # the rough stage's rows RoughKernelArguments.per_joint (rows, n), the chain's R_JF (n, 3, 3)
-# and p_JF_J (n, 3), [g_F0, d_J, R_JS] (5, 3), the KKF's parameters, one scratch value for
-# the IDK's saturation flag).
+# and p_JF_J (n, 3), [g_F0, d_J, R_JS] (5, 3), the KKF's parameters, scratch: one value for
+# the IDK's saturation flag, then n for the encoder velocity the KKF takes this tick).
 _F_SEGMENTS = ("float", "sos", "zi", "rough", "R_JF", "p_JF_J", "sensor", "kkf", "scratch")
 _NY, _NX, _NI = len(OUTPUTS) + 1, _XI + 2, _I_DELAY + 1
 _IF = _NY + _NX + _NI
@@ -368,7 +369,8 @@ def _estimator_step(Y, X, u, I, F, run_kkf):
     p_JF_J = F[fo[5]:fo[6]].reshape((n, 3))
     S = F[fo[6]:fo[7]].reshape((5, 3))
     kkf_params = F[fo[7]:fo[8]]
-    sat_scratch = F[fo[8]:fo[9]]
+    sat_scratch = F[fo[8]:fo[8] + 1]
+    z_v = F[fo[8] + 1:fo[9]]  # scratch: the KKF's encoder velocity of this tick
     q_m, tau_m, f_S, qdd_d = u[:n], u[n:2 * n], u[2 * n:2 * n + 3], u[2 * n + 3:]
     width = ints[_I_WIDTH]
     use_qdd = ints[_I_QDD] != 0
@@ -401,11 +403,12 @@ def _estimator_step(Y, X, u, I, F, run_kkf):
             c[i] = ci
     Ya, Yiv = Y[yo[_A]:yo[_A + 1]], Y[yo[_IV]:yo[_IV + 1]]
     motor_prior = width > 0 and ints[_I_DEFLECTION] != 0 and fl[_F_LEVERAGE] > 0.0
-    if motor_prior:
-        # The motor-side prior N⁻¹q̇_m: Euler difference of the raw encoder over the samples
-        # since the last finite one (it holds over a gap).
-        m = X[xo[_XM]:xo[_XM + 1]]
-        q_prev, v_m = m[:n], m[n:2 * n]
+    velocity_on = kkf_params[_P_VELOCITY] != 0.0
+    m = X[xo[_XM]:xo[_XM + 1]]
+    q_prev, v_m = m[:n], m[n:2 * n]
+    if motor_prior or velocity_on:
+        # N⁻¹q̇_m (the motor-side prior, the KKF's encoder velocity): Euler difference of the
+        # raw encoder over the samples since the last finite one (it holds over a gap).
         if finite(q_m):
             h = m[5 * n]
             for i in range(n):
@@ -414,6 +417,7 @@ def _estimator_step(Y, X, u, I, F, run_kkf):
             m[5 * n] = 1.0
         elif m[5 * n] > 0:
             m[5 * n] += 1.0
+    if motor_prior:
         zp = X[xo[_XP]:xo[_XP + 1]]
         nz = zp.shape[0] - n - 1
         idk_motor_prior_step(Yq, Yv, v_m, ff, Yrv[0] > 0.5, finite(f_S),
@@ -459,10 +463,16 @@ def _estimator_step(Y, X, u, I, F, run_kkf):
             for j in range(n):
                 if D[j] != 0.0:
                     u_kkf[j] = np.nan
+    if velocity_on:
+        # This tick's N⁻¹q̇_m (N⁻¹q̇_m,k−d on a delayed joint: its filter runs d behind);
+        # none without a new encoder sample.
+        fresh = finite(q_m)
+        for j in range(n):
+            z_v[j] = (D[3 * n + j] if d > 0 and D[j] != 0.0 else v_m[j]) if fresh else np.nan
     xq, xv = X[xo[_XK]:xo[_XK] + n], X[xo[_XK] + n:xo[_XK + 1]]
     ended = bank_step(xq, xv, Y[yo[_P]:yo[_P + 1]], Y[yo[_E]:yo[_E + 1]],   # eq. (19), (24-25)
                       Y[yo[_N]:yo[_N + 1]], Y[yo[_M]:yo[_M + 1]], X[xo[_XI]:xo[_XI + 1]], y,
-                      u_kkf, kkf_params)
+                      u_kkf, z_v, kkf_params)
     _publish_kkf(Y[yo[_QE]:yo[_QE + 1]], Y[yo[_VE]:yo[_VE + 1]], xq, xv, D, n, d * fl[1])
     return ended
 
@@ -609,7 +619,7 @@ class LoadSideEstimatorCore(LeafSystem):
                        idk.gate_inv_sigma2, idk.gate_max_rejections, idk.rail,
                        config.online_prefilter.motor_side_prior_leverage]),
              sos, zi, rough.per_joint(), idk.R_JF, idk.p_JF_J,
-             np.vstack([idk.g_F0, idk.d_J, idk.R_JS]), kkf_params, np.zeros(1)])
+             np.vstack([idk.g_F0, idk.d_J, idk.R_JS]), kkf_params, np.zeros(1 + n)])
 
         #: Sensor-bus port name → its size, in the order of the stacked ``sensors`` input
         #: (:func:`estimator_input_ports`).

@@ -51,7 +51,6 @@ from drake_jointest.estimators.imu_fusion import (
     EndEffectorAccel,
     ImuFusionConfig,
     ImuFusionResult,
-    encoder_velocity,
     end_effector_accel,
     jerk_noise_from_trajectory,
     joint_frame_mounts,
@@ -59,6 +58,7 @@ from drake_jointest.estimators.imu_fusion import (
     run_imu_fusion,
     static_noise_variances,
 )
+from drake_jointest.estimators.velocity_noise import encoder_velocity
 from drake_jointest.experiments.metrics import wrap_angle
 from drake_jointest.kinematics.chain import SerialChain
 from drake_jointest.logs.format import Log

@@ -175,7 +175,7 @@ def test_ekf_motor_on_own_clocks_stays_level_with_the_shared_clock(own_clocks):
                                   for r in runs)
     # measured (deg RMS, J1-J6): shared 0.0100 0.0097 0.0125 0.0087 0.0089 0.0064; own
     # clocks 0.992-1.044x that (J4 the most: where J4's samples fall moves it by as much,
-    # docs/imu_arm.md), 0.91-1.043x KKF-Online (J4; 1.031x before kkf.r_floor made
+    # docs/imu_arm.md), 0.92-1.042x KKF-Online (J4; 1.031x before kkf.r_floor made
     # KKF-Online's J4 about 1 % better); the shared rows on the same values 1.25x on J6, 1.04x on
     # J3. "Level": within 5 % either way on every joint.
     assert np.all(own_rms <= 1.05 * shared), own_rms / shared

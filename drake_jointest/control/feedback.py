@@ -19,8 +19,8 @@ to 13.5 Hz, ζ ≈ 7.6 % (a damped cosine fitted by least squares to q̇_l1 over
 stop), so the first excursion after the stop shrinks but the ringing lasts longer. With the
 default gains, on the whole square path: residual vibration 2.26 → 1.90 mm (−16 %; −13 % with
 the -Unc estimator), settling time 0.46 → 0.55 s, tracking RMS 0.69 → 0.64 mm; on the
-``realistic`` robot (nominal + drawn errors, more friction and hysteresis) 2.28 → 2.19 mm
-(−3.7 %; −4.6 % -Unc), settling 0.37 → 0.38 s, tracking RMS 0.97 → 0.93 mm. Too much gain loses
+``realistic`` robot (nominal + drawn errors, more friction and hysteresis) 2.28 → 2.20 mm
+(−3.3 %; −4.7 % -Unc), settling 0.37 → 0.38 s, tracking RMS 0.97 → 0.94 mm. Too much gain loses
 the collocation and, with the loop's latency (KKF-Online one tick, plus the prefilter's
 ~2.25 ms group delay on its deflection estimate, docs/online_filter.md; this block and the
 controller one tick each), the loop goes unstable.

@@ -63,6 +63,7 @@ from drake_jointest.estimators.imu_upstream import (
 )
 from drake_jointest.estimators.velocity_noise import (
     track_velocity_noise,
+    validate_velocity_noise,
     velocity_noise_weights,
 )
 from drake_jointest.jit import kernel
@@ -318,16 +319,9 @@ class ImuFusionConfig:
         if self.accel_correlated_std is not None:
             require_nonnegative(f"{pre}accel_correlated_std", self.accel_correlated_std)
         require_positive(f"{pre}accel_resolution", self.accel_resolution)
-        for name in ("velocity_noise_scale", "velocity_noise_window_s",
-                     "velocity_noise_attack_s", "velocity_noise_floor"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ConfigError(f"{pre}{name} must be one number, got {value!r}")
-            require_positive(f"{pre}{name}", value)
-        for name in ("use_motor", "use_motor_velocity"):
-            if not isinstance(getattr(self, name), bool):
-                raise ConfigError(f"{pre}{name} must be true or false, got "
-                                  f"{getattr(self, name)!r}")
+        validate_velocity_noise(self, pre)
+        if not isinstance(self.use_motor, bool):
+            raise ConfigError(f"{pre}use_motor must be true or false, got {self.use_motor!r}")
 
 
 

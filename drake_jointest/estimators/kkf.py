@@ -55,6 +55,7 @@ from drake_jointest.estimators.kkf_batch import (
 )
 from drake_jointest.estimators.velocity_noise import (
     kkf_velocity_step,
+    validate_velocity_noise,
     velocity_noise_weights,
 )
 from drake_jointest.jit import kernel
@@ -135,15 +136,7 @@ class KkfConfig:
         require_nonnegative(f"{prefix}.gate_chi2", self.gate_chi2)
         require_positive(f"{prefix}.covariance_floor", self.covariance_floor)
         require_nonnegative(f"{prefix}.input_missing_variance", self.input_missing_variance)
-        if not isinstance(self.use_motor_velocity, bool):
-            raise ConfigError(f"{prefix}.use_motor_velocity must be true or false, got "
-                              f"{self.use_motor_velocity!r}")
-        for name in ("velocity_noise_scale", "velocity_noise_window_s",
-                     "velocity_noise_attack_s", "velocity_noise_floor"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ConfigError(f"{prefix}.{name} must be one number, got {value!r}")
-            require_positive(f"{prefix}.{name}", value)
+        validate_velocity_noise(self, f"{prefix}.")
         require_nonnegative(f"{prefix}.velocity_gate_chi2", self.velocity_gate_chi2)
         if self.initial == "static":
             require_positive(f"{prefix}.static_duration_s", self.static_duration_s)

@@ -15,6 +15,25 @@ modes, which a white model ignores.
 import numpy as np
 
 from drake_jointest.jit import kernel
+from drake_jointest.validation import ConfigError, require_positive
+
+#: The settings of the rule, as both filters' configs name them.
+VELOCITY_NOISE_FIELDS = ("velocity_noise_scale", "velocity_noise_window_s",
+                         "velocity_noise_attack_s", "velocity_noise_floor")
+
+
+def validate_velocity_noise(config, prefix: str) -> None:
+    """Refuses a config whose :data:`VELOCITY_NOISE_FIELDS` are not positive numbers or whose
+    ``use_motor_velocity`` is not a bool, naming the field (``prefix``: the config's, with its
+    trailing dot, or "")."""
+    for name in VELOCITY_NOISE_FIELDS:
+        value = getattr(config, name)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{prefix}{name} must be one number, got {value!r}")
+        require_positive(f"{prefix}{name}", value)
+    if not isinstance(config.use_motor_velocity, bool):
+        raise ConfigError(f"{prefix}use_motor_velocity must be true or false, got "
+                          f"{config.use_motor_velocity!r}")
 
 
 def encoder_velocity(*, t: np.ndarray, motor_position: np.ndarray,
@@ -79,5 +98,5 @@ def kkf_velocity_step(xq, xv, p11, p12, p22, z, sv, vpar):
     return xq + ka * e, xv + kb * e, f11, f12, f22, True
 
 
-__all__ = ["encoder_velocity", "kkf_velocity_step", "track_velocity_noise",
-           "velocity_noise_weights"]
+__all__ = ["VELOCITY_NOISE_FIELDS", "encoder_velocity", "kkf_velocity_step",
+           "track_velocity_noise", "validate_velocity_noise", "velocity_noise_weights"]

@@ -119,6 +119,7 @@ def test_bank_with_the_encoder_velocity_equals_the_batch_pass(mode):
     y, u = _data(400, seed=4)
     y[[50, 200], [0, 2]] = np.nan
     z_v = _encoder_velocity(400, seed=5)
+    z_v[300, 0] += 5.0   # an encoder glitch's spike: gated
     config = _config(mode)
     assert config.use_motor_velocity  # the default
     _, out = _run_bank(config, y, u, z_v)
@@ -133,6 +134,17 @@ def test_bank_with_the_encoder_velocity_equals_the_batch_pass(mode):
     assert np.abs(plain.x_filt[:, :, 1] - f.x_filt[:, :, 1]).max() > 1e-3
     _, off = _run_bank(_config(mode, use_motor_velocity=False), y, u, z_v)
     _check_against(off, plain)
+    # The spike was rejected: the same as a missing sample (neither taken nor tracked); with
+    # the gate off it is tracked, and the raised noise keeps the filter off the encoder after.
+    def run(z, noise):
+        return kalman_filter(y, u, DT, X1, np.diag([1e-4, 1e-2]), np.diag([1e-12, 1e-6]),
+                             1e-6, window_q=w[0], window_r=w[1], r_floor=1e-6,
+                             motor_velocity=z, velocity_noise=noise).x_filt
+    missing = z_v.copy()
+    missing[300, 0] = np.nan
+    np.testing.assert_array_equal(f.x_filt, run(missing, VELOCITY_NOISE))
+    ungated = run(z_v, VELOCITY_NOISE[:4] + (0.0,))
+    assert np.abs(ungated[301:, 0] - f.x_filt[301:, 0]).max() > 1e-4
 
 
 def test_static_start_with_the_encoder_velocity_matches_the_batch_pass():
@@ -156,7 +168,9 @@ def test_the_encoder_velocity_holds_the_velocity_at_rest_and_lets_go_in_motion()
     """At rest the filter's velocity is the integrated input noise held only by y; with the
     encoder's velocity (a deflection rate of zero) it follows that. When the deflection
     starts to ring, the tracked noise rises and the filter leaves the encoder velocity for
-    the model again (within the attack time, 0.13 s)."""
+    the model again; until it has risen (the attack time, 0.13 s) it follows the ringing:
+    over the first 0.3 s 12.6 against 5.3 mrad/s without it (the cost at a move's start,
+    docs/online_filter.md)."""
     T = 3000
     rng = np.random.default_rng(8)
     t = np.arange(T) * DT
@@ -188,15 +202,21 @@ def test_the_encoder_velocity_holds_the_velocity_at_rest_and_lets_go_in_motion()
 def test_bad_velocity_noise_settings_are_refused_naming_them():
     for name, bad in (("use_motor_velocity", 1), ("velocity_noise_scale", 0.0),
                       ("velocity_noise_window_s", [0.5]), ("velocity_noise_attack_s", -1.0),
-                      ("velocity_noise_floor", True)):
+                      ("velocity_noise_floor", True), ("velocity_gate_chi2", True),
+                      ("velocity_gate_chi2", [25.0]), ("velocity_gate_chi2", -1.0),
+                      ("velocity_gate_chi2", float("nan"))):
         with pytest.raises(ConfigError, match=name):
             KkfConfig(**{name: bad}).validate("kkf")
     y, u = _data(50)
-    with pytest.raises(ConfigError, match="velocity_noise"):
-        kalman_filter(y, u, DT, X1, np.eye(2), np.eye(2), 1.0, motor_velocity=y)
-    with pytest.raises(ConfigError, match="velocity_noise"):
-        kalman_filter(y, u, DT, X1, np.eye(2), np.eye(2), 1.0, motor_velocity=y,
-                      velocity_noise=(2.0, 0.5, 0.0, 1e-3))
+    for noise, match in ((None, "velocity_noise must be"), ((2.0, 0.5, 0.13), "must be"),
+                         (2.0, "must be"), ((2.0, 0.5, 0.0, 1e-3, 25.0), r"\[attack_s\]"),
+                         ((2.0, 0.5, 0.13, 1e-3, -1.0), r"\[gate\]"),
+                         ((2.0, 0.5, 0.13, float("nan"), 25.0), r"\[floor\]")):
+        with pytest.raises(ConfigError, match=match):
+            kalman_filter(y, u, DT, X1, np.eye(2), np.eye(2), 1.0, motor_velocity=y,
+                          velocity_noise=noise)
+    with pytest.raises(ConfigError, match="without motor_velocity"):
+        kalman_filter(y, u, DT, X1, np.eye(2), np.eye(2), 1.0, velocity_noise=VELOCITY_NOISE)
 
 
 def test_adaptive_bank_equals_plain_numpy_transcription_of_the_paper():

@@ -88,3 +88,14 @@ def test_summary_counts_the_robots_within_15_percent_and_the_table_shows_them():
     assert "| true deflection, one K through the origin | 1.05 ± 0.05 [2/2] | 0.83 ± 0.03 [1/2]" \
         in table
     assert "0.83 ± 0.03 (0.20) [1/2]" in table
+
+
+def test_on_the_twin_the_secant_is_the_nominal_stiffness(square_path_log):
+    """The bound's plumbing on the estimator's twin (linear reducer, K_J = nominal): eq. (3)
+    read backwards gives the torque, the true deflection its secant to 1 % on J1-J3
+    (measured 0.998, 1.0004, 1.0004). The reducer law's own fit is not held to it: on this
+    path its five parameters trade against the stiff rate even here (README: 0.90, 1.10,
+    1.04)."""
+    bound = stiffness_bound(square_path_log)
+    np.testing.assert_allclose(bound["secant"], 1.0, atol=0.01)
+    assert all(abs(k - 1.0) < 0.2 for k in bound["reducer"])

@@ -64,6 +64,7 @@ from drake_jointest.estimators.imu_upstream import (
 from drake_jointest.estimators.velocity_noise import (
     track_velocity_noise,
     validate_velocity_noise,
+    velocity_noise_variance,
     velocity_noise_weights,
 )
 from drake_jointest.jit import kernel
@@ -446,7 +447,8 @@ def fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, cc_var, 
     ``P`` (n, NX, NX): prediction (when ``predict``), the motor-side angles ``z_k`` (n,; NaN:
     none) with variances ``Rm_k``, the encoder velocities ``zv_k`` (n,; NaN: none) with the
     noise of the deflection rate's running variance ``sv`` (n,, updated on each IMU sample;
-    ``vpar`` (n, 4): :func:`.velocity_noise.track_velocity_noise`'s), and with ``has_imu`` the IMU sample
+    ``vpar`` (n, 5): :func:`.velocity_noise.velocity_noise_weights`'s; the gate, column 4,
+    is the KKF's only), and with ``has_imu`` the IMU sample
     ``gyro_m`` (n),
     ``accel_m`` (3n) in the joint frames, per-sample noise ``Rg`` (n,), ``Ra`` (n, 3, 3), and
     ``lever_var`` (n,) the variance of the lever arm's tolerance per axis [m^2], ``S_ax``
@@ -494,7 +496,7 @@ def fusion_tick(R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, cc_var, 
             nis_motor_k[i] = nis[0]
         if use_motor and math.isfinite(zv_k[i]):
             innov1[0] = zv_k[i] - x[i, 1]
-            R1[0, 0] = vpar[i, 2] * max(sv[i], vpar[i, 3])
+            R1[0, 0] = velocity_noise_variance(sv[i], vpar[i])
             _update(P[i], Pxc[i], x[i], Hv, innov1, R1, nis)
     if has_imu:
         w[:] = 0.0
@@ -804,7 +806,7 @@ class _FusionData:
     args: tuple          # (R_JF, p_JF_J, g0, D, dt, Qj, sb2, sd2, lever_var, S_ax, cc_var,
     #                      lsb, cc_up)
     Rm: np.ndarray       # (n,) motor-side variance per tick
-    vpar: np.ndarray     # (n, 4) the velocity noise's tracking (velocity_noise_weights)
+    vpar: np.ndarray     # (n, 5) the velocity noise's tracking (velocity_noise_weights)
     Rg: np.ndarray       # (n,)
     Ra: np.ndarray       # (n, 3, 3)
     x0: np.ndarray       # (n, NX)

@@ -5,9 +5,10 @@ compiled step kernel that reuses the scalar helpers of :mod:`.kkf_batch`; the ba
 :func:`~drake_jointest.estimators.kkf_batch.kalman_filter` (with ``window_q``/``window_r`` for
 the adaptive mode) is the reference path this system reproduces exactly.
 
-Timing: at each tick t_k = k Δt the update reads y_k (``q_rough``) and u_k (``a_estimate``),
-predicts with the u_{k-1} it stored at the previous tick (eq. 18a: u_{k-1} drives k-1 → k),
-corrects with y_k and stores u_k. The first tick does no prediction: the prior x̂_1, P_1 is the
+Timing: at each tick t_k = k Δt the update reads y_k (``q_rough``), u_k (``a_estimate``) and,
+when connected, z_k (``motor_velocity``), predicts with the u_{k-1} it stored at the previous
+tick (eq. 18a: u_{k-1} drives k-1 → k), corrects with y_k, then with z_k (below), and stores
+u_k. The first tick does no prediction: the prior x̂_1, P_1 is the
 initial state. With ``initial: static`` the first ``static_duration_s`` of samples are a warm-up
 (Remark 1): the outputs hold the running mean of y with zero velocity, and after the last
 static sample the state is set to x̂ = [mean, 0], P = P_1, Q, R of
@@ -118,7 +119,7 @@ class KkfConfig:
     #: Least std of the velocity measurement's noise [rad/s] before the scale.
     velocity_noise_floor: float = 1e-3
     #: Reject an encoder velocity whose innovation e²/S exceeds this chi-square(1) value
-    #: (an encoder glitch's spike; 0 = off). It still raises the tracked noise, clipped.
+    #: (an encoder glitch's spike; 0 = off): neither taken nor tracked.
     velocity_gate_chi2: float = 25.0
     #: Eigenvalue floor keeping adapted Q, R SPD.
     covariance_floor: float = DEFAULT_COVARIANCE_FLOOR
@@ -137,7 +138,11 @@ class KkfConfig:
         require_positive(f"{prefix}.covariance_floor", self.covariance_floor)
         require_nonnegative(f"{prefix}.input_missing_variance", self.input_missing_variance)
         validate_velocity_noise(self, f"{prefix}.")
-        require_nonnegative(f"{prefix}.velocity_gate_chi2", self.velocity_gate_chi2)
+        gate = self.velocity_gate_chi2
+        if isinstance(gate, bool) or not isinstance(gate, (int, float)) or not math.isfinite(gate):
+            raise ConfigError(f"{prefix}.velocity_gate_chi2 must be one finite number, got "
+                              f"{gate!r}")
+        require_nonnegative(f"{prefix}.velocity_gate_chi2", gate)
         if self.initial == "static":
             require_positive(f"{prefix}.static_duration_s", self.static_duration_s)
             return

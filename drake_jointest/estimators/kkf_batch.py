@@ -581,7 +581,9 @@ def kalman_filter(y, u, dt, x1, P1, Q, R, mask=None, *, gate_chi2: float = 0.0,
     ``velocity_noise`` = (scale, window_s, attack_s, floor, gate) of
     :func:`~drake_jointest.estimators.velocity_noise.velocity_noise_weights` (the bank's
     ``use_motor_velocity``); None: y alone. ``x_filt``, ``P_filt`` are then the posterior
-    after both.
+    after both; ``innovation``, ``innovation_variance``, ``loglik`` and ``P_cross`` are the y
+    update's (the adaptive rule (24) reads them as the bank does, with the previous posterior
+    after its z update).
     """
     yt, yok, ut, uok = _prepare_data(y, u, dt, mask)
     n = yt.shape[0]
@@ -596,17 +598,24 @@ def kalman_filter(y, u, dt, x1, P1, Q, R, mask=None, *, gate_chi2: float = 0.0,
         if z_v.shape != (yt.shape[1], n):
             raise DataError(f"motor_velocity must have the shape of y, {(yt.shape[1], n)}, "
                             f"got {z_v.shape}")
-        if velocity_noise is None or len(velocity_noise) != 5:
+        names = ("scale", "window_s", "attack_s", "floor", "gate")
+        try:
+            values = [float(v) for v in velocity_noise]
+        except (TypeError, ValueError):
+            values = []
+        if len(values) != len(names):
             raise ConfigError("velocity_noise must be (scale, window_s, attack_s, floor, gate) "
                               f"with motor_velocity, got {velocity_noise!r}")
-        scale, window_s, attack_s, floor, gate = (float(v) for v in velocity_noise)
-        if not (all(math.isfinite(v) and v > 0 for v in (scale, window_s, attack_s, floor))
-                and math.isfinite(gate) and gate >= 0):
-            raise ConfigError(f"velocity_noise must be positive and finite (the gate >= 0), "
-                              f"got {velocity_noise!r}")
+        for name, v in zip(names, values):
+            if not (math.isfinite(v) and (v >= 0 if name == "gate" else v > 0)):
+                raise ConfigError(f"velocity_noise[{name}] must be finite and "
+                                  f"{'>= 0' if name == 'gate' else 'positive'}, got {v!r}")
+        scale, window_s, attack_s, floor, gate = values
         z_v = np.ascontiguousarray(z_v.T)
         vpar = velocity_noise_weights(rate_hz=1.0 / dt, window_s=window_s, attack_s=attack_s,
                                       scale=scale, floor=floor, gate=gate)
+    elif velocity_noise is not None:
+        raise ConfigError("velocity_noise is given without motor_velocity")
     work, QR, ll = _run_filter(yt, yok, ut, uok, dt, x1s, P1s, Qs, Rs, gate_chi2,
                                input_missing_variance, 1.0 / window_q if window_q else 0.0,
                                1.0 / window_r if window_r else 0.0, covariance_floor,

@@ -8,6 +8,8 @@ in ONE periodic discrete update at the sensor period,
         ─▶ MotorSideRoughEstimator (eq. 3)              q̂_l° = N⁻¹q_m − δ̂, q̂̇_l°
         ─▶ InverseDifferentialKinematics (eq. 12-16)     q̂̈_l
         ─▶ KinematicKalmanFilterBank (eq. 19, 24-25)     q̂_l, q̂̇_l
+           (with N⁻¹q̇_m, the raw encoder's difference, as a second measurement of q̂̇_l:
+            ``kkf.use_motor_velocity``)
 
 Design. Each stage exists as its own LeafSystem (``DiscreteLowPassFilter``,
 ``MotorSideRoughEstimator``, ``InverseDifferentialKinematics``,
@@ -56,9 +58,9 @@ Missing samples: with the prefilter, a non-finite entry holds that filter channe
 stages downstream read the held value, as with the separate DiscreteLowPassFilter). Without
 it, a non-finite motor_position / motor_torque (or desired acceleration) holds the rough
 estimate and everything after it and clears ``rough_valid``; a non-finite ee_accel holds the
-IDK (``idk_valid`` 0). While the rough estimate is held the KKF bank gets y as missing and
-predicts only (``kkf_measurement_valid`` 0) instead of taking the held value as a new
-measurement; a held q̂̈_l remains its input.
+IDK (``idk_valid`` 0). While the rough estimate is held the KKF bank gets y as missing
+(``kkf_measurement_valid`` 0) instead of taking the held value as a new measurement; a held
+q̂̈_l remains its input, and a finite encoder sample still gives it N⁻¹q̇_m.
 
 Accelerometer outliers and saturation (:mod:`drake_jointest.estimators.gating`):
 the IDK's chi-square innovation gate (``idk.gate``) replaces an inconsistent reading by its
@@ -322,7 +324,9 @@ def _offsets(sizes) -> np.ndarray:
 
 def _pack_arguments(yo: np.ndarray, xo: np.ndarray, ints: Sequence[int],
                     floats: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """The two constant arguments of :func:`_estimator_step` (layout beside _F_SEGMENTS)."""
+    """The two arguments of :func:`_estimator_step` (layout beside _F_SEGMENTS): constant but
+    for F's scratch segment, written and read within one call (the kernel holds the GIL, so
+    two systems that share them never interleave)."""
     assert yo.size == _NY and xo.size == _NX and len(ints) == _NI
     assert len(floats) == len(_F_SEGMENTS)
     F = np.concatenate([np.ascontiguousarray(f, dtype=float).ravel() for f in floats])
@@ -353,8 +357,9 @@ def _borrowed(typingctx, array):
 def _estimator_step(Y, X, u, I, F, run_kkf):
     """One tick of the whole estimator in place on ``Y`` (the ``estimates`` vector, layout
     OUTPUTS) and ``X`` (hidden) for the stacked sensor sample ``u`` = [q_m, τ_m, f_S, q̈_md
-    (with rough.use_desired_acceleration)]; ``I``, ``F`` the constant arguments of
-    :func:`_pack_arguments`. Returns 1 when the KKF's static period has just ended (the
+    (with rough.use_desired_acceleration)]; ``I``, ``F`` the arguments of
+    :func:`_pack_arguments` (constant but for F's scratch segment, written and read within
+    the call: the kernel holds the GIL, so two systems sharing them never interleave). Returns 1 when the KKF's static period has just ended (the
     caller installs its initial conditions). Saturation is flagged on the raw reading here;
     the IDK treats the pinned axes as bounds only when it reads the raw signal (no
     prefilter); the scratch value takes its copy of the flag."""
@@ -406,11 +411,13 @@ def _estimator_step(Y, X, u, I, F, run_kkf):
     velocity_on = kkf_params[_P_VELOCITY] != 0.0
     m = X[xo[_XM]:xo[_XM + 1]]
     q_prev, v_m = m[:n], m[n:2 * n]
+    encoder_rate = False  # a difference of two finite encoder samples on this tick
     if motor_prior or velocity_on:
         # N⁻¹q̇_m (the motor-side prior, the KKF's encoder velocity): Euler difference of the
         # raw encoder over the samples since the last finite one (it holds over a gap).
         if finite(q_m):
             h = m[5 * n]
+            encoder_rate = h > 0
             for i in range(n):
                 v_m[i] = rough_p[0, i] * (q_m[i] - q_prev[i]) / (h * fl[1]) if h > 0 else 0.0
                 q_prev[i] = q_m[i]
@@ -465,10 +472,13 @@ def _estimator_step(Y, X, u, I, F, run_kkf):
                     u_kkf[j] = np.nan
     if velocity_on:
         # This tick's N⁻¹q̇_m (N⁻¹q̇_m,k−d on a delayed joint: its filter runs d behind);
-        # none without a new encoder sample.
-        fresh = finite(q_m)
+        # none without a new difference of encoder samples (the first sample, a missing
+        # one). After a gap it is the mean rate over the gap. A delayed joint takes the value
+        # the ring holds for k−d when tick k has an encoder sample (a missing sample at k−d
+        # left the held rate there: the opt-in aligned mode is not checked on encoder gaps).
         for j in range(n):
-            z_v[j] = (D[3 * n + j] if d > 0 and D[j] != 0.0 else v_m[j]) if fresh else np.nan
+            z_v[j] = ((D[3 * n + j] if d > 0 and D[j] != 0.0 else v_m[j]) if encoder_rate
+                      else np.nan)
     xq, xv = X[xo[_XK]:xo[_XK] + n], X[xo[_XK] + n:xo[_XK + 1]]
     ended = bank_step(xq, xv, Y[yo[_P]:yo[_P + 1]], Y[yo[_E]:yo[_E + 1]],   # eq. (19), (24-25)
                       Y[yo[_N]:yo[_N + 1]], Y[yo[_M]:yo[_M + 1]], X[xo[_XI]:xo[_XI + 1]], y,

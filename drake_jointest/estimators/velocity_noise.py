@@ -8,9 +8,10 @@ velocity that does not contain it, less that velocity's own variance
 (:func:`track_velocity_noise`). s rises fast (``attack``: the first swing of a move is not
 fused with the calm before it) and falls slowly (``window``); the measurement noise is
 scale² max(s, floor²), the scale standing for the correlation of a rate that rings at the
-modes, which a white model ignores.
+modes, which a white model ignores. The KKF also gates it (:func:`kkf_velocity_step`: an
+encoder glitch's spike is neither taken nor tracked); the fusion's tracker runs only on IMU
+samples, against the gyro, and has no gate (an encoder glitch was not measured there).
 """
-
 
 import numpy as np
 
@@ -70,6 +71,12 @@ def track_velocity_noise(sv, residual, var, vpar):
 
 
 @kernel
+def velocity_noise_variance(sv, vpar):
+    """The measurement's noise variance scale² max(s, floor²) for the tracked variance s."""
+    return vpar[2] * max(sv, vpar[3])
+
+
+@kernel
 def kkf_velocity_step(xq, xv, p11, p12, p22, z, sv, vpar):
     """The KKF's second measurement, after the y update of the same tick: z = N⁻¹q̇_m of q̇_l
     (H = [0, 1]), its noise tracked from the innovation z − q̂̇_l, whose own variance is P22.
@@ -82,11 +89,11 @@ def kkf_velocity_step(xq, xv, p11, p12, p22, z, sv, vpar):
     (xq, xv, p11, p12, p22) and whether z was used; ``sv`` is updated in place."""
     e = z - xv
     gate = vpar[4]
-    s0 = p22 + vpar[2] * max(sv[0], vpar[3])
+    s0 = p22 + velocity_noise_variance(sv[0], vpar)
     if gate > 0.0 and e * e > gate * s0:
         return xq, xv, p11, p12, p22, False
     track_velocity_noise(sv, e, p22, vpar)
-    r = vpar[2] * max(sv[0], vpar[3])
+    r = velocity_noise_variance(sv[0], vpar)
     s = p22 + r
     ka, kb = p12 / s, p22 / s
     # Joseph form (I − KH) P (I − KH)ᵀ + K r Kᵀ, I − KH = [[1, −ka], [0, 1 − kb]] (PSD for
@@ -99,4 +106,5 @@ def kkf_velocity_step(xq, xv, p11, p12, p22, z, sv, vpar):
 
 
 __all__ = ["VELOCITY_NOISE_FIELDS", "encoder_velocity", "kkf_velocity_step",
-           "track_velocity_noise", "validate_velocity_noise", "velocity_noise_weights"]
+           "track_velocity_noise", "validate_velocity_noise", "velocity_noise_variance",
+           "velocity_noise_weights"]

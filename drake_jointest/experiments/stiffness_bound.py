@@ -29,6 +29,7 @@ from scipy.special import expit
 
 from drake_jointest.estimators.calibration import CalibrationConfig
 from drake_jointest.estimators.load_side import EstimatorConfig
+from drake_jointest.estimators.rough import MotorSideRoughEstimator
 from drake_jointest.logs.format import Log
 from drake_jointest.plant.errors import PlantErrors, ReducerLaw
 from drake_jointest.station.estimation_diagram import (
@@ -96,7 +97,10 @@ def stiffness_bound(log: Log, config: Optional[EstimatorConfig] = None, *,
     delta = log.channel("q_motor") / N - log.channel("q_load")
     v_m = np.gradient(log.channel("motor_position"), h, axis=0)
     a_m = np.gradient(v_m, h, axis=0)
-    v_s = start.rough.coulomb_velocity_scale
+    # eq. (3)'s own smooth sign: v_s at the motor as the rough stage has it (N times the
+    # link-side scale when that is set, the default).
+    v_s = MotorSideRoughEstimator(config=start.rough, time_step=h,
+                                  model=start.model).kernel_arguments().v_scale
     truth = np.asarray(log.meta["truth"]["stiffness_nm_rad"], float)
     out = {"secant": [], "reducer": [], "reducer_motor_terms": [],
            "residual_nm": {"reducer": [], "reducer_motor_terms": []},
@@ -105,7 +109,7 @@ def stiffness_bound(log: Log, config: Optional[EstimatorConfig] = None, *,
         x, y = delta[:, j], torque[:, j]
         out["secant"].append(float((x @ y) / (x @ x) / truth[j]))
         rate = np.gradient(x, h)[:, None]
-        motor = np.stack([N[j] * a_m[:, j], N[j] * np.tanh(v_m[:, j] / v_s),
+        motor = np.stack([N[j] * a_m[:, j], N[j] * np.tanh(v_m[:, j] / v_s[j]),
                           N[j] * v_m[:, j], np.ones_like(x)], axis=1)
         for name, columns in (("reducer", rate), ("reducer_motor_terms",
                                                   np.hstack([rate, motor]))):

@@ -401,8 +401,11 @@ class ReducerLaw:
     def torque_history(self, delta: np.ndarray) -> np.ndarray:
         """τ_s(δ) + z along a deflection history ``delta`` (T, n), the gear friction relaxed
         (z = 0) at the first sample as the plant starts it: the torque the reducer carries,
-        for fits of this law to a log (compiled: the Dahl element is a recursion in time)."""
+        for fits of this law to a log (compiled: the Dahl element is a recursion in time). A
+        NaN in ``delta`` makes z NaN from there on: pass a finite history."""
         delta = np.ascontiguousarray(delta, dtype=float)
+        if delta.ndim != 2:
+            raise ValueError(f"delta must be (T, n), got shape {delta.shape}")
         z = np.empty_like(delta)
         H = np.broadcast_to(self.hysteresis_torque, delta.shape[1:]).astype(float)
         rate = np.broadcast_to(self._hysteresis_rate(), delta.shape[1:]).astype(float)

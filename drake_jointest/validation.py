@@ -21,6 +21,14 @@ class DataError(ValueError):
     the sample index or the line."""
 
 
+def require_number(field: str, value) -> None:
+    """Raises ConfigError unless ``value`` is one finite real number (not a bool, a string or
+    a list)."""
+    if (isinstance(value, bool) or not isinstance(value, (int, float))
+            or not math.isfinite(value)):
+        raise ConfigError(f"{field} must be one finite number, got {value!r}")
+
+
 def require_positive(field: str, value: float | Sequence[float]) -> None:
     """Raises ConfigError unless every entry of ``value`` is finite and > 0."""
     values = np.atleast_1d(np.asarray(value, dtype=float))

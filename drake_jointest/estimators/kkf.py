@@ -65,6 +65,7 @@ from drake_jointest.validation import (
     DataError,
     require_choice,
     require_nonnegative,
+    require_number,
     require_positive,
 )
 
@@ -138,11 +139,8 @@ class KkfConfig:
         require_positive(f"{prefix}.covariance_floor", self.covariance_floor)
         require_nonnegative(f"{prefix}.input_missing_variance", self.input_missing_variance)
         validate_velocity_noise(self, f"{prefix}.")
-        gate = self.velocity_gate_chi2
-        if isinstance(gate, bool) or not isinstance(gate, (int, float)) or not math.isfinite(gate):
-            raise ConfigError(f"{prefix}.velocity_gate_chi2 must be one finite number, got "
-                              f"{gate!r}")
-        require_nonnegative(f"{prefix}.velocity_gate_chi2", gate)
+        require_number(f"{prefix}.velocity_gate_chi2", self.velocity_gate_chi2)
+        require_nonnegative(f"{prefix}.velocity_gate_chi2", self.velocity_gate_chi2)
         if self.initial == "static":
             require_positive(f"{prefix}.static_duration_s", self.static_duration_s)
             return
@@ -259,8 +257,8 @@ def bank_step(qs, vs, P, E, N, M, I, y, u, z_v, params):
             N[4 * j], N[4 * j + 1], N[4 * j + 2], N[4 * j + 3] = q[0], q[1], q[2], r
         if step > 0 and velocity_on and math.isfinite(z_v[j]):
             base = 1 + n * _I_SV + j
-            fq, fv, f11, f12, f22, _ = kkf_velocity_step(fq, fv, f11, f12, f22, z_v[j],
-                                                         I[base:base + 1], vpar)
+            fq, fv, f11, f12, f22 = kkf_velocity_step(fq, fv, f11, f12, f22, z_v[j],
+                                                      I[base:base + 1], vpar)
         qs[j], vs[j] = fq, fv
         P[3 * j], P[3 * j + 1], P[3 * j + 2] = f11, f12, f22
         E[j] = e

@@ -38,7 +38,12 @@ from drake_jointest.estimators.velocity_noise import (
     velocity_noise_weights,
 )
 from drake_jointest.jit import kernel
-from drake_jointest.validation import ConfigError, DataError
+from drake_jointest.validation import (
+    ConfigError,
+    DataError,
+    require_nonnegative,
+    require_positive,
+)
 
 #: Default eigenvalue floor for Q, R, P (rad², (rad/s)²): far below any physical noise level
 #: of a joint-angle estimate, large enough to keep a 2×2 Cholesky / inverse finite.
@@ -249,8 +254,8 @@ def _filter_kernel(y, y_ok, u, u_ok, dt, x1, P1, Q, R, gate, u_var, inv_nq, inv_
             elif store_cross:
                 Pc[j, k, 0], Pc[j, k, 1], Pc[j, k, 2], Pc[j, k, 3] = 0.0, 0.0, 0.0, 0.0
             if velocity and k > 0 and math.isfinite(z_v[j, k]):
-                fq, fv, f11, f12, f22, _ = kkf_velocity_step(fq, fv, f11, f12, f22, z_v[j, k],
-                                                             sv, vpar)
+                fq, fv, f11, f12, f22 = kkf_velocity_step(fq, fv, f11, f12, f22, z_v[j, k], sv,
+                                                          vpar)
             xf[j, k, 0], xf[j, k, 1] = fq, fv
             Pf[j, k, 0], Pf[j, k, 1], Pf[j, k, 2] = f11, f12, f22
             clean = ok and uok
@@ -607,9 +612,8 @@ def kalman_filter(y, u, dt, x1, P1, Q, R, mask=None, *, gate_chi2: float = 0.0,
             raise ConfigError("velocity_noise must be (scale, window_s, attack_s, floor, gate) "
                               f"with motor_velocity, got {velocity_noise!r}")
         for name, v in zip(names, values):
-            if not (math.isfinite(v) and (v >= 0 if name == "gate" else v > 0)):
-                raise ConfigError(f"velocity_noise[{name}] must be finite and "
-                                  f"{'>= 0' if name == 'gate' else 'positive'}, got {v!r}")
+            (require_nonnegative if name == "gate" else require_positive)(
+                f"velocity_noise[{name}]", v)
         scale, window_s, attack_s, floor, gate = values
         z_v = np.ascontiguousarray(z_v.T)
         vpar = velocity_noise_weights(rate_hz=1.0 / dt, window_s=window_s, attack_s=attack_s,

@@ -358,9 +358,9 @@ def _estimator_step(Y, X, u, I, F, run_kkf):
     """One tick of the whole estimator in place on ``Y`` (the ``estimates`` vector, layout
     OUTPUTS) and ``X`` (hidden) for the stacked sensor sample ``u`` = [q_m, τ_m, f_S, q̈_md
     (with rough.use_desired_acceleration)]; ``I``, ``F`` the arguments of
-    :func:`_pack_arguments` (constant but for F's scratch segment, written and read within
-    the call: the kernel holds the GIL, so two systems sharing them never interleave). Returns 1 when the KKF's static period has just ended (the
-    caller installs its initial conditions). Saturation is flagged on the raw reading here;
+    :func:`_pack_arguments` (constant but for F's scratch segment). Returns 1 when the KKF's
+    static period has just ended (the caller installs its initial conditions). Saturation is
+    flagged on the raw reading here;
     the IDK treats the pinned axes as bounds only when it reads the raw signal (no
     prefilter); the scratch value takes its copy of the flag."""
     Y, X, u, I, F = _borrowed(Y), _borrowed(X), _borrowed(u), _borrowed(I), _borrowed(F)

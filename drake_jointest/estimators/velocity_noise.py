@@ -16,7 +16,7 @@ samples, against the gyro, and has no gate (an encoder glitch was not measured t
 import numpy as np
 
 from drake_jointest.jit import kernel
-from drake_jointest.validation import ConfigError, require_positive
+from drake_jointest.validation import ConfigError, require_number, require_positive
 
 #: The settings of the rule, as both filters' configs name them.
 VELOCITY_NOISE_FIELDS = ("velocity_noise_scale", "velocity_noise_window_s",
@@ -28,10 +28,8 @@ def validate_velocity_noise(config, prefix: str) -> None:
     ``use_motor_velocity`` is not a bool, naming the field (``prefix``: the config's, with its
     trailing dot, or "")."""
     for name in VELOCITY_NOISE_FIELDS:
-        value = getattr(config, name)
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{prefix}{name} must be one number, got {value!r}")
-        require_positive(f"{prefix}{name}", value)
+        require_number(f"{prefix}{name}", getattr(config, name))
+        require_positive(f"{prefix}{name}", getattr(config, name))
     if not isinstance(config.use_motor_velocity, bool):
         raise ConfigError(f"{prefix}use_motor_velocity must be true or false, got "
                           f"{config.use_motor_velocity!r}")
@@ -86,12 +84,12 @@ def kkf_velocity_step(xq, xv, p11, p12, p22, z, sv, vpar):
     the filter off the encoder, for seconds after it (fault suite: the velocity error 0.1-0.6
     s after a 5 ms glitch 1.15x the clean run's with the spike tracked, 1.02x skipped; a
     rejected sample leaves the filter as it is without the encoder). Returns the posterior
-    (xq, xv, p11, p12, p22) and whether z was used; ``sv`` is updated in place."""
+    (xq, xv, p11, p12, p22); ``sv`` is updated in place."""
     e = z - xv
     gate = vpar[4]
     s0 = p22 + velocity_noise_variance(sv[0], vpar)
     if gate > 0.0 and e * e > gate * s0:
-        return xq, xv, p11, p12, p22, False
+        return xq, xv, p11, p12, p22
     track_velocity_noise(sv, e, p22, vpar)
     r = velocity_noise_variance(sv[0], vpar)
     s = p22 + r
@@ -102,7 +100,7 @@ def kkf_velocity_step(xq, xv, p11, p12, p22, z, sv, vpar):
     f11 = p11 - 2.0 * ka * p12 + ka * ka * s
     f12 = b * (p12 - ka * p22) + ka * kb * r
     f22 = b * b * p22 + kb * kb * r
-    return xq + ka * e, xv + kb * e, f11, f12, f22, True
+    return xq + ka * e, xv + kb * e, f11, f12, f22
 
 
 __all__ = ["VELOCITY_NOISE_FIELDS", "encoder_velocity", "kkf_velocity_step",

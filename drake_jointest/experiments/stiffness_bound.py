@@ -47,15 +47,13 @@ _STARTS = ((0.0, 0.0, np.log(3e-4), np.log(5e-5), np.log(20.0)),
 
 
 def reducer_law(p: np.ndarray, *, nominal_stiffness: float) -> ReducerLaw:
-    """The one-joint law of fit parameters ``p`` = (ln K/K̂_J, logit r, ln δ_t, ln b, ln H),
-    with the plant's default reversal stiffness (σ = PlantErrors' value × K_J / 2)."""
-    K = nominal_stiffness * np.exp(p[0])
-    r = expit(p[1])
-    reversal = PlantErrors().hysteresis_reversal_stiffness
-    return ReducerLaw(stiffness=np.array([K]), backlash=np.array([np.exp(p[3])]),
-                      soft_stiffness=np.array([r * K]), soft_deflection=np.array([np.exp(p[2])]),
-                      hysteresis_torque=np.array([np.exp(p[4])]),
-                      hysteresis_stiffness=np.array([0.5 * reversal * K]))
+    """The one-joint law of fit parameters ``p`` = (ln K/K̂_J, logit r, ln δ_t, ln b, ln H):
+    the plant's own (:meth:`PlantErrors.reducer`, its default reversal stiffness), with the
+    hysteresis torque H = K w / 2 given for the loop's width w."""
+    K = float(nominal_stiffness * np.exp(p[0]))
+    return PlantErrors(backlash_rad=[float(np.exp(p[3]))], softening_ratio=[float(expit(p[1]))],
+                       softening_deflection_rad=[float(np.exp(p[2]))],
+                       hysteresis_rad=[2.0 * float(np.exp(p[4])) / K]).reducer(np.array([K]))
 
 
 def fit_reducer(*, deflection: np.ndarray, torque: np.ndarray, regressors: np.ndarray,
